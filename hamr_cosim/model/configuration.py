@@ -1,0 +1,145 @@
+"""Static problems on the model: consistent configurations, the standing equilibrium, the stride.
+
+- consistent configuration: given the 8 actuator deflections (and a chassis pose), solve the 24
+  loop constraints c(q) = 0 for the 24 flexure angles (Newton, CasADi rootfinder);
+- standing equilibrium: the robot at rest on flat ground under gravity with neutral drive
+  (Fs = 0, u = Vb/2): the minimum of the potential energy subject to c(q) = 0 and the feet on the
+  ground (IPOPT), with the feet sliding freely (default) or pinned at touchdown;
+- quasi-static stride: with the chassis held, the foot's fore/aft travel between the two ends of
+  the swing drive (u_swing = 0 V and 225 V, lift neutral): the minimum of V - Fs . q_act.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import casadi as ca
+import numpy as np
+
+from hamr_cosim.model.dynamics import Dynamics
+
+_IPOPT_QUIET = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-12}
+
+
+class ConfigurationError(RuntimeError):
+    """A static solve did not converge; the message says which and with what inputs."""
+
+
+@dataclass(frozen=True)
+class Equilibrium:
+    q: np.ndarray
+    com: np.ndarray  # world, mm
+    feet: np.ndarray  # 3 x 4 world, mm
+    normal_forces: np.ndarray  # 4, N (multipliers of the foot-height constraints)
+    constraint_residual: float
+
+
+class Statics:
+    def __init__(self, dynamics: Dynamics):
+        self.dyn = dyn = dynamics
+        self.kin = kin = dyn.kin
+        self.description = d = kin.description
+        self.n_q = d.n_q
+        self.actuator_index = np.array(dyn.actuator_index)
+        self.dependent_index = np.array([d.index[n] for n in d.dependent_coordinates])
+        self._c = kin.functions["c"]
+        self._C = kin.functions["C"]
+
+    @cached_property
+    def _consistent_solver(self) -> ca.Function:
+        x = ca.SX.sym("qd", len(self.dependent_index))
+        p = ca.SX.sym("p", self.n_q)  # a full q whose dependent entries are ignored
+        q = ca.SX(p)
+        q[self.dependent_index.tolist()] = x
+        g = ca.Function("g", [x, p], [self._c(q)])
+        return ca.rootfinder("consistent", "newton", g, {"abstol": 1e-14, "max_iter": 50, "error_on_fail": False})
+
+    def consistent_configuration(self, actuator_deflections, chassis_pose=None, guess=None) -> np.ndarray:
+        """q with the given actuator deflections (mm, actuator order) and c(q) = 0."""
+        q = np.zeros(self.n_q) if guess is None else np.array(guess, float)
+        if chassis_pose is not None:
+            q[:6] = chassis_pose
+        q[self.actuator_index] = actuator_deflections
+        x = np.asarray(self._consistent_solver(q[self.dependent_index], q)).ravel()
+        q[self.dependent_index] = x
+        residual = float(np.abs(np.asarray(self._c(q))).max())
+        if not np.isfinite(residual) or residual > 1e-10:
+            raise ConfigurationError(
+                f"loop closure did not converge for actuator deflections {np.round(actuator_deflections, 4).tolist()} mm "
+                f"(|c| = {residual:.2e}); deflections must lie within the actuators' +-0.3 mm range"
+            )
+        return q
+
+    def touchdown_configuration(self) -> np.ndarray:
+        """Zero joint configuration with the chassis lowered until the feet touch the ground."""
+        q = np.zeros(self.n_q)
+        q[2] = -float(np.min(np.asarray(self.kin.functions["feet"](q))[2]))
+        return q
+
+    @cached_property
+    def standing_equilibrium(self) -> Equilibrium:
+        """At rest on frictionless flat ground (the unique, history-free equilibrium); see `equilibrium`."""
+        return self.equilibrium(feet="slide")
+
+    def equilibrium(self, feet: str = "slide") -> Equilibrium:
+        """Static equilibrium on flat ground under gravity with neutral drive.
+
+        feet="slide": frictionless ground, feet free to slide (chassis x, y, yaw held at 0, the
+        directions the ground does not fix).  feet="stick": the feet pinned where they touched down
+        from the zero configuration.  Pinned feet push outward with 0.56 x their normal force, more
+        than card-stock or Teflon friction holds, so on real surfaces the feet slide part of the way
+        and the COM ends between the two results (about 0.3 mm apart).
+        """
+        q = self.kin.q
+        start = self.touchdown_configuration()
+        if feet == "slide":
+            contact = self.kin.contact_distance
+            g = ca.vertcat(self.kin.constraints, contact, q[0], q[1], q[5])
+        elif feet == "stick":
+            feet0 = np.asarray(self.kin.functions["feet"](start))
+            g = ca.vertcat(self.kin.constraints, ca.vec((self.kin.feet_world - ca.DM(feet0)).T))
+        else:
+            raise ValueError(f"feet must be 'slide' or 'stick', not {feet!r}")
+        solver = ca.nlpsol("standing", "ipopt", {"x": q, "f": self.dyn.potential_energy, "g": g}, _IPOPT_QUIET)
+        sol = solver(x0=start, lbg=0, ubg=0)
+        if not solver.stats()["success"]:
+            raise ConfigurationError(f"standing equilibrium ({feet}): IPOPT returned '{solver.stats()['return_status']}'")
+        q_eq = np.asarray(sol["x"]).ravel()
+        multipliers = np.asarray(sol["lam_g"]).ravel()[self.kin.n_constraints:]
+        # IPOPT's multipliers enter L = f + lam^T g: the ground pushes with -lam on phi (or on foot z)
+        normal = -(multipliers[:4] if feet == "slide" else multipliers[:12].reshape(3, 4)[2])
+        return Equilibrium(
+            q=q_eq,
+            com=np.asarray(self.kin.functions["com"](q_eq)).ravel(),
+            feet=np.asarray(self.kin.functions["feet"](q_eq)),
+            normal_forces=normal,
+            constraint_residual=float(np.abs(np.asarray(self._c(q_eq))).max()),
+        )
+
+    def quasi_static_configuration(self, u: np.ndarray) -> np.ndarray:
+        """Chassis held at the origin: the leg configuration that balances the drive u (V) in air."""
+        q = self.kin.q
+        legs = q[6:]
+        q_full = ca.vertcat(ca.DM.zeros(6), legs)
+        fs = self.dyn.functions["Fs"](u)
+        energy = ca.substitute(self.dyn.potential_energy, q, q_full) - ca.dot(fs, q_full[self.actuator_index.tolist()])
+        nlp = {"x": legs, "f": energy, "g": ca.substitute(self.kin.constraints, q, q_full)}
+        solver = ca.nlpsol("quasi_static", "ipopt", nlp, _IPOPT_QUIET)
+        sol = solver(x0=np.zeros(self.n_q - 6), lbg=0, ubg=0)
+        if not solver.stats()["success"]:
+            raise ConfigurationError(f"quasi-static configuration for u = {np.round(u, 1).tolist()} V: {solver.stats()['return_status']}")
+        return np.concatenate([np.zeros(6), np.asarray(sol["x"]).ravel()])
+
+    def stride(self) -> dict[str, float]:
+        """Fore/aft foot travel (mm) of each leg between u_swing = umin and umax, lift neutral."""
+        a = self.description.sidecar.actuator
+        travel = {}
+        positions = []
+        for swing_voltage in (a.signal_min.value, a.signal_max.value):
+            u = np.full(8, self.description.neutral_voltage)
+            u[0::2] = swing_voltage
+            positions.append(np.asarray(self.kin.functions["leg_position"](self.quasi_static_configuration(u))))
+        for k, leg in enumerate(self.description.leg_names):
+            travel[leg] = float(abs(positions[1][0, k] - positions[0][0, k]))
+        return travel

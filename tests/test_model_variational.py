@@ -1,0 +1,69 @@
+"""The variational integrator (DEL of eq. 9 solved step by step)."""
+
+import numpy as np
+import pytest
+
+
+@pytest.fixture(scope="module")
+def start(model):
+    deflection = np.array([0.1, -0.08, 0.05, 0.1, -0.1, 0.08, 0.12, -0.05])
+    return model.statics.consistent_configuration(deflection, chassis_pose=[0, 0, 12.54, 0, 0, 0])
+
+
+def _energy_error(model, start, h, duration, fixed_base):
+    stepper = model.stepper(h, fixed_base=fixed_base, conservative=True)
+    steps = int(round(duration / h))
+    result = stepper.simulate(start, start, steps)
+    q = result.q
+    kinetic = np.array([float(model.dynamics.functions["T"](0.5 * (a + b), (b - a) / h)) for a, b in zip(q[:-1:10], q[1::10])])
+    error = result.energy - result.energy[0]
+    c = np.abs(np.asarray(model.kinematics.functions["c"].map(len(q))(q.T))).max()
+    return steps, error, kinetic.max(), c
+
+
+@pytest.mark.parametrize("fixed_base", [True, False], ids=["chassis-fixed", "free-floating"])
+def test_energy_is_conserved_bounded_and_second_order(model, start, fixed_base):
+    steps, err_h, scale, c_h = _energy_error(model, start, 0.02, 20.0, fixed_base)
+    _, err_h2, _, c_h2 = _energy_error(model, start, 0.01, 20.0, fixed_base)
+    assert steps >= 1000
+    rel_h = np.abs(err_h).max() / scale
+    assert rel_h < 1e-4  # bounded, small
+    # no drift: the error oscillates, its average over the last tenth is not growing away from the first
+    tenth = steps // 10
+    assert abs(err_h[-tenth:].mean() - err_h[:tenth].mean()) < 0.5 * np.abs(err_h).max()
+    ratio = np.abs(err_h).max() / np.abs(err_h2).max()
+    assert 3.5 < ratio < 4.5, f"halving h reduced the energy error by {ratio:.2f}, not ~4"
+    assert max(c_h, c_h2) < 1e-10
+
+
+def test_free_fall_of_the_com_is_an_exact_parabola(model, start):
+    """Uniform gravity, no contact: the DEL's momentum balance makes the COM fall exactly as z0 - g t^2/2."""
+    h = 0.05
+    result = model.stepper(h, conservative=True).simulate(start, start, 200)
+    com = np.asarray(model.kinematics.functions["com"].map(len(result.q))(result.q.T))
+    # starting at rest at the midpoint of step 0, discrete free fall: z_k = z_0 - g h^2 k^2/2 (exact up to rounding)
+    # a variational midpoint step starting with q0 = q1 means COM velocity 0 at t = h/2
+    t = (np.arange(len(result.q)) - 0.5) * h
+    expected = com[2, 0] - 0.5 * 9.81e-3 * (t**2 - t[0] ** 2)
+    np.testing.assert_allclose(com[2], expected, atol=1e-8)
+    # no horizontal motion (momentum is conserved exactly; the bound is the Newton tolerance)
+    np.testing.assert_allclose(com[:2] - com[:2, :1], 0.0, atol=1e-6)
+
+
+def test_del_residual_vanishes_on_a_static_equilibrium(model):
+    """q_{k-1} = q_k = q_{k+1} = standing equilibrium, with the ground's forces and the loop forces: r = 0."""
+    eq = model.statics.standing_equilibrium
+    var = model.variational
+    q = eq.q
+    h = 0.4
+    u = np.full(8, model.description.neutral_voltage)
+    import casadi as ca
+
+    lam = ca.SX.sym("lam", 24)
+    r = var.del_residual(q, q, q, u, u, lam, eq.normal_forces, np.zeros(8), h)
+    # solve the linear system for the loop forces; the horizontal chassis rows need no ground friction
+    J = ca.Function("J", [lam], [ca.jacobian(r, lam)])(np.zeros(24))
+    r0 = ca.Function("r0", [lam], [r])(np.zeros(24))
+    lam_num = np.linalg.lstsq(np.asarray(J), -np.asarray(r0).ravel(), rcond=None)[0]
+    residual = np.asarray(ca.Function("r", [lam], [r])(lam_num)).ravel()
+    assert np.abs(residual).max() < 1e-10
