@@ -38,5 +38,22 @@ def model_info_command(
         typer.echo(f"  {key:28s} {value}")
 
 
+@app.command("build-fmus")
+def build_fmus_command(
+    out: Path = typer.Option(None, "--out", help="Output folder (default: fmus/build, ignored by git)."),
+    only: list[str] = typer.Option(None, "--only", help="Build only these FMUs (repeatable)."),
+) -> None:
+    """Generate and compile the FMI 2.0 Co-Simulation FMUs from the model definitions."""
+    from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR, FmuBuildError, build_fmus
+
+    try:
+        built = build_fmus(out or DEFAULT_BUILD_DIR, names=only or None)
+    except FmuBuildError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    for name, path in built.items():
+        typer.echo(f"{name:18s} {path}")
+
+
 def main() -> None:  # pragma: no cover - console entry
     app()

@@ -1,0 +1,464 @@
+/* hamr_fmu.c - FMI 2.0 Co-Simulation API and time integration shared by all hamr-cosim FMUs.
+ * See hamr_fmu.h.  The FMI headers come from the fmpy package at build time. */
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2Functions.h"
+#include "hamr_fmu.h"
+
+#if HAMR_WITH_CVODE
+#include <cvode/cvode.h>
+#include <nvector/nvector_serial.h>
+#include <sundials/sundials_context.h>
+#include <sunlinsol/sunlinsol_dense.h>
+#include <sunmatrix/sunmatrix_dense.h>
+#endif
+
+/* ------------------------------------------------------------------ logging */
+static void hamr_log(HamrInstance *inst, fmi2Status status, const char *category, const char *fmt, va_list ap) {
+    const fmi2CallbackFunctions *cb = (const fmi2CallbackFunctions *)inst->callbacks;
+    char message[1024];
+    vsnprintf(message, sizeof message, fmt, ap);
+    if (cb && cb->logger && (inst->logging_on || status >= fmi2Warning))
+        cb->logger(cb->componentEnvironment, inst->instance_name, status, category, "%s", message);
+}
+
+void hamr_log_error(HamrInstance *inst, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    hamr_log(inst, fmi2Error, "logStatusError", fmt, ap);
+    va_end(ap);
+}
+
+void hamr_log_info(HamrInstance *inst, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    hamr_log(inst, fmi2OK, "logAll", fmt, ap);
+    va_end(ap);
+}
+
+/* ------------------------------------------------------------------ helpers */
+static char *dup_string(const char *s) {
+    if (!s) s = "";
+    size_t n = strlen(s) + 1;
+    char *d = (char *)malloc(n);
+    if (d) memcpy(d, s, n);
+    return d;
+}
+
+static int input_slot(const HamrInstance *inst, int vr) {
+    const HamrModelInfo *m = inst->info;
+    for (int k = 0; k < m->n_real_inputs; ++k)
+        if (m->real_input_vr[k] == vr) return k;
+    return -1;
+}
+
+double hamr_input(const HamrInstance *inst, int vr, double t) {
+    int k = input_slot(inst, vr);
+    if (k < 0) return inst->r[vr];
+    return inst->r_input_at_step[k] + inst->r_input_der[k] * (t - inst->time);
+}
+
+/* Resource location is a file URI (file:///path or file:/path): keep the path. */
+static char *resource_path(const char *uri) {
+    if (!uri) return dup_string("");
+    const char *p = uri;
+    if (strncmp(p, "file://", 7) == 0) p += 7;
+    else if (strncmp(p, "file:", 5) == 0) p += 5;
+    if (strncmp(p, "localhost/", 10) == 0) p += 9;
+    char *path = dup_string(p);
+    /* decode %XX escapes */
+    char *w = path;
+    for (const char *r = path; *r; ++r) {
+        if (r[0] == '%' && r[1] && r[2]) {
+            char hex[3] = {r[1], r[2], 0};
+            *w++ = (char)strtol(hex, NULL, 16);
+            r += 2;
+        } else {
+            *w++ = *r;
+        }
+    }
+    *w = 0;
+    size_t n = strlen(path);
+    while (n > 1 && path[n - 1] == '/') path[--n] = 0;
+    return path;
+}
+
+/* ------------------------------------------------------------------ CasADi calls */
+int hamr_casadi_init(HamrCasadiCall *call, hamr_casadi_fn fn, hamr_casadi_work_fn work) {
+    long long int n_arg, n_res, n_iw, n_w;
+    work(&n_arg, &n_res, &n_iw, &n_w);
+    call->fn = fn;
+    call->iw = (long long int *)calloc((size_t)n_iw + 1, sizeof(long long int));
+    call->w = (double *)calloc((size_t)n_w + 1, sizeof(double));
+    call->arg = (const double **)calloc((size_t)n_arg + 1, sizeof(double *));
+    call->res = (double **)calloc((size_t)n_res + 1, sizeof(double *));
+    call->n_arg = (int)n_arg;
+    call->n_res = (int)n_res;
+    return (call->iw && call->w && call->arg && call->res) ? 0 : -1;
+}
+
+int hamr_casadi_eval(HamrCasadiCall *call, const double **arg, double **res) {
+    for (int k = 0; k < call->n_arg; ++k) call->arg[k] = arg[k];
+    for (int k = 0; k < call->n_res; ++k) call->res[k] = res[k];
+    return call->fn(call->arg, call->res, call->iw, call->w, 0);
+}
+
+void hamr_casadi_free(HamrCasadiCall *call) {
+    free(call->iw);
+    free(call->w);
+    free(call->arg);
+    free(call->res);
+    memset(call, 0, sizeof *call);
+}
+
+/* ------------------------------------------------------------------ CVODE */
+#if HAMR_WITH_CVODE
+typedef struct {
+    SUNContext ctx;
+    void *mem;
+    N_Vector y;
+    SUNMatrix A;
+    SUNLinearSolver LS;
+} Integrator;
+
+static int cv_rhs(sunrealtype t, N_Vector y, N_Vector yd, void *user) {
+    HamrInstance *inst = (HamrInstance *)user;
+    return inst->info->derivatives(inst, t, NV_DATA_S(y), NV_DATA_S(yd)) ? -1 : 0;
+}
+
+static int cv_jac(sunrealtype t, N_Vector y, N_Vector fy, SUNMatrix J, void *user, N_Vector t1, N_Vector t2, N_Vector t3) {
+    (void)fy; (void)t1; (void)t2; (void)t3;
+    HamrInstance *inst = (HamrInstance *)user;
+    return inst->info->jacobian(inst, t, NV_DATA_S(y), SM_DATA_D(J)) ? -1 : 0; /* dense is column-major */
+}
+
+static void cv_error(int code, const char *module, const char *function, char *msg, void *user) {
+    (void)module;
+    hamr_log_error((HamrInstance *)user, "CVODE %s (%d): %s", function, code, msg);
+}
+
+static int integrator_create(HamrInstance *inst) {
+    const HamrModelInfo *m = inst->info;
+    Integrator *it = (Integrator *)calloc(1, sizeof(Integrator));
+    if (!it || SUNContext_Create(NULL, &it->ctx)) return -1;
+    it->y = N_VNew_Serial(m->n_states, it->ctx);
+    for (int k = 0; k < m->n_states; ++k) NV_Ith_S(it->y, k) = inst->x[k];
+    it->mem = CVodeCreate(CV_BDF, it->ctx);
+    if (!it->mem || CVodeInit(it->mem, cv_rhs, inst->time, it->y)) return -1;
+    CVodeSetUserData(it->mem, inst);
+    CVodeSetErrHandlerFn(it->mem, cv_error, inst);
+    CVodeSStolerances(it->mem, m->rel_tol, m->abs_tol);
+    CVodeSetMaxNumSteps(it->mem, 100000);
+    if (m->max_internal_step > 0) CVodeSetMaxStep(it->mem, m->max_internal_step);
+    it->A = SUNDenseMatrix(m->n_states, m->n_states, it->ctx);
+    it->LS = SUNLinSol_Dense(it->y, it->A, it->ctx);
+    CVodeSetLinearSolver(it->mem, it->LS, it->A);
+    if (m->jacobian) CVodeSetJacFn(it->mem, cv_jac);
+    inst->integrator = it;
+    return 0;
+}
+
+static void integrator_free(HamrInstance *inst) {
+    Integrator *it = (Integrator *)inst->integrator;
+    if (!it) return;
+    CVodeFree(&it->mem);
+    SUNLinSolFree(it->LS);
+    SUNMatDestroy(it->A);
+    N_VDestroy(it->y);
+    SUNContext_Free(&it->ctx);
+    free(it);
+    inst->integrator = NULL;
+}
+
+/* Integrate to t_end.  Inputs change at every communication point (the master sets new values
+ * and slopes), so CVODE restarts there: its history would be wrong across the jump. */
+static int integrator_advance(HamrInstance *inst, double t_end) {
+    Integrator *it = (Integrator *)inst->integrator;
+    for (int k = 0; k < inst->info->n_states; ++k) NV_Ith_S(it->y, k) = inst->x[k];
+    if (CVodeReInit(it->mem, inst->time, it->y)) return -1;
+    CVodeSetStopTime(it->mem, t_end);
+    sunrealtype t_reached = inst->time;
+    int flag = CVode(it->mem, t_end, it->y, &t_reached, CV_NORMAL);
+    if (flag < 0) return -1;
+    for (int k = 0; k < inst->info->n_states; ++k) inst->x[k] = NV_Ith_S(it->y, k);
+    return 0;
+}
+#else
+static int integrator_create(HamrInstance *inst) { (void)inst; return -1; }
+static void integrator_free(HamrInstance *inst) { (void)inst; }
+static int integrator_advance(HamrInstance *inst, double t_end) { (void)inst; (void)t_end; return -1; }
+#endif
+
+/* ------------------------------------------------------------------ FMI: common */
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n, const fmi2String categories[]) {
+    (void)n; (void)categories;
+    ((HamrInstance *)c)->logging_on = loggingOn;
+    return fmi2OK;
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
+                              fmi2Boolean visible, fmi2Boolean loggingOn) {
+    (void)visible;
+    const HamrModelInfo *m = &HAMR_MODEL;
+    if (fmuType != fmi2CoSimulation) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "%s supports Co-Simulation only", m->model_identifier);
+        return NULL;
+    }
+    if (!fmuGUID || strcmp(fmuGUID, m->guid) != 0) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "GUID %s does not match this binary's %s: rebuild the FMU", fmuGUID ? fmuGUID : "(null)", m->guid);
+        return NULL;
+    }
+    HamrInstance *inst = (HamrInstance *)calloc(1, sizeof(HamrInstance));
+    if (!inst) return NULL;
+    inst->info = m;
+    inst->callbacks = functions;
+    inst->logging_on = loggingOn;
+    inst->instance_name = dup_string(instanceName);
+    inst->resource_dir = resource_path(fmuResourceLocation);
+    inst->r = (double *)calloc((size_t)m->n_real + 1, sizeof(double));
+    inst->i = (int *)calloc((size_t)m->n_integer + 1, sizeof(int));
+    inst->s = (char **)calloc((size_t)m->n_string + 1, sizeof(char *));
+    inst->r_input_at_step = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
+    inst->r_input_der = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
+    inst->x = (double *)calloc((size_t)m->n_states + 1, sizeof(double));
+    if (!inst->r || !inst->i || !inst->s || !inst->x || !inst->r_input_at_step || !inst->r_input_der) return NULL;
+    memcpy(inst->r, m->real_start, sizeof(double) * (size_t)m->n_real);
+    if (m->n_integer) memcpy(inst->i, m->integer_start, sizeof(int) * (size_t)m->n_integer);
+    for (int k = 0; k < m->n_string; ++k) inst->s[k] = dup_string(m->string_start[k]);
+    return inst;
+}
+
+static void release_model(HamrInstance *inst) {
+    if (inst->initialized && inst->info->free_model) inst->info->free_model(inst);
+    integrator_free(inst);
+    inst->initialized = 0;
+}
+
+void fmi2FreeInstance(fmi2Component c) {
+    HamrInstance *inst = (HamrInstance *)c;
+    if (!inst) return;
+    release_model(inst);
+    for (int k = 0; k < inst->info->n_string; ++k) free(inst->s[k]);
+    free(inst->s);
+    free(inst->r);
+    free(inst->i);
+    free(inst->x);
+    free(inst->r_input_at_step);
+    free(inst->r_input_der);
+    free(inst->instance_name);
+    free(inst->resource_dir);
+    free(inst);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
+    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    ((HamrInstance *)c)->time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK; }
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    HamrInstance *inst = (HamrInstance *)c;
+    const HamrModelInfo *m = inst->info;
+    for (int k = 0; k < m->n_real_inputs; ++k) inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
+    if (m->initialize && m->initialize(inst)) return fmi2Error;
+    inst->initialized = 1;
+    if (m->n_states > 0 && integrator_create(inst)) {
+        hamr_log_error(inst, "cannot create the CVODE integrator");
+        return fmi2Error;
+    }
+    if (m->outputs && m->outputs(inst, inst->time, inst->x)) return fmi2Error;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
+
+fmi2Status fmi2Reset(fmi2Component c) {
+    HamrInstance *inst = (HamrInstance *)c;
+    release_model(inst);
+    memcpy(inst->r, inst->info->real_start, sizeof(double) * (size_t)inst->info->n_real);
+    for (int k = 0; k < inst->info->n_string; ++k) {
+        free(inst->s[k]);
+        inst->s[k] = dup_string(inst->info->string_start[k]);
+    }
+    memset(inst->r_input_der, 0, sizeof(double) * (size_t)inst->info->n_real_inputs);
+    inst->time = 0;
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ get / set */
+#define CHECK_VR(vr, n)                                                                   \
+    if ((int)(vr) < 0 || (int)(vr) >= (n)) {                                              \
+        hamr_log_error(inst, "value reference %u is out of range", (unsigned)(vr));       \
+        return fmi2Error;                                                                 \
+    }
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        CHECK_VR(vr[k], inst->info->n_real);
+        value[k] = inst->r[vr[k]];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        CHECK_VR(vr[k], inst->info->n_real);
+        inst->r[vr[k]] = value[k];
+        int slot = input_slot(inst, (int)vr[k]);
+        if (slot >= 0) {
+            inst->r_input_at_step[slot] = value[k];
+            inst->r_input_der[slot] = 0.0; /* a new value without a slope is held */
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        CHECK_VR(vr[k], inst->info->n_integer);
+        value[k] = inst->i[vr[k]];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        CHECK_VR(vr[k], inst->info->n_integer);
+        inst->i[vr[k]] = value[k];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    (void)value;
+    if (nvr) hamr_log_error(inst, "this FMU has no Boolean variables");
+    (void)vr;
+    return nvr ? fmi2Error : fmi2OK;
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
+    return fmi2GetBoolean(c, vr, nvr, (fmi2Boolean *)value);
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        CHECK_VR(vr[k], inst->info->n_string);
+        value[k] = inst->s[vr[k]];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        CHECK_VR(vr[k], inst->info->n_string);
+        if (inst->initialized) {
+            hamr_log_error(inst, "string parameters are fixed after initialization");
+            return fmi2Error;
+        }
+        free(inst->s[vr[k]]);
+        inst->s[vr[k]] = dup_string(value[k]);
+    }
+    return fmi2OK;
+}
+
+/* ------------------------------------------------------------------ unsupported optional parts */
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { (void)s; (void)n; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { (void)s; (void)b; (void)n; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { (void)b; (void)n; (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) {
+    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
+    hamr_log_error((HamrInstance *)c, "directional derivatives are not provided");
+    return fmi2Error;
+}
+
+/* ------------------------------------------------------------------ Co-Simulation */
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[], const fmi2Real value[]) {
+    HamrInstance *inst = (HamrInstance *)c;
+    for (size_t k = 0; k < nvr; ++k) {
+        int slot = input_slot(inst, (int)vr[k]);
+        if (slot < 0 || order[k] != 1) {
+            hamr_log_error(inst, "input derivative of order %d for value reference %u is not supported", (int)order[k], (unsigned)vr[k]);
+            return fmi2Error;
+        }
+        inst->r_input_der[slot] = value[k];
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[], fmi2Real value[]) {
+    (void)vr; (void)order; (void)value;
+    if (nvr) hamr_log_error((HamrInstance *)c, "output derivatives are not provided");
+    return nvr ? fmi2Error : fmi2OK;
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    HamrInstance *inst = (HamrInstance *)c;
+    const HamrModelInfo *m = inst->info;
+    if (!inst->initialized) {
+        hamr_log_error(inst, "fmi2DoStep before initialization");
+        return fmi2Error;
+    }
+    if (!(dt > 0)) {
+        hamr_log_error(inst, "communication step size must be positive, got %g s", dt);
+        return fmi2Error;
+    }
+    inst->time = t;
+    for (int k = 0; k < m->n_real_inputs; ++k) inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
+    if (m->n_states > 0) {
+        if (integrator_advance(inst, t + dt)) {
+            hamr_log_error(inst, "integration failed in the step from t = %g s", t);
+            return fmi2Error;
+        }
+    }
+    if (m->step && m->step(inst, t, dt)) return fmi2Error;
+    /* outputs at the end of the step (inst->time still marks its start, for hamr_input) */
+    if (m->outputs && m->outputs(inst, t + dt, inst->x)) return fmi2Error;
+    inst->time = t + dt;
+    /* a slope applies to the step it was set for only */
+    memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
+    for (int k = 0; k < m->n_real; ++k) {
+        if (isnan(inst->r[k])) {
+            hamr_log_error(inst, "value reference %d became NaN at t = %g s", k, inst->time);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) { (void)c; (void)s; *value = fmi2OK; return fmi2Discard; }
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    HamrInstance *inst = (HamrInstance *)c;
+    if (s == fmi2LastSuccessfulTime) { *value = inst->time; return fmi2OK; }
+    return fmi2Discard;
+}
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) { (void)c; (void)s; (void)value; return fmi2Discard; }
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) { (void)c; (void)s; (void)value; return fmi2Discard; }
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) { (void)c; (void)s; (void)value; return fmi2Discard; }

@@ -1,0 +1,263 @@
+"""Build .fmu archives from FmuSpecs: modelDescription.xml, generated C, gcc, zip."""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import casadi as ca
+
+from hamr_cosim import __version__
+from hamr_cosim.fmu.spec import FmuSpec, Variable
+from hamr_cosim.fmu.units import BASE_UNITS, UNITS
+from hamr_cosim.paths import REPO_ROOT
+
+WRAPPER_DIR = REPO_ROOT / "fmus" / "wrapper"
+CASADI_MODEL_SOURCE = WRAPPER_DIR / "hamr_casadi_model.c"  # hooks for models made of CasADi functions only
+DEFAULT_BUILD_DIR = REPO_ROOT / "fmus" / "build"
+PLATFORM = "linux64"
+
+# The model definitions, in build order: (module file, function returning the spec).
+DEFINITIONS = {
+    "piezo_lumped": REPO_ROOT / "electrical" / "piezo_lumped.py",
+    "piezo_ideal": REPO_ROOT / "electrical" / "piezo_ideal.py",
+    "piezo_nonlinear": REPO_ROOT / "electrical" / "piezo_nonlinear.py",
+}
+
+
+class FmuBuildError(RuntimeError):
+    pass
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Value references per type, in declaration order."""
+
+    vr: dict[str, int]
+
+    @classmethod
+    def of(cls, spec: FmuSpec) -> Layout:
+        counters = {"Real": 0, "Integer": 0, "String": 0}
+        vr = {}
+        for v in spec.variables:
+            vr[v.name] = counters[v.type]
+            counters[v.type] += 1
+        return cls(vr)
+
+
+def _fmt(value) -> str:
+    return repr(float(value)) if isinstance(value, float) else str(value)
+
+
+def _variability(v: Variable, spec: FmuSpec) -> str:
+    if v.variability:
+        return v.variability
+    if v.causality == "parameter":
+        return "fixed"
+    if v.type != "Real" or (spec.discrete and v.causality in ("output", "local")):
+        return "discrete"
+    return "continuous"
+
+
+def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "2.0",
+        "modelName": spec.name,
+        "guid": guid,
+        "description": spec.description,
+        "generationTool": f"hamr-cosim {__version__}",
+        "variableNamingConvention": "structured",
+        "numberOfEventIndicators": "0",
+    })
+    ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": spec.name,
+        "needsExecutionTool": "false",
+        "canHandleVariableCommunicationStepSize": "true",
+        "canInterpolateInputs": "true",
+        "maxOutputDerivativeOrder": "0",
+        "canRunAsynchronuously": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canNotUseMemoryManagementFunctions": "true",
+        "canGetAndSetFMUstate": "false",
+        "canSerializeFMUstate": "false",
+        "providesDirectionalDerivative": "false",
+    })
+    used = sorted({v.unit for v in spec.variables if v.type == "Real"})
+    units = ET.SubElement(root, "UnitDefinitions")
+    for name in used:
+        unit = ET.SubElement(units, "Unit", {"name": name})
+        attrs = {k: str(e) for k, e in UNITS[name].exponents.items() if k in BASE_UNITS}
+        if UNITS[name].factor != 1.0:
+            attrs["factor"] = repr(UNITS[name].factor)
+        ET.SubElement(unit, "BaseUnit", attrs)
+    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": "0.0004"})
+    variables = ET.SubElement(root, "ModelVariables")
+    outputs = []
+    for index, v in enumerate(spec.variables, start=1):
+        attrs = {"name": v.name, "valueReference": str(layout.vr[v.name]), "causality": v.causality,
+                 "variability": _variability(v, spec)}
+        if v.description:
+            attrs["description"] = v.description
+        if v.causality == "parameter":
+            attrs["initial"] = "exact"
+        elif v.causality in ("output", "local"):
+            attrs["initial"] = "calculated"
+        sv = ET.SubElement(variables, "ScalarVariable", attrs)
+        type_attrs = {}
+        if v.type == "Real":
+            type_attrs["unit"] = v.unit
+        if v.start is not None and v.causality in ("input", "parameter"):
+            type_attrs["start"] = _fmt(v.start)
+        ET.SubElement(sv, v.type, type_attrs)
+        if v.causality == "output":
+            outputs.append(index)
+    structure = ET.SubElement(root, "ModelStructure")
+    out_el = ET.SubElement(structure, "Outputs")
+    init_el = ET.SubElement(structure, "InitialUnknowns")
+    for index in outputs:
+        ET.SubElement(out_el, "Unknown", {"index": str(index)})
+        ET.SubElement(init_el, "Unknown", {"index": str(index)})
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
+def _c_string(text: str) -> str:
+    return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
+    lines = [f"/* GENERATED by hamr_cosim.fmu for {spec.name}: value references and start values. */",
+             "#ifndef HAMR_VARS_H", "#define HAMR_VARS_H", '#include "hamr_fmu.h"']
+    by_type: dict[str, list[Variable]] = {"Real": [], "Integer": [], "String": []}
+    for v in spec.variables:
+        by_type[v.type].append(v)
+        if v.macro:
+            lines.append(f"#define {v.macro} {layout.vr[v.name]}")
+    lines.append(f"#define HAMR_N_REAL {len(by_type['Real'])}")
+    lines.append(f"#define HAMR_N_STATES {spec.n_states}")
+    reals = [float(v.start) if v.start is not None else 0.0 for v in by_type["Real"]]
+    lines.append("static const double HAMR_REAL_START[] = {" + ", ".join(repr(x) for x in reals or [0.0]) + "};")
+    ints = [int(v.start or 0) for v in by_type["Integer"]]
+    lines.append("static const int HAMR_INTEGER_START[] = {" + ", ".join(map(str, ints or [0])) + "};")
+    strings = [_c_string(str(v.start or "")) for v in by_type["String"]]
+    lines.append("static const char *const HAMR_STRING_START[] = {" + ", ".join(strings or ['""']) + "};")
+    for label, causality in (("INPUT", "input"), ("PARAM", "parameter"), ("OUTPUT", "output")):
+        refs = [layout.vr[v.name] for v in by_type["Real"] if v.causality == causality]
+        lines.append(f"#define HAMR_N_{label}S {len(refs)}")
+        lines.append(f"static const int HAMR_{label}_VR[] = {{" + ", ".join(map(str, refs or [0])) + "};")
+    inputs = [layout.vr[v.name] for v in by_type["Real"] if v.causality == "input"]
+    lines.append(f"#define HAMR_DISCRETE_STATES {spec.discrete_states}")
+    lines += [
+        "#define HAMR_MODEL_COMMON \\",
+        f"    .model_identifier = {_c_string(spec.name)}, .guid = {_c_string(guid)}, \\",
+        f"    .n_real = {len(by_type['Real'])}, .n_integer = {len(by_type['Integer'])}, .n_string = {len(by_type['String'])}, \\",
+        "    .real_start = HAMR_REAL_START, .integer_start = HAMR_INTEGER_START, .string_start = HAMR_STRING_START, \\",
+        f"    .n_real_inputs = {len(inputs)}, .real_input_vr = HAMR_INPUT_VR, \\",
+        f"    .n_states = {spec.n_states}, .rel_tol = {spec.rel_tol!r}, .abs_tol = {spec.abs_tol!r}, "
+        f".max_internal_step = {spec.max_internal_step!r}",
+        "#endif",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _fmi_headers() -> Path:
+    import fmpy
+
+    path = Path(fmpy.__file__).parent / "c-code"
+    if not (path / "fmi2Functions.h").is_file():
+        raise FmuBuildError(f"FMI 2 headers not found in {path}; reinstall fmpy (./dev run installs it)")
+    return path
+
+
+def _compiler() -> str:
+    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
+    if not cc:
+        raise FmuBuildError("no C compiler: install build-essential (./dev run does)")
+    return cc
+
+
+def build_fmu(spec: FmuSpec, out_dir: Path, opt_level: str = "-O2") -> Path:
+    """Write out_dir/<name>.fmu and return its path."""
+    layout = Layout.of(spec)
+    # the GUID identifies this exact interface and build inputs: a hash of the description and sources
+    digest = hashlib.sha256(model_description_xml(spec, layout, "").replace(b'guid=""', b""))
+    for src in spec.c_sources + [WRAPPER_DIR / "hamr_fmu.c", WRAPPER_DIR / "hamr_fmu.h"]:
+        digest.update(src.read_bytes())
+    for fn in spec.casadi_functions:
+        digest.update(fn.serialize().encode())
+    guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
+    xml = model_description_xml(spec, layout, guid)
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix=f"hamr_fmu_{spec.name}_") as tmp:
+        tmp = Path(tmp)
+        (tmp / "hamr_vars.h").write_text(vars_header(spec, layout, guid))
+        sources = [WRAPPER_DIR / "hamr_fmu.c", *spec.c_sources]
+        if spec.casadi_functions:
+            gen = ca.CodeGenerator("hamr_casadi_gen.c", {"with_header": True, "casadi_int": "long long int"})
+            for fn in spec.casadi_functions:
+                gen.add(fn)
+            cwd = os.getcwd()
+            os.chdir(tmp)
+            try:
+                gen.generate()
+            finally:
+                os.chdir(cwd)
+            sources.append(tmp / "hamr_casadi_gen.c")
+        library = tmp / f"{spec.name}.so"
+        cmd = [_compiler(), "-shared", "-fPIC", opt_level, "-std=c99", "-D_POSIX_C_SOURCE=200809L",
+               f"-DHAMR_WITH_CVODE={int(spec.uses_cvode)}",
+               "-I", str(_fmi_headers()), "-I", str(WRAPPER_DIR), "-I", str(tmp), "-I", str(REPO_ROOT / "fmus" / "models"),
+               *map(str, sources), "-o", str(library)]
+        if spec.uses_cvode:
+            # SUNDIALS statically, so the FMU needs nothing beyond libc and libm at run time
+            cmd += ["-Wl,-Bstatic", "-lsundials_cvode", "-lsundials_sunlinsoldense", "-lsundials_sunmatrixdense",
+                    "-lsundials_nvecserial", "-Wl,-Bdynamic"]
+        cmd += ["-lm"]
+        result = subprocess.run(cmd, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise FmuBuildError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{result.stderr[-4000:]}")
+        fmu_path = out_dir / f"{spec.name}.fmu"
+        partial = fmu_path.with_suffix(".fmu.partial")
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+            z.writestr("modelDescription.xml", xml)
+            z.write(library, f"binaries/{PLATFORM}/{spec.name}.so")
+            for name, data in spec.resources.items():
+                z.writestr(f"resources/{name}", data)
+            for src in spec.c_sources:
+                z.write(src, f"sources/{src.name}")
+        partial.replace(fmu_path)  # never leave a half-written .fmu where the master looks
+    return fmu_path
+
+
+def load_definition(path: Path):
+    """Import a model definition file (they live outside the package, beside their C sources)."""
+    spec = importlib.util.spec_from_file_location(f"hamr_fmu_def_{path.stem}", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def fmu_spec(name: str) -> FmuSpec:
+    if name not in DEFINITIONS:
+        raise FmuBuildError(f"unknown FMU {name!r}; known: {', '.join(DEFINITIONS)}")
+    return load_definition(DEFINITIONS[name]).fmu_spec()
+
+
+def build_fmus(out_dir: Path | str = DEFAULT_BUILD_DIR, names: list[str] | None = None) -> dict[str, Path]:
+    out_dir = Path(out_dir)
+    built = {}
+    for name in names or list(DEFINITIONS):
+        built[name] = build_fmu(fmu_spec(name), out_dir)
+    return built

@@ -1,0 +1,73 @@
+"""What an FMU is made of: its variables and its C sources."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import casadi as ca
+
+from hamr_cosim.fmu.units import UNITS
+
+CAUSALITIES = ("input", "output", "parameter", "local")
+
+
+@dataclass(frozen=True)
+class Variable:
+    name: str
+    causality: str
+    unit: str = "1"
+    start: float | int | str | None = None
+    description: str = ""
+    type: str = "Real"  # Real | Integer | String
+    variability: str | None = None  # default: continuous / fixed by causality and type
+    macro: str | None = None  # C macro of the value reference (the vector's first element)
+
+    def __post_init__(self):
+        if self.causality not in CAUSALITIES:
+            raise ValueError(f"variable {self.name}: causality {self.causality!r} not in {CAUSALITIES}")
+        if self.type == "Real" and self.unit not in UNITS:
+            raise ValueError(f"variable {self.name}: unit {self.unit!r} is not defined in hamr_cosim.fmu.units")
+        if self.causality in ("input", "parameter") and self.start is None:
+            raise ValueError(f"variable {self.name}: {self.causality}s need a start value")
+
+
+def vector(name: str, n: int, causality: str, unit: str = "1", start=None, description: str = "",
+           labels: list[str] | None = None, **kwargs) -> list[Variable]:
+    """name[1] ... name[n] (FMI structured naming), contiguous value references, C macro VR_NAME."""
+    starts = start if isinstance(start, (list, tuple)) else [start] * n
+    if len(starts) != n:
+        raise ValueError(f"vector {name}: {len(starts)} start values for {n} elements")
+    out = []
+    for k in range(n):
+        label = f" ({labels[k]})" if labels else ""
+        out.append(Variable(f"{name}[{k + 1}]", causality, unit, starts[k], f"{description}{label}",
+                            macro=c_macro(name) if k == 0 else None, **kwargs))
+    return out
+
+
+def c_macro(name: str) -> str:
+    return "VR_" + "".join(ch if ch.isalnum() else "_" for ch in name).upper()
+
+
+@dataclass
+class FmuSpec:
+    name: str  # model identifier
+    description: str
+    variables: list[Variable]
+    c_sources: list[Path]  # the model's hooks (define HAMR_MODEL)
+    casadi_functions: list[ca.Function] = field(default_factory=list)  # generated into <name>_casadi.c
+    resources: dict[str, bytes] = field(default_factory=dict)  # files packed into resources/
+    n_states: int = 0  # continuous states (CVODE)
+    discrete_states: int = 0  # states of a discrete model advanced per communication step
+    uses_cvode: bool = False
+    rel_tol: float = 1e-8
+    abs_tol: float = 1e-10
+    max_internal_step: float = 0.0
+    discrete: bool = False  # outputs change only at communication points
+
+    def __post_init__(self):
+        names = [v.name for v in self.variables]
+        dupes = {n for n in names if names.count(n) > 1}
+        if dupes:
+            raise ValueError(f"FMU {self.name}: duplicate variables {sorted(dupes)}")

@@ -1,0 +1,132 @@
+"""The circuit FMUs against the closed-form response of the RC + shunt circuit (eq. 18)."""
+
+import numpy as np
+import pytest
+
+from fmu_harness import FmuHarness
+
+NEUTRAL = 112.5
+
+
+def _params(h):
+    return {n: h.get(n) for n in ("C", "R", "zeta", "Rs", "X_swing", "X_lift")}
+
+
+def _linear_response(p, t, u0_act, drive, velocity):
+    """u_act(t) of zeta C u' = (u_s - u)/Rs - u/R - v/X for forcing a + b sin wt + c cos wt (per term).
+
+    drive, velocity: (a, b, c, w) tuples; returns the exact solution from u(0) = u0_act."""
+    zc = p["zeta"] * p["C"] * 1e-9
+    rs, r = p["Rs"], p["R"] * 1e6
+    tau = zc / (1 / rs + 1 / r)
+    terms = []
+    for (a, b, c, w), scale in ((drive, 1 / (rs * zc)), (velocity, -1 / (p["X_swing"] * zc))):
+        terms.append((a * scale, b * scale, c * scale, w))
+
+    def particular(t):
+        total = 0.0
+        for a, b, c, w in terms:
+            wt = w * tau
+            total = total + tau * a + tau * (b * (np.sin(w * t) - wt * np.cos(w * t))
+                                             + c * (np.cos(w * t) + wt * np.sin(w * t))) / (1 + wt**2)
+        return total
+
+    return particular(t) + (u0_act - particular(0.0)) * np.exp(-t / tau)
+
+
+@pytest.mark.parametrize("tip_velocity", [0.0, 0.02], ids=["no-motion", "moving-tip"])
+def test_lumped_step_response(built_fmus, tip_velocity):
+    with FmuHarness(built_fmus["piezo_lumped"]) as h:
+        p = _params(h)
+        u0 = h.get_vector("u_act", 8)[0]
+        np.testing.assert_allclose(u0, NEUTRAL * p["R"] * 1e6 / (p["R"] * 1e6 + p["Rs"]), rtol=1e-12)
+        dt = 2e-6  # resolve the 14 us time constant
+        times, values, currents = [], [], []
+        for _ in range(60):
+            h.set_vector("u_sig", np.full(8, 200.0))
+            h.set_vector("tip_velocity", np.full(8, tip_velocity))
+            h.step(dt)
+            times.append(h.time)
+            values.append(h.get_vector("u_act", 8)[0])
+            currents.append(h.get_vector("i_shunt", 8)[0])
+        expected = _linear_response(p, np.array(times), u0, (200.0, 0, 0, 0), (tip_velocity, 0, 0, 0))
+        step = 200.0 - u0
+        assert np.abs(np.array(values) - expected).max() / step < 1e-3
+        np.testing.assert_allclose(currents, (200.0 - np.array(values)) / p["Rs"] * 1e6, rtol=1e-9)
+        assert values[-1] == pytest.approx(expected[-1], abs=1e-3)  # settled after 120 us
+
+
+@pytest.mark.parametrize("tip_amplitude", [0.0, 0.015], ids=["no-motion", "moving-tip"])
+def test_lumped_10hz_sinusoid(built_fmus, tip_amplitude):
+    w = 2 * np.pi * 10
+    dt = 4e-4
+    with FmuHarness(built_fmus["piezo_lumped"]) as h:
+        p = _params(h)
+        u0 = h.get_vector("u_act", 8)[0]
+        times, values = [], []
+        for k in range(500):  # two periods at the 2.5 kHz communication rate
+            t = k * dt
+            h.set_vector("u_sig", np.full(8, NEUTRAL + 100 * np.sin(w * t)), np.full(8, 100 * w * np.cos(w * t)))
+            h.set_vector("tip_velocity", np.full(8, tip_amplitude * np.cos(w * t)),
+                         np.full(8, -tip_amplitude * w * np.sin(w * t)))
+            h.step(dt)
+            times.append(h.time)
+            values.append(h.get_vector("u_act", 8)[0])
+        expected = _linear_response(p, np.array(times), u0, (NEUTRAL, 100.0, 0, w), (0, 0, tip_amplitude, w))
+        assert np.abs(np.array(values) - expected).max() / 100.0 < 1e-3
+
+
+def test_mechanical_current_changes_the_shunt_current(built_fmus):
+    """A moving tip draws i_m = v / X through the shunt at steady state."""
+    with FmuHarness(built_fmus["piezo_lumped"]) as h:
+        p = _params(h)
+        still = h.get_vector("i_shunt", 8)
+        h.set_vector("tip_velocity", np.full(8, 0.014))
+        for _ in range(10):
+            h.step(4e-4)
+        moving = h.get_vector("i_shunt", 8)
+        x = np.array([p["X_swing"], p["X_lift"]] * 4)
+        np.testing.assert_allclose(moving - still, 0.014 / x * 1e6, rtol=1e-3)
+
+
+def test_ideal_drive_follows_the_signal(built_fmus):
+    dt = 4e-4
+    with FmuHarness(built_fmus["piezo_ideal"]) as h:
+        p = _params(h)
+        previous = np.full(8, NEUTRAL)
+        for k in range(20):
+            u = NEUTRAL + 50 * np.sin(0.3 * k) * np.arange(1, 9) / 8
+            h.set_vector("u_sig", u)
+            h.step(dt)
+            np.testing.assert_allclose(h.get_vector("u_act", 8), u, rtol=0, atol=1e-12)
+            # the actuator's current: zeta C du/dt (backward difference) + u / R, no tip motion
+            expected = (p["zeta"] * p["C"] * 1e-9 * (u - previous) / dt + u / (p["R"] * 1e6)) * 1e6
+            np.testing.assert_allclose(h.get_vector("i_shunt", 8), expected, rtol=1e-9)
+            previous = u
+
+
+def test_nonlinear_drive_small_signal_bandwidth_and_slew(built_fmus):
+    with FmuHarness(built_fmus["piezo_nonlinear"]) as h:
+        bandwidth, slew = h.get("bandwidth"), h.get("slew_rate")
+        # large step: the amplifier ramps at the slew rate
+        h.set_vector("u_sig", np.full(8, 220.0))
+        dt = 2e-5
+        values = []
+        for _ in range(20):
+            h.step(dt)
+            values.append(h.get_vector("u_act", 8)[0])
+        slope = np.gradient(values, dt)[5:15]
+        assert slope.mean() == pytest.approx(slew, rel=0.05)
+    with FmuHarness(built_fmus["piezo_nonlinear"]) as h:
+        # small step: the amplifier pole (bandwidth) in series with the shunt's zeta*C*Rs pole
+        p = _params(h)
+        h.set_vector("u_sig", np.full(8, NEUTRAL + 1.0))
+        tau1 = 1 / (2 * np.pi * bandwidth)
+        tau2 = p["zeta"] * p["C"] * 1e-9 / (1 / p["Rs"] + 1 / (p["R"] * 1e6))
+        start = h.get_vector("u_act", 8)[0]
+        for t in (0.5 * tau1, 0.5 * tau1, tau1):
+            h.step(t)
+        rise = h.get_vector("u_act", 8)[0] - start
+        t = 2 * tau1
+        two_pole = 1 - (tau1 * np.exp(-t / tau1) - tau2 * np.exp(-t / tau2)) / (tau1 - tau2)
+        assert rise == pytest.approx(two_pole * p["R"] * 1e6 / (p["R"] * 1e6 + p["Rs"]), rel=2e-3)
