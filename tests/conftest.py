@@ -15,8 +15,8 @@ def rng():
 
 
 @pytest.fixture(scope="session")
-def built_fmus(tmp_path_factory):
-    """All our FMUs, built once per test session into a temporary folder."""
+def built_fmus():
+    """All our FMUs, built (or found up to date) once per test session."""
     from hamr_cosim.fmu.build import build_fmus
 
-    return build_fmus(tmp_path_factory.mktemp("fmus"))
+    return build_fmus()  # into fmus/build; FMUs whose GUID (a hash of their inputs) matches are reused

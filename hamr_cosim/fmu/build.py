@@ -18,12 +18,13 @@ from xml.etree import ElementTree as ET
 import casadi as ca
 
 from hamr_cosim import __version__
-from hamr_cosim.fmu.spec import FmuSpec, Variable
+from hamr_cosim.fmu.spec import FmuSpec, Variable, c_macro
 from hamr_cosim.fmu.units import BASE_UNITS, UNITS
 from hamr_cosim.paths import REPO_ROOT
 
 WRAPPER_DIR = REPO_ROOT / "fmus" / "wrapper"
 CASADI_MODEL_SOURCE = WRAPPER_DIR / "hamr_casadi_model.c"  # hooks for models made of CasADi functions only
+IMPLICIT_MODEL_SOURCE = WRAPPER_DIR / "hamr_implicit_model.c"  # hooks for implicit steps solved by damped Newton
 DEFAULT_BUILD_DIR = REPO_ROOT / "fmus" / "build"
 PLATFORM = "linux64"
 
@@ -32,6 +33,10 @@ DEFINITIONS = {
     "piezo_lumped": REPO_ROOT / "electrical" / "piezo_lumped.py",
     "piezo_ideal": REPO_ROOT / "electrical" / "piezo_ideal.py",
     "piezo_nonlinear": REPO_ROOT / "electrical" / "piezo_nonlinear.py",
+    "sfb_mechanics": REPO_ROOT / "mechanical" / "sfb_mechanics.py",
+    "encoder": REPO_ROOT / "electrical" / "encoder.py",
+    "mocap": REPO_ROOT / "fmus" / "models" / "mocap.py",
+    "controller": REPO_ROOT / "fmus" / "models" / "controller.py",
 }
 
 
@@ -141,8 +146,9 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
     by_type: dict[str, list[Variable]] = {"Real": [], "Integer": [], "String": []}
     for v in spec.variables:
         by_type[v.type].append(v)
-        if v.macro:
-            lines.append(f"#define {v.macro} {layout.vr[v.name]}")
+        macro = v.macro or (c_macro(v.name) if "[" not in v.name else None)
+        if macro:
+            lines.append(f"#define {macro} {layout.vr[v.name]}")
     lines.append(f"#define HAMR_N_REAL {len(by_type['Real'])}")
     lines.append(f"#define HAMR_N_STATES {spec.n_states}")
     reals = [float(v.start) if v.start is not None else 0.0 for v in by_type["Real"]]
@@ -157,6 +163,8 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
         lines.append(f"static const int HAMR_{label}_VR[] = {{" + ", ".join(map(str, refs or [0])) + "};")
     inputs = [layout.vr[v.name] for v in by_type["Real"] if v.causality == "input"]
     lines.append(f"#define HAMR_DISCRETE_STATES {spec.discrete_states}")
+    for name, value in spec.defines.items():
+        lines.append(f"#define {name} {value!r}")
     lines += [
         "#define HAMR_MODEL_COMMON \\",
         f"    .model_identifier = {_c_string(spec.name)}, .guid = {_c_string(guid)}, \\",
@@ -186,8 +194,19 @@ def _compiler() -> str:
     return cc
 
 
-def build_fmu(spec: FmuSpec, out_dir: Path, opt_level: str = "-O2") -> Path:
-    """Write out_dir/<name>.fmu and return its path."""
+def _existing_guid(path: Path) -> str | None:
+    try:
+        with zipfile.ZipFile(path) as z:
+            return ET.fromstring(z.read("modelDescription.xml")).get("guid")
+    except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
+        return None
+
+
+def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
+    """Write out_dir/<name>.fmu and return its path.
+
+    The GUID hashes everything the binary is made from, so an existing FMU with the same GUID is
+    up to date and is kept (unless `force`)."""
     layout = Layout.of(spec)
     # the GUID identifies this exact interface and build inputs: a hash of the description and sources
     digest = hashlib.sha256(model_description_xml(spec, layout, "").replace(b'guid=""', b""))
@@ -195,8 +214,13 @@ def build_fmu(spec: FmuSpec, out_dir: Path, opt_level: str = "-O2") -> Path:
         digest.update(src.read_bytes())
     for fn in spec.casadi_functions:
         digest.update(fn.serialize().encode())
+    for name, data in sorted(spec.resources.items()):
+        digest.update(name.encode() + data)
     guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
     xml = model_description_xml(spec, layout, guid)
+    fmu_path = out_dir / f"{spec.name}.fmu"
+    if not force and _existing_guid(fmu_path) == guid:
+        return fmu_path
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"hamr_fmu_{spec.name}_") as tmp:
@@ -215,7 +239,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, opt_level: str = "-O2") -> Path:
                 os.chdir(cwd)
             sources.append(tmp / "hamr_casadi_gen.c")
         library = tmp / f"{spec.name}.so"
-        cmd = [_compiler(), "-shared", "-fPIC", opt_level, "-std=c99", "-D_POSIX_C_SOURCE=200809L",
+        cmd = [_compiler(), "-shared", "-fPIC", spec.opt_level, "-std=c99", "-D_POSIX_C_SOURCE=200809L",
                f"-DHAMR_WITH_CVODE={int(spec.uses_cvode)}",
                "-I", str(_fmi_headers()), "-I", str(WRAPPER_DIR), "-I", str(tmp), "-I", str(REPO_ROOT / "fmus" / "models"),
                *map(str, sources), "-o", str(library)]
@@ -227,7 +251,6 @@ def build_fmu(spec: FmuSpec, out_dir: Path, opt_level: str = "-O2") -> Path:
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:
             raise FmuBuildError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{result.stderr[-4000:]}")
-        fmu_path = out_dir / f"{spec.name}.fmu"
         partial = fmu_path.with_suffix(".fmu.partial")
         with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", xml)
@@ -255,9 +278,10 @@ def fmu_spec(name: str) -> FmuSpec:
     return load_definition(DEFINITIONS[name]).fmu_spec()
 
 
-def build_fmus(out_dir: Path | str = DEFAULT_BUILD_DIR, names: list[str] | None = None) -> dict[str, Path]:
+def build_fmus(out_dir: Path | str = DEFAULT_BUILD_DIR, names: list[str] | None = None,
+               force: bool = False) -> dict[str, Path]:
     out_dir = Path(out_dir)
     built = {}
     for name in names or list(DEFINITIONS):
-        built[name] = build_fmu(fmu_spec(name), out_dir)
+        built[name] = build_fmu(fmu_spec(name), out_dir, force=force)
     return built

@@ -65,6 +65,8 @@ class FmuSpec:
     abs_tol: float = 1e-10
     max_internal_step: float = 0.0
     discrete: bool = False  # outputs change only at communication points
+    opt_level: str = "-O2"  # large generated models compile much faster at -O1
+    defines: dict[str, int | float] = field(default_factory=dict)  # extra C macros for the model's hooks
 
     def __post_init__(self):
         names = [v.name for v in self.variables]

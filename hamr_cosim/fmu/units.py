@@ -24,6 +24,7 @@ _FARAD = {"kg": -1, "m": -2, "s": 4, "A": 2}
 UNITS: dict[str, UnitDef] = {
     "1": UnitDef({}),
     "s": UnitDef({"s": 1}),
+    "ms": UnitDef({"s": 1}, 1e-3),
     "Hz": UnitDef({"s": -1}),
     "m": UnitDef({"m": 1}),
     "mm": UnitDef({"m": 1}, 1e-3),
@@ -31,6 +32,8 @@ UNITS: dict[str, UnitDef] = {
     "rad": UnitDef({"rad": 1}),
     "rad/s": UnitDef({"rad": 1, "s": -1}),
     "N": UnitDef({"kg": 1, "m": 1, "s": -2}),
+    "N/mm": UnitDef({"kg": 1, "s": -2}, 1e3),
+    "s/m": UnitDef({"s": 1, "m": -1}),
     "N.mm": UnitDef({"kg": 1, "m": 2, "s": -2}, 1e-3),
     "V": UnitDef(_VOLT),
     "V/s": UnitDef({**_VOLT, "s": -4}),

@@ -1,0 +1,47 @@
+"""encoder: the shunt-resistor piezoelectric encoders and the low-latency leg estimator
+(paper eqs. 18-21) as a discrete FMU (C, fmus/models/encoder.c), with the H(x, z) table of
+eq. 19 generated from the model's inverse kinematics and packed in resources/legtable.csv."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from hamr_cosim.fmu import FmuSpec, Variable, ports, vector
+from hamr_cosim.fmu.units import conversion_factor
+from hamr_cosim.model import load_model
+from hamr_cosim.model.legtable import leg_table, write_leg_table
+from hamr_cosim.paths import REPO_ROOT
+
+LEGS = ["FL", "RL", "FR", "RR"]
+
+
+def _table_csv() -> bytes:
+    with tempfile.TemporaryDirectory() as tmp:
+        return write_leg_table(leg_table(load_model()), Path(tmp) / "legtable.csv").read_bytes()
+
+
+def fmu_spec() -> FmuSpec:
+    sensors = load_model().description.sidecar.sensors
+    latency = sensors["mocap_latency"].value * conversion_factor(sensors["mocap_latency"].unit, "s")
+    variables = [
+        *vector("u_sig", 8, "input", "V", 112.5, "voltage before the shunt", ports.ACTUATORS),
+        *vector("u_act", 8, "input", "V", 112.5, "voltage after the shunt", ports.ACTUATORS),
+        *vector("leg_mocap_x", 4, "input", "mm", 0.0, "delayed motion-capture leg x", LEGS),
+        *vector("leg_mocap_z", 4, "input", "mm", 0.0, "delayed motion-capture leg z", LEGS),
+        *vector("i_m", 8, "output", "uA", description="mechanical current estimate (eq. 18)", labels=ports.ACTUATORS),
+        *vector("tip_velocity_est", 8, "output", "m/s", description="actuator tip velocity estimate X i_m",
+                labels=ports.ACTUATORS),
+        *vector("leg_est_x", 4, "output", "mm", description="low-latency leg x estimate (eq. 20)", labels=LEGS),
+        *vector("leg_est_z", 4, "output", "mm", description="low-latency leg z estimate (eq. 20)", labels=LEGS),
+        *ports.circuit_parameters(),
+        Variable("latency", "parameter", "s", latency, "motion-capture latency the estimator bridges"),
+    ]
+    return FmuSpec(
+        name="encoder",
+        description="HAMR-VI shunt encoders (eq. 18) and low-latency leg position estimator (eqs. 19-21)",
+        variables=variables,
+        c_sources=[REPO_ROOT / "fmus" / "models" / "encoder.c"],
+        resources={"legtable.csv": _table_csv()},
+        discrete=True,
+    )

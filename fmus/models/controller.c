@@ -1,0 +1,189 @@
+/* controller.c - the joint-space leg controller of paper eq. 22, at the FMU's communication rate
+ * (2.5 kHz in the scenarios), playing back a plan file.
+ *
+ *   u = Vn + Kf (u0 - Vn) + dir (Kp e + Kd de/dt),   e = leg_des - leg_est,   clamped to [0, 225] V
+ *
+ * per DOF (swing: leg x, lift: leg z).  Eq. 22 is applied to the AC part of the drive (about the
+ * neutral Vn = 112.5 V, where the piezo force is zero), so Kf scales the planned drive amplitude as
+ * the paper's 0.9-1.1 feed-forward gains do, and Kf = 1, Kp = Kd = 0 plays the plan exactly.
+ * dir = +-1 is the sign of d(leg position)/d(voltage) of each actuator (it differs between legs
+ * because the benders are mounted in opposite orientations); it makes positive gains stabilising.
+ * During the initial ramp the plan's voltages and desired leg positions are scaled from neutral.
+ * The plan file format is in fmus/PORTS.md. */
+#include <errno.h>
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "hamr_vars.h"
+
+#define N_ACT 8
+#define N_COLS 17 /* time, 8 voltages, 4 x (leg x, leg z) */
+#define V_NEUTRAL 112.5
+#define V_MIN 0.0
+#define V_MAX 225.0
+
+typedef struct {
+    int n_rows, periodic;
+    double period;
+    double *rows; /* n_rows x N_COLS */
+    double e_prev[N_ACT];
+    int have_prev;
+} Controller;
+
+static int parse_plan(HamrInstance *inst, Controller *c, const char *path) {
+    FILE *f = fopen(path, "r");
+    if (!f) {
+        hamr_log_error(inst, "plan file %s cannot be opened (%s); set plan_file to a *.plan.csv", path, strerror(errno));
+        return -1;
+    }
+    char line[4096];
+    int capacity = 1024, line_no = 0, header_seen = 0;
+    c->rows = (double *)malloc(sizeof(double) * N_COLS * (size_t)capacity);
+    c->period = -1;
+    while (fgets(line, sizeof line, f)) {
+        line_no++;
+        char *p = line;
+        while (*p == ' ' || *p == '\t') p++;
+        if (*p == '\n' || *p == '\r' || *p == 0) continue;
+        if (*p == '#') {
+            char key[64];
+            double value;
+            if (sscanf(p + 1, " %63[a-z_] = %lf", key, &value) == 2) {
+                if (!strcmp(key, "periodic")) c->periodic = value != 0;
+                if (!strcmp(key, "period_s")) c->period = value;
+            }
+            continue;
+        }
+        if (!header_seen) {
+            if (strncmp(p, "time_s,", 7) != 0) {
+                hamr_log_error(inst, "plan file %s line %d: expected the header 'time_s,u_FL_swing,...' (see fmus/PORTS.md)", path, line_no);
+                fclose(f);
+                return -1;
+            }
+            header_seen = 1;
+            continue;
+        }
+        if (c->n_rows == capacity) {
+            capacity *= 2;
+            c->rows = (double *)realloc(c->rows, sizeof(double) * N_COLS * (size_t)capacity);
+        }
+        double *row = c->rows + (size_t)c->n_rows * N_COLS;
+        int col = 0;
+        char *end = p;
+        for (; col < N_COLS; ++col) {
+            row[col] = strtod(p, &end);
+            if (end == p) break;
+            p = end;
+            while (*p == ',' || *p == ' ') p++;
+        }
+        if (col != N_COLS) {
+            hamr_log_error(inst, "plan file %s line %d: %d numbers, expected %d", path, line_no, col, N_COLS);
+            fclose(f);
+            return -1;
+        }
+        if (c->n_rows > 0 && !(row[0] > row[-N_COLS])) {
+            hamr_log_error(inst, "plan file %s line %d: time_s must increase", path, line_no);
+            fclose(f);
+            return -1;
+        }
+        c->n_rows++;
+    }
+    fclose(f);
+    if (c->n_rows == 0) {
+        hamr_log_error(inst, "plan file %s has no rows", path);
+        return -1;
+    }
+    if (c->periodic && !(c->period > c->rows[(size_t)(c->n_rows - 1) * N_COLS])) {
+        hamr_log_error(inst, "plan file %s: periodic plans need '# period_s = T' with T after the last row", path);
+        return -1;
+    }
+    return 0;
+}
+
+/* The plan at time t: linear interpolation; periodic plans wrap, aperiodic ones hold the ends. */
+static void plan_at(const Controller *c, double t, double *out) {
+    const double *rows = c->rows;
+    int n = c->n_rows;
+    if (c->periodic) {
+        t = fmod(t, c->period);
+        if (t < 0) t += c->period;
+    }
+    if (t <= rows[0] && !c->periodic) {
+        memcpy(out, rows + 1, sizeof(double) * (N_COLS - 1));
+        return;
+    }
+    int k = 0;
+    while (k + 1 < n && rows[(size_t)(k + 1) * N_COLS] <= t) k++;
+    const double *a = rows + (size_t)k * N_COLS;
+    const double *b;
+    double tb;
+    if (k + 1 < n) {
+        b = a + N_COLS;
+        tb = b[0];
+    } else if (c->periodic) {
+        b = rows; /* wrap to the first row one period later */
+        tb = c->period + rows[0];
+    } else {
+        memcpy(out, a + 1, sizeof(double) * (N_COLS - 1));
+        return;
+    }
+    double s = (t - a[0]) / (tb - a[0]);
+    for (int j = 1; j < N_COLS; ++j) out[j - 1] = a[j] + s * (b[j] - a[j]);
+}
+
+static int compute(HamrInstance *inst, double t_plan, double t_input, double dt) {
+    Controller *c = (Controller *)inst->user;
+    double plan[N_COLS - 1];
+    plan_at(c, t_plan, plan);
+    double ramp = inst->r[VR_RAMP_TIME] > 0 ? fmin(1.0, fmax(0.0, t_plan / inst->r[VR_RAMP_TIME])) : 1.0;
+    for (int k = 0; k < N_ACT; ++k) {
+        int leg = k / 2, lift = k % 2;
+        double u0 = V_NEUTRAL + ramp * (plan[k] - V_NEUTRAL);
+        double desired = ramp * plan[N_ACT + 2 * leg + lift];
+        double estimate = hamr_input(inst, lift ? VR_LEG_EST_Z + leg : VR_LEG_EST_X + leg, t_input);
+        double e = desired - estimate;
+        double de = (c->have_prev && dt > 0) ? (e - c->e_prev[k]) / dt : 0.0;
+        double kf = lift ? inst->r[VR_KF_LIFT] : inst->r[VR_KF_SWING];
+        double kp = lift ? inst->r[VR_KP_LIFT] : inst->r[VR_KP_SWING];
+        double kd = lift ? inst->r[VR_KD_LIFT] : inst->r[VR_KD_SWING];
+        double u = V_NEUTRAL + kf * (u0 - V_NEUTRAL) + inst->r[VR_DIRECTION + k] * (kp * e + kd * de);
+        inst->r[VR_U_SIG + k] = fmin(V_MAX, fmax(V_MIN, u));
+        inst->r[VR_U_FF + k] = u0;
+        if (lift) inst->r[VR_LEG_DES_Z + leg] = desired;
+        else inst->r[VR_LEG_DES_X + leg] = desired;
+        c->e_prev[k] = e;
+    }
+    c->have_prev = 1;
+    return 0;
+}
+
+static int controller_initialize(HamrInstance *inst) {
+    Controller *c = (Controller *)calloc(1, sizeof(Controller));
+    if (!c) return -1;
+    inst->user = c;
+    const char *param = inst->s[VR_PLAN_FILE];
+    char path[4096];
+    if (param && *param) snprintf(path, sizeof path, "%s", param);
+    else snprintf(path, sizeof path, "%s/default.plan.csv", inst->resource_dir);
+    if (parse_plan(inst, c, path)) return -1;
+    return compute(inst, inst->time, inst->time, 0.0);
+}
+
+/* Inputs measured at the start of the tick set the drive held over the next tick. */
+static int controller_step(HamrInstance *inst, double t, double dt) { return compute(inst, t + dt, t, dt); }
+
+static void controller_free(HamrInstance *inst) {
+    Controller *c = (Controller *)inst->user;
+    if (c) free(c->rows);
+    free(c);
+    inst->user = NULL;
+}
+
+const HamrModelInfo HAMR_MODEL = {
+    HAMR_MODEL_COMMON,
+    .initialize = controller_initialize,
+    .step = controller_step,
+    .free_model = controller_free,
+};

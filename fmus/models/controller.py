@@ -1,0 +1,67 @@
+"""controller: the leg-tracking PD controller of paper eq. 22 playing back a plan (C, controller.c)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.model import load_model
+
+HERE = Path(__file__).resolve().parent
+LEGS = ["FL", "RL", "FR", "RR"]
+ACTUATORS = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
+
+
+def feedback_directions() -> list[float]:
+    """sign(d leg position / d voltage) per actuator at q = 0: swing -> leg x, lift -> leg z.
+
+    Through the model: the voltage moves the tip against its spring (dFs/dV = -2 orientation C0)
+    and H (eq. 19) maps tip motion to leg motion."""
+    model = load_model()
+    d = model.description
+    H = np.asarray(model.kinematics.functions["H"](np.zeros(d.n_q))).reshape(4, 3, 2)
+    dforce_dv = -2 * d.actuator_orientation * d.actuator_force_per_volt
+    out = []
+    for k in range(8):
+        leg, lift = divmod(k, 2)
+        out.append(float(np.sign(H[leg][2 if lift else 0, lift] * dforce_dv[k])))
+    return out
+
+
+def neutral_plan_csv() -> bytes:
+    """Packed default plan: hold the neutral drive and the neutral leg positions."""
+    header = "time_s," + ",".join(f"u_{a}" for a in ACTUATORS) + "," + ",".join(f"{c}_{leg}" for leg in LEGS for c in "xz")
+    row = ",".join(["0"] + ["112.5"] * 8 + ["0"] * 8)
+    return f"# hamr-cosim plan v1\n# periodic = 0\n{header}\n{row}\n".encode()
+
+
+def fmu_spec() -> FmuSpec:
+    variables = [
+        *vector("leg_est_x", 4, "input", "mm", 0.0, "estimated leg x", LEGS),
+        *vector("leg_est_z", 4, "input", "mm", 0.0, "estimated leg z", LEGS),
+        *vector("u_sig", 8, "output", "V", description="drive signal, clamped to 0..225 V", labels=ACTUATORS),
+        *vector("u_ff", 8, "output", "V", description="feed-forward voltage of the plan (ramped)", labels=ACTUATORS),
+        *vector("leg_des_x", 4, "output", "mm", description="desired leg x of the plan (ramped)", labels=LEGS),
+        *vector("leg_des_z", 4, "output", "mm", description="desired leg z of the plan (ramped)", labels=LEGS),
+        Variable("Kf_swing", "parameter", "1", 1.0, "feed-forward gain, swing (eq. 22)"),
+        Variable("Kf_lift", "parameter", "1", 1.0, "feed-forward gain, lift"),
+        Variable("Kp_swing", "parameter", "V/mm", 0.0, "proportional gain on the leg x error"),
+        Variable("Kp_lift", "parameter", "V/mm", 0.0, "proportional gain on the leg z error"),
+        Variable("Kd_swing", "parameter", "V.s/mm", 0.0, "derivative gain on the leg x error"),
+        Variable("Kd_lift", "parameter", "V.s/mm", 0.0, "derivative gain on the leg z error"),
+        Variable("ramp_time", "parameter", "s", 0.0, "initial ramp of the drive from neutral"),
+        *vector("direction", 8, "parameter", "1", feedback_directions(),
+                "sign of d(leg)/d(voltage): makes positive gains stabilising", ACTUATORS),
+        Variable("plan_file", "parameter", start="", type="String",
+                 description="plan playback file (*.plan.csv); empty: resources/default.plan.csv"),
+    ]
+    return FmuSpec(
+        name="controller",
+        description="HAMR-VI leg controller (paper eq. 22) playing back a plan: u = Vn + Kf(u0 - Vn) + Kp e + Kd de/dt",
+        variables=variables,
+        c_sources=[HERE / "controller.c"],
+        resources={"default.plan.csv": neutral_plan_csv()},
+        discrete=True,
+    )

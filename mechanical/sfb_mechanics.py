@@ -1,0 +1,171 @@
+"""sfb_mechanics: the full 38-coordinate HAMR-VI mechanics as a native Co-Simulation FMU.
+
+Integration: the same variational midpoint integrator as the planner (the DEL equations of
+paper eq. 9 with the loop constraints c(q_{k+1}) = 0 enforced at every step, so the loops cannot
+drift): CasADi generates the residual and its Jacobian, fmus/wrapper/hamr_implicit_model.c solves
+each step by Newton's method with a line search, `substeps` steps per communication step, and
+splits a step that does not converge.
+
+Contact: four point feet on the flat ground z = 0 with a compliant normal force of Hunt-Crossley
+form and regularised Coulomb friction, both evaluated at the end of the step, i.e. implicitly:
+
+    f_n = k sp(delta) sp1(1 + c d(delta)/dt),   delta = -phi(q) (penetration), sp = softplus of width w
+    f_t = -mu f_n v_t / sqrt(|v_t|^2 + v_eps^2),  v_t the foot's world x/y velocity over the step
+
+Stiff contact and near-sticking friction are what make explicit schemes fail at a 0.4 ms step;
+here they enter an implicit solve (the dissipative terms are backward-Euler-like), which stays
+stable, while the conservative dynamics keep the integrator's second order.  The contact
+stiffness (1 N/mm) keeps the standing penetration at ~4 um (0.03 % of the COM height).
+
+State (76, the paper's count): q and the mean velocity of the last step, v = (q_k - q_{k-1})/h.
+Inputs are held over the communication step.  Model units mm, g, ms inside; the FMU speaks s.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+
+from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.fmu.build import IMPLICIT_MODEL_SOURCE
+from hamr_cosim.model import load_model
+
+SUBSTEPS = 2  # default variational steps per communication step (h = 0.2 ms at 0.4 ms)
+NEWTON_TOLERANCE = 1e-10  # on |r|_inf: DEL rows are impulses (N ms), loop rows mm
+
+CONTACT_DEFAULTS = {  # name: (value, unit, description)
+    "mu": (0.51, "1", "Coulomb friction coefficient of the ground (card-stock; Teflon 0.29, sandpaper 1.02)"),
+    "contact_stiffness": (1.0, "N/mm", "normal contact stiffness (compliant contact)"),
+    "contact_damping": (5.0, "s/m", "Hunt-Crossley damping: f_n = k delta (1 + c d(delta)/dt)"),
+    "contact_smoothing": (1e-3, "mm", "softplus width of the contact onset"),
+    "friction_velocity": (1e-3, "m/s", "slip speed below which Coulomb friction is regularised"),
+}
+LEGS = ["FL", "RL", "FR", "RR"]
+
+
+def _softplus(x, width):
+    return width * ca.log1p(ca.exp(x / width))
+
+
+def contact_forces(kin, q2, v, p_contact):
+    """Normal and tangential foot forces (N, world) at configuration q2 with velocity v (mm/ms)."""
+    mu, k, c, w, v_eps = (p_contact[i] for i in range(5))
+    c_model = c  # s/m = ms/mm: the model's velocity unit is mm/ms = m/s
+    phi = ca.Function("phi", [kin.q], [kin.contact_distance])(q2)
+    jac_phi = ca.Function("N", [kin.q], [ca.jacobian(kin.contact_distance, kin.q)])(q2)
+    delta = -phi
+    delta_rate = -(jac_phi @ v)
+    f_n = k * _softplus(delta, w) * _softplus(1 + c_model * delta_rate, 1e-2)
+    d_t = ca.Function("D", [kin.q], [kin.tangential_jacobian])(q2)
+    v_t = ca.reshape(d_t @ v, 2, 4)  # columns per foot: x, y
+    speed = ca.sqrt(ca.sum1(v_t**2) + (v_eps * 1.0) ** 2)  # v_eps in m/s = mm/ms
+    f_t = -ca.repmat(mu * f_n.T / speed, 2, 1) * v_t
+    return f_n, ca.vec(f_t), delta
+
+
+def equations():
+    """The CasADi functions of hamr_implicit_model.c: x = [q, v], one variational step in (q2, lambda)."""
+    model = load_model()
+    kin, var = model.kinematics, model.variational
+    n = kin.n_q
+    n_c = kin.n_constraints
+    c_fn = kin.functions["c"]
+
+    # one variational step with compliant contact: r(z; par) = 0 in z = (q2, lambda)
+    z = ca.SX.sym("z", n + n_c)
+    par = ca.SX.sym("par", 2 * n + 8 + 1 + 5)  # q0, q1, u, h (ms), contact parameters
+    q0, q1, u, h, p_contact = par[:n], par[n:2 * n], par[2 * n:2 * n + 8], par[2 * n + 8], par[2 * n + 9:]
+    q2, lam = z[:n], z[n:]
+    f_n, f_t, _ = contact_forces(kin, q2, (q2 - q1) / h, p_contact)
+    r = ca.vertcat(var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h), c_fn(q2))
+    imp_residual = ca.Function("imp_residual", [z, par], [r])
+    imp_jacobian = ca.Function("imp_jacobian", [z, par], [ca.densify(ca.jacobian(r, z))])
+
+    x = ca.SX.sym("x", 2 * n)
+    u_in = ca.SX.sym("u_in", 8)
+    p = ca.SX.sym("p", 6)  # FMU real parameters: the contact parameters, initial_height_offset
+    h_s = ca.SX.sym("h_s")  # step in s
+    h_ms = h_s * 1e3
+    q_now = x[:n]
+    q_prev = q_now - h_ms * x[n:]
+    imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s], [
+        ca.vertcat(2 * q_now - q_prev, ca.DM.zeros(n_c)),  # constant-velocity predictor
+        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5]),
+    ])
+    imp_finish = ca.Function("imp_finish", [x, z, par], [ca.vertcat(z[:n], (z[:n] - par[n:2 * n]) / par[2 * n + 8])])
+
+    # initial state: the standing equilibrium raised by the drop height, at rest
+    standing = model.statics.standing_equilibrium.q
+    q_init = ca.DM(standing) + ca.vertcat(ca.DM.zeros(2), p[5], ca.DM.zeros(n - 3))
+    imp_x0 = ca.Function("imp_x0", [u_in, p], [ca.vertcat(q_init, ca.DM.zeros(n))])
+
+    # outputs
+    q, v = x[:n], x[n:]
+    f_n, f_t, delta = contact_forces(kin, q, v, p[:5])
+    subs = lambda expr: ca.substitute(expr, kin.q, q)  # noqa: E731
+    feet = subs(kin.feet_world)
+    legs = subs(kin.leg_position)
+    act = model.dynamics.actuator_index
+    energy = (ca.substitute(model.dynamics.kinetic_energy, ca.vertcat(kin.q, kin.qd), ca.vertcat(q, v))
+              + subs(model.dynamics.potential_energy) + 0.5 * p[1] * ca.sumsqr(_softplus(delta, p[3])))
+    f_t_xy = ca.reshape(f_t, 2, 4)
+    y = ca.vertcat(
+        q[0:3], q[3:6], v[0:3], v[3:6] * 1e3,  # pose; velocity (mm/ms = m/s; rad/ms -> rad/s)
+        subs(kin.com),
+        q[act], v[act],
+        legs[0, :].T, legs[2, :].T,
+        feet[0, :].T, feet[1, :].T, feet[2, :].T,
+        f_n, f_t_xy[0, :].T, f_t_xy[1, :].T,
+        ca.mmax(ca.fabs(subs(kin.constraints))),
+        energy,
+    )
+    disc_out = ca.Function("disc_out", [x, u_in, p], [y])
+    return [imp_x0, imp_setup, imp_residual, imp_jacobian, imp_finish, disc_out]
+
+
+def variables() -> list[Variable]:
+    labels_act = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
+    neutral = load_model().description.neutral_voltage
+    out = [*vector("u_act", 8, "input", "V", neutral, "actuator voltage (eq. 3 force source)", labels_act)]
+    scalar = lambda name, unit, text: Variable(name, "output", unit, description=text)  # noqa: E731
+    out += [scalar(f"chassis_{a}", "mm", f"chassis frame origin {a}, world") for a in "xyz"]
+    out += [scalar(f"chassis_{a}", "rad", f"chassis {a} (R = Rz(yaw) Ry(pitch) Rx(roll))") for a in ("roll", "pitch", "yaw")]
+    out += [scalar(f"chassis_v{a}", "m/s", f"chassis velocity {a}, world") for a in "xyz"]
+    out += [scalar(f"chassis_w{a}", "rad/s", f"{a} rate") for a in ("roll", "pitch", "yaw")]
+    out += [scalar(f"com_{a}", "mm", f"whole-body centre of mass {a}, world") for a in "xyz"]
+    out += vector("tip_deflection", 8, "output", "mm", description="actuator tip deflection", labels=labels_act)
+    out += vector("tip_velocity", 8, "output", "m/s", description="actuator tip velocity", labels=labels_act)
+    out += vector("leg_x", 4, "output", "mm", description="leg x, body frame, from its neutral place", labels=LEGS)
+    out += vector("leg_z", 4, "output", "mm", description="leg z, body frame, from its neutral place", labels=LEGS)
+    for a in "xyz":
+        out += vector(f"foot_{a}", 4, "output", "mm", description=f"foot {a}, world", labels=LEGS)
+    out += vector("contact_fn", 4, "output", "N", description="normal ground force on the foot", labels=LEGS)
+    out += vector("contact_fx", 4, "output", "N", description="friction force on the foot, world x", labels=LEGS)
+    out += vector("contact_fy", 4, "output", "N", description="friction force on the foot, world y", labels=LEGS)
+    out.append(scalar("constraint_residual", "mm", "max |c(q)| of the loop-closure constraints"))
+    out.append(scalar("energy", "N.mm", "kinetic + gravity + spring + contact energy"))
+    for name, (value, unit, text) in CONTACT_DEFAULTS.items():
+        out.append(Variable(name, "parameter", unit, value, text))
+    out.append(Variable("initial_height_offset", "parameter", "mm", 0.0,
+                        "start this far above the standing equilibrium (a drop test), at rest"))
+    out.append(Variable("substeps", "parameter", start=SUBSTEPS, type="Integer",
+                        description="variational steps per communication step (split further where Newton fails)"))
+    out.append(Variable("newton_iterations", "local", "1", description="Newton iterations so far"))
+    out.append(Variable("step_splits", "local", "1", description="steps split because Newton did not converge"))
+    return out
+
+
+def fmu_spec() -> FmuSpec:
+    return FmuSpec(
+        name="sfb_mechanics",
+        description="HAMR-VI whole-body mechanics: floating chassis, 4 SFB legs (38 coordinates, 24 loop "
+                    "constraints), piezo force model, compliant frictional point-foot contact; variational integrator",
+        variables=variables(),
+        c_sources=[IMPLICIT_MODEL_SOURCE],
+        casadi_functions=equations(),
+        discrete_states=2 * 38,
+        discrete=True,
+        opt_level="-O1",
+        defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": 2 * 38 + 8 + 1 + 5,
+                 "HAMR_NEWTON_TOL": NEWTON_TOLERANCE},
+    )
+
