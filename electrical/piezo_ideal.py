@@ -25,7 +25,7 @@ def equations():
     return [
         ca.Function("disc_x0", [u, p], [ca.vertcat(u_sig, ca.DM.zeros(8))]),
         ca.Function("disc_step", [x, u, p, dt], [x_next]),
-        ca.Function("disc_out", [x, u, p], [ca.vertcat(u_sig, current * 1e6)]),
+        ca.Function("disc_out", [x, u, p], [ca.vertcat(u_sig, current * 1e6, u_sig)]),
     ]
 
 

@@ -29,7 +29,7 @@ def equations():
     i_shunt = (u_sig - x) / rs
     dx = (i_shunt - x / res - i_m) / (zeta * cap)
     x0 = (u_sig / rs - i_m) / (1 / rs + 1 / res)  # at rest at t0: the steady state of the held inputs
-    y = ca.vertcat(x, i_shunt * 1e6)
+    y = ca.vertcat(x, i_shunt * 1e6, u_sig)
     return [
         ca.Function("ode_x0", [u, p], [x0]),
         ca.Function("ode_rhs", [x, u, p], [dx]),

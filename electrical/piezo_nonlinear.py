@@ -36,7 +36,7 @@ def equations(neutral_voltage: float):
         ca.Function("ode_x0", [u, p], [ca.vertcat(u_sig, x0_act)]),
         ca.Function("ode_rhs", [x, u, p], [dx]),
         ca.Function("ode_jac", [x, u, p], [ca.densify(ca.jacobian(dx, x))]),
-        ca.Function("ode_out", [x, u, p], [ca.vertcat(u_act, i_shunt * 1e6)]),
+        ca.Function("ode_out", [x, u, p], [ca.vertcat(u_act, i_shunt * 1e6, v_amp)]),
     ]
 
 

@@ -17,7 +17,7 @@ here they enter an implicit solve (the dissipative terms are backward-Euler-like
 stable, while the conservative dynamics keep the integrator's second order.  The contact
 stiffness (1 N/mm) keeps the standing penetration at ~4 um (0.03 % of the COM height).
 
-State (76, the paper's count): q and the mean velocity of the last step, v = (q_k - q_{k-1})/h.
+State: q and the mean velocity of the last step, v = (q_k - q_{k-1})/h (the paper's 76), and h.
 Inputs are held over the communication step.  Model units mm, g, ms inside; the FMU speaks s.
 """
 
@@ -80,33 +80,38 @@ def equations():
     imp_residual = ca.Function("imp_residual", [z, par], [r])
     imp_jacobian = ca.Function("imp_jacobian", [z, par], [ca.densify(ca.jacobian(r, z))])
 
-    x = ca.SX.sym("x", 2 * n)
+    x = ca.SX.sym("x", 2 * n + 1)  # q, v, and the last step h (ms)
     u_in = ca.SX.sym("u_in", 8)
     p = ca.SX.sym("p", 6)  # FMU real parameters: the contact parameters, initial_height_offset
     h_s = ca.SX.sym("h_s")  # step in s
     h_ms = h_s * 1e3
     q_now = x[:n]
-    q_prev = q_now - h_ms * x[n:]
+    q_prev = q_now - h_ms * x[n:2 * n]
     imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s], [
         ca.vertcat(2 * q_now - q_prev, ca.DM.zeros(n_c)),  # constant-velocity predictor
         ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5]),
     ])
-    imp_finish = ca.Function("imp_finish", [x, z, par], [ca.vertcat(z[:n], (z[:n] - par[n:2 * n]) / par[2 * n + 8])])
+    imp_finish = ca.Function("imp_finish", [x, z, par], [
+        ca.vertcat(z[:n], (z[:n] - par[n:2 * n]) / par[2 * n + 8], par[2 * n + 8])])
 
     # initial state: the standing equilibrium raised by the drop height, at rest
     standing = model.statics.standing_equilibrium.q
     q_init = ca.DM(standing) + ca.vertcat(ca.DM.zeros(2), p[5], ca.DM.zeros(n - 3))
-    imp_x0 = ca.Function("imp_x0", [u_in, p], [ca.vertcat(q_init, ca.DM.zeros(n))])
+    imp_x0 = ca.Function("imp_x0", [u_in, p], [ca.vertcat(q_init, ca.DM.zeros(n), 0.0)])
 
     # outputs
-    q, v = x[:n], x[n:]
+    q, v = x[:n], x[n:2 * n]
     f_n, f_t, delta = contact_forces(kin, q, v, p[:5])
     subs = lambda expr: ca.substitute(expr, kin.q, q)  # noqa: E731
     feet = subs(kin.feet_world)
     legs = subs(kin.leg_position)
     act = model.dynamics.actuator_index
-    energy = (ca.substitute(model.dynamics.kinetic_energy, ca.vertcat(kin.q, kin.qd), ca.vertcat(q, v))
-              + subs(model.dynamics.potential_energy) + 0.5 * p[1] * ca.sumsqr(_softplus(delta, p[3])))
+    # the discrete energy of the last step: T + V at its midpoint with its mean velocity (the
+    # quantity a variational integrator keeps to O(h^2)), plus the contact spring's
+    q_mid = q - 0.5 * x[2 * n] * v
+    energy = (ca.substitute(model.dynamics.kinetic_energy, ca.vertcat(kin.q, kin.qd), ca.vertcat(q_mid, v))
+              + ca.substitute(model.dynamics.potential_energy, kin.q, q_mid)
+              + 0.5 * p[1] * ca.sumsqr(_softplus(delta, p[3])))
     f_t_xy = ca.reshape(f_t, 2, 4)
     y = ca.vertcat(
         q[0:3], q[3:6], v[0:3], v[3:6] * 1e3,  # pose; velocity (mm/ms = m/s; rad/ms -> rad/s)
@@ -162,7 +167,7 @@ def fmu_spec() -> FmuSpec:
         variables=variables(),
         c_sources=[IMPLICIT_MODEL_SOURCE],
         casadi_functions=equations(),
-        discrete_states=2 * 38,
+        discrete_states=2 * 38 + 1,
         discrete=True,
         opt_level="-O1",
         defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": 2 * 38 + 8 + 1 + 5,

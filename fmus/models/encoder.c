@@ -2,6 +2,8 @@
  * (paper eqs. 18-21), one tick per communication step (2.5 kHz in the scenarios).
  *
  *   i_m[k]   = (u_sig - u_act)/Rs - zeta C (u_act[k] - u_act[k-1])/Ts - u_act/R         (18)
+ *              (the backward difference is exact for a drive that is linear between ticks, as a
+ *              DAC with interpolation makes it: u_act then follows each ramp 14 us behind)
  *   v_tip[k] = X i_m[k]                          (X_swing, X_lift)
  *   v_leg[k] = H(x_hat[k-1], z_hat[k-1]) v_tip  (21; H bilinear in the 21 x 21 table of eq. 19)
  *   q_hat[k] = q_mocap + trapezoidal integral of v_leg over the age of the mocap sample      (20)

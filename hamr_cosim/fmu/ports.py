@@ -38,6 +38,9 @@ def drive_ports(neutral_voltage: float = 112.5) -> list[Variable]:
         *vector("tip_velocity", 8, "input", "m/s", 0.0, "actuator tip velocity", ACTUATORS),
         *vector("u_act", 8, "output", "V", description="actuator voltage after the shunt", labels=ACTUATORS),
         *vector("i_shunt", 8, "output", "uA", description="current through the shunt", labels=ACTUATORS),
+        # what a voltmeter before the shunt reads: the encoder's u_sig must be the drive the circuit
+        # really applied (a 0.1 V shunt drop on a 112 V signal leaves no room for mismatch)
+        *vector("u_drive", 8, "output", "V", description="voltage before the shunt, as applied", labels=ACTUATORS),
     ]
 
 

@@ -1,0 +1,117 @@
+"""controller: eq. 22 on known errors, clamping, plan playback."""
+
+import numpy as np
+import pytest
+
+from fmu_harness import FmuHarness
+
+HEADER = ("time_s,u_FL_swing,u_FL_lift,u_RL_swing,u_RL_lift,u_FR_swing,u_FR_lift,u_RR_swing,u_RR_lift,"
+          "x_FL,z_FL,x_RL,z_RL,x_FR,z_FR,x_RR,z_RR")
+
+
+def _plan(tmp_path, rows, periodic=True, period=0.1):
+    path = tmp_path / "test.plan.csv"
+    lines = ["# hamr-cosim plan v1", f"# periodic = {int(periodic)}", f"# period_s = {period}", HEADER]
+    lines += [",".join(f"{v:.12g}" for v in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _sine_plan(tmp_path, n=50, period=0.1):
+    t = np.arange(n) * period / n
+    u = 112.5 + 80 * np.sin(2 * np.pi * t / period)[:, None] * np.ones(8)
+    legs = 2.0 * np.cos(2 * np.pi * t / period)[:, None] * np.ones(8)
+    return _plan(tmp_path, np.column_stack([t, u, legs]), period=period), t, u, legs
+
+
+def test_plays_back_a_periodic_plan_with_kf_1(built_fmus, tmp_path):
+    path, t, u, legs = _sine_plan(tmp_path)
+    with FmuHarness(built_fmus["controller"], {"plan_file": str(path)}) as h:
+        for k in range(600):  # 0.24 s: 2.4 periods, wraps twice
+            h.step(4e-4)
+            phase = h.time % 0.1
+            expected = 112.5 + 80 * np.interp(phase, np.append(t, 0.1), np.append(np.sin(2 * np.pi * t / 0.1), 0.0))
+            assert h.get_vector("u_sig", 8)[0] == pytest.approx(expected, abs=1e-9)
+            assert h.get_vector("u_ff", 8)[3] == pytest.approx(expected, abs=1e-9)
+
+
+def test_eq22_on_a_known_error(built_fmus, tmp_path):
+    path, t, u, legs = _sine_plan(tmp_path)
+    gains = {"Kf_swing": 0.9, "Kf_lift": 1.1, "Kp_swing": 30.0, "Kp_lift": 50.0, "Kd_swing": 0.2, "Kd_lift": 0.1}
+    dt = 4e-4
+    with FmuHarness(built_fmus["controller"], {"plan_file": str(path), **gains}) as h:
+        direction = h.get_vector("direction", 8)
+        # at initialisation the controller saw zero estimates: that is its first previous error
+        previous_error = np.empty(8)
+        previous_error[0::2], previous_error[1::2] = h.get_vector("leg_des_x", 4), h.get_vector("leg_des_z", 4)
+        for k in range(100):
+            estimate = 0.5 * np.sin(np.arange(8) + 0.05 * k)  # x then z per leg, as sent
+            h.set_vector("leg_est_x", estimate[0::2])
+            h.set_vector("leg_est_z", estimate[1::2])
+            h.step(dt)
+            plan_u = h.get_vector("u_ff", 8)
+            desired = np.empty(8)
+            desired[0::2], desired[1::2] = h.get_vector("leg_des_x", 4), h.get_vector("leg_des_z", 4)
+            error = desired - estimate
+            d_error = (error - previous_error) / dt
+            kf = np.tile([gains["Kf_swing"], gains["Kf_lift"]], 4)
+            kp = np.tile([gains["Kp_swing"], gains["Kp_lift"]], 4)
+            kd = np.tile([gains["Kd_swing"], gains["Kd_lift"]], 4)
+            expected = np.clip(112.5 + kf * (plan_u - 112.5) + direction * (kp * error + kd * d_error), 0, 225)
+            np.testing.assert_allclose(h.get_vector("u_sig", 8), expected, atol=1e-9)
+            previous_error = error
+
+
+def test_output_is_always_within_0_and_225V(built_fmus, tmp_path):
+    path, *_ = _sine_plan(tmp_path)
+    with FmuHarness(built_fmus["controller"], {"plan_file": str(path), "Kp_swing": 1e4, "Kp_lift": 1e4,
+                                               "Kd_swing": 10.0, "Kd_lift": 10.0}) as h:
+        rng = np.random.default_rng(0)
+        seen = []
+        for _ in range(300):
+            h.set_vector("leg_est_x", rng.normal(0, 3, 4))
+            h.set_vector("leg_est_z", rng.normal(0, 3, 4))
+            h.step(4e-4)
+            seen.append(h.get_vector("u_sig", 8))
+        seen = np.array(seen)
+        assert seen.min() >= 0.0 and seen.max() <= 225.0
+        assert seen.min() == 0.0 and seen.max() == 225.0  # the clamp was exercised
+
+
+def test_ramp_starts_from_neutral(built_fmus, tmp_path):
+    path, *_ = _sine_plan(tmp_path)
+    with FmuHarness(built_fmus["controller"], {"plan_file": str(path), "ramp_time": 0.1}) as h:
+        assert h.get_vector("u_sig", 8) == pytest.approx(np.full(8, 112.5))
+        for _ in range(125):  # 50 ms: half way up the ramp, phase 0.5 of the period
+            h.step(4e-4)
+        ramped = h.get_vector("u_ff", 8)[0] - 112.5
+        assert ramped == pytest.approx(0.5 * 80 * np.sin(np.pi), abs=1.0)
+        assert h.get_vector("leg_des_x", 4)[0] == pytest.approx(0.5 * 2.0 * np.cos(np.pi), abs=0.05)
+
+
+def test_feedback_is_stabilising_per_leg(model, built_fmus):
+    """direction = sign(d leg / d V): a positive leg error must push the leg toward the target."""
+    with FmuHarness(built_fmus["controller"]) as h:
+        direction = h.get_vector("direction", 8)
+    d = model.description
+    dforce_dv = -2 * d.actuator_orientation * d.actuator_force_per_volt
+    H = np.asarray(model.kinematics.functions["H"](np.zeros(38))).reshape(4, 3, 2)
+    for k in range(8):
+        leg, lift = divmod(k, 2)
+        dleg_dv = H[leg][2 if lift else 0, lift] * dforce_dv[k]
+        assert direction[k] * dleg_dv > 0
+
+
+@pytest.mark.parametrize("content, message", [
+    ("# periodic = 1\n# period_s = 0.1\nt,u\n0,1\n", "expected the header"),
+    ("# periodic = 0\n" + HEADER + "\n0,1,2\n", "3 numbers, expected 17"),
+    ("# periodic = 1\n# period_s = 0.0\n" + HEADER + "\n0" + ",112.5" * 8 + ",0" * 8 + "\n", "period_s"),
+])
+def test_bad_plan_file_is_a_clear_error(built_fmus, tmp_path, content, message, capfd):
+    from fmpy.fmi1 import FMICallException
+
+    path = tmp_path / "bad.plan.csv"
+    path.write_text(content)
+    with pytest.raises(FMICallException):
+        FmuHarness(built_fmus["controller"], {"plan_file": str(path)})
+    assert message in capfd.readouterr().out

@@ -1,0 +1,103 @@
+"""encoder: eq. 18 recovers the mechanical current; eqs. 20-21 remove the mocap latency.
+
+The chain is the product's: a prescribed actuator tip motion drives piezo_lumped's mechanical
+current source; the encoder sees only u_sig and u_act; the true leg motion comes from the model's
+kinematics and reaches the encoder through the mocap FMU."""
+
+import numpy as np
+import pytest
+
+from fmu_harness import FmuHarness
+
+DT = 4e-4
+SWING, LIFT = 0.12, 0.08  # mm tip amplitudes
+
+
+def _tip(t, f):
+    w = 2 * np.pi * f
+    d = np.zeros(8)
+    v = np.zeros(8)  # m/s (= mm/ms)
+    d[0::2], d[1::2] = SWING * np.sin(w * t), LIFT * np.sin(w * t + 1.0)
+    v[0::2], v[1::2] = SWING * w * np.cos(w * t) * 1e-3, LIFT * w * np.cos(w * t + 1.0) * 1e-3
+    return d, v
+
+
+def _drive(t, f):
+    w = 2 * np.pi * f
+    return np.full(8, 112.5 + 60 * np.sin(w * t + 0.3)), np.full(8, 60 * w * np.cos(w * t + 0.3))
+
+
+def _run(built_fmus, f, cycles, legs_of=None):
+    """Step circuit -> (mocap) -> encoder; returns times, true and estimated i_m, leg data."""
+    circuit = FmuHarness(built_fmus["piezo_lumped"])
+    encoder = FmuHarness(built_fmus["encoder"])
+    mocap = FmuHarness(built_fmus["mocap"]) if legs_of else None
+    X = np.array([circuit.get("X_swing"), circuit.get("X_lift")] * 4)
+    rows = []
+    try:
+        for k in range(int(round(cycles / f / DT))):
+            t = k * DT
+            # the drive is continuous and piecewise linear between the communication points (the
+            # slope is the secant to the next point), as a DAC with interpolation would make it
+            u, _ = _drive(t, f)
+            u_next, _ = _drive(t + DT, f)
+            _, v = _tip(t, f)
+            _, v_next = _tip(t + DT, f)
+            # the voltmeters before and after the shunt read what the circuit applied and made
+            encoder.set_vector("u_sig", circuit.get_vector("u_drive", 8))
+            encoder.set_vector("u_act", circuit.get_vector("u_act", 8))
+            if mocap:
+                true_legs = legs_of(t)
+                mocap.set_vector("leg_x", true_legs[0])
+                mocap.set_vector("leg_z", true_legs[1])
+                encoder.set_vector("leg_mocap_x", mocap.get_vector("mocap_leg_x", 4))
+                encoder.set_vector("leg_mocap_z", mocap.get_vector("mocap_leg_z", 4))
+            circuit.set_vector("u_sig", u, (u_next - u) / DT)
+            circuit.set_vector("tip_velocity", v, (v_next - v) / DT)
+            encoder.step(DT)
+            circuit.step(DT)
+            if mocap:
+                mocap.step(DT)
+            _, v_now = _tip(t, f)
+            row = [t, *(v_now / X * 1e6), *encoder.get_vector("i_m", 8)]
+            if mocap:
+                row += [*legs_of(t)[0], *encoder.get_vector("leg_est_x", 4), *mocap.get_vector("mocap_leg_x", 4)]
+            rows.append(row)
+    finally:
+        for h in (circuit, encoder, mocap):
+            if h:
+                h.close()
+    return np.array(rows)
+
+
+@pytest.mark.parametrize("frequency", [2.0, 10.0, 30.0])
+def test_mechanical_current_is_recovered(built_fmus, frequency):
+    rows = _run(built_fmus, frequency, cycles=2)
+    steady = rows[len(rows) // 4:]
+    true, estimate = steady[:, 1:9], steady[:, 9:17]
+    amplitude = np.abs(true).max(axis=0)
+    error = np.abs(estimate - true).max(axis=0) / amplitude
+    assert error.max() < 0.03, f"relative i_m error {error.max():.3%} at {frequency} Hz"
+
+
+def test_estimator_removes_the_mocap_latency(model, built_fmus):
+    f = 10.0
+    statics, kin = model.statics, model.kinematics
+    cache = {}
+
+    def legs_of(t):
+        key = round(t / DT)
+        if key not in cache:
+            d, _ = _tip(t, f)
+            q = statics.consistent_configuration(d)
+            legs = np.asarray(kin.functions["leg_position"](q))
+            cache[key] = (legs[0], legs[2])
+        return cache[key]
+
+    rows = _run(built_fmus, f, cycles=3, legs_of=legs_of)
+    steady = rows[len(rows) // 3:]
+    true, estimate, delayed = steady[:, 17:21], steady[:, 21:25], steady[:, 25:29]
+    estimate_error = np.sqrt(np.mean((estimate - true) ** 2))
+    delayed_error = np.sqrt(np.mean((delayed - true) ** 2))
+    assert delayed_error > 0.5  # mm: 11 ms is a tenth of the 10 Hz cycle
+    assert estimate_error < 0.1 * delayed_error, (estimate_error, delayed_error)
