@@ -27,17 +27,19 @@ import casadi as ca
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
 from hamr_cosim.fmu.build import IMPLICIT_MODEL_SOURCE
+from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model import load_model
 
 SUBSTEPS = 2  # default variational steps per communication step (h = 0.2 ms at 0.4 ms)
 NEWTON_TOLERANCE = 1e-10  # on |r|_inf: DEL rows are impulses (N ms), loop rows mm
 
-CONTACT_DEFAULTS = {  # name: (value, unit, description)
-    "mu": (0.51, "1", "Coulomb friction coefficient of the ground (card-stock; Teflon 0.29, sandpaper 1.02)"),
-    "contact_stiffness": (1.0, "N/mm", "normal contact stiffness (compliant contact)"),
-    "contact_damping": (5.0, "s/m", "Hunt-Crossley damping: f_n = k delta (1 + c d(delta)/dt)"),
-    "contact_smoothing": (1e-3, "mm", "softplus width of the contact onset"),
-    "friction_velocity": (1e-3, "m/s", "slip speed below which Coulomb friction is regularised"),
+# FMU contact parameters: name -> (sidecar [contact] key, FMU unit, description)
+CONTACT_PARAMETERS = {
+    "mu": (None, "1", "Coulomb friction coefficient of the ground (default card-stock; Teflon 0.29, sandpaper 1.02)"),
+    "contact_stiffness": ("stiffness", "N/mm", "normal contact stiffness (compliant contact)"),
+    "contact_damping": ("damping", "s/m", "Hunt-Crossley damping: f_n = k delta (1 + c d(delta)/dt)"),
+    "contact_smoothing": ("smoothing", "mm", "softplus width of the contact onset"),
+    "friction_velocity": ("friction_velocity", "m/s", "slip speed below which Coulomb friction is regularised"),
 }
 LEGS = ["FL", "RL", "FR", "RR"]
 
@@ -148,7 +150,12 @@ def variables() -> list[Variable]:
     out += vector("contact_fy", 4, "output", "N", description="friction force on the foot, world y", labels=LEGS)
     out.append(scalar("constraint_residual", "mm", "max |c(q)| of the loop-closure constraints"))
     out.append(scalar("energy", "N.mm", "kinetic + gravity + spring + contact energy"))
-    for name, (value, unit, text) in CONTACT_DEFAULTS.items():
+    contact = load_model().description.sidecar.contact
+    for name, (key, unit, text) in CONTACT_PARAMETERS.items():
+        if key is None:
+            value = contact.mu.cardstock
+        else:
+            value = getattr(contact, key).value * conversion_factor(getattr(contact, key).unit, unit)
         out.append(Variable(name, "parameter", unit, value, text))
     out.append(Variable("initial_height_offset", "parameter", "mm", 0.0,
                         "start this far above the standing equilibrium (a drop test), at rest"))

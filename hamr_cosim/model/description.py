@@ -117,6 +117,10 @@ class ActuatorSection(_Strict):
 class ContactSection(_Strict):
     friction_directions: Quantity
     mu: FrictionTable
+    stiffness: Quantity
+    damping: Quantity
+    smoothing: Quantity
+    friction_velocity: Quantity
 
 
 class Sidecar(_Strict):
