@@ -37,3 +37,26 @@ def test_every_variable_has_unit_and_description(built_fmus, name):
             unit = declared[v.unit]
             assert unit.baseUnit is not None
             assert float(unit.baseUnit.factor) == pytest.approx(UNITS[v.unit].factor)
+
+
+def test_direct_feedthrough_is_declared_from_the_equations(built_fmus):
+    def deps(name):
+        md = read_model_description(str(built_fmus[name]))
+        return {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
+
+    lumped = deps("piezo_lumped")
+    assert lumped["u_act[1]"] == []  # a state: no feedthrough, so the circuit-mechanics loop needs no delay
+    assert lumped["i_shunt[3]"] == ["u_sig[3]"]
+    ideal = deps("piezo_ideal")
+    assert ideal["u_act[2]"] == ["u_sig[2]"]
+    assert ideal["i_shunt[2]"] == ["tip_velocity[2]", "u_sig[2]"]
+    for name in ("sfb_mechanics", "encoder", "mocap", "controller", "piezo_nonlinear"):
+        assert all(d == [] for d in deps(name).values()), name
+
+
+def test_feedthrough_outputs_follow_inputs_between_steps(built_fmus):
+    from fmu_harness import FmuHarness
+
+    with FmuHarness(built_fmus["piezo_ideal"]) as h:
+        h.set_vector("u_sig", [150.0] * 8)
+        assert h.get_vector("u_act", 8)[0] == 150.0

@@ -309,6 +309,11 @@ fmi2Status fmi2Reset(fmi2Component c) {
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     HamrInstance *inst = (HamrInstance *)c;
+    if (inst->inputs_changed && inst->initialized && inst->info->outputs) {
+        /* outputs with direct feedthrough follow inputs set since the last step */
+        if (inst->info->outputs(inst, inst->time, inst->x)) return fmi2Error;
+        inst->inputs_changed = 0;
+    }
     for (size_t k = 0; k < nvr; ++k) {
         CHECK_VR(vr[k], inst->info->n_real);
         value[k] = inst->r[vr[k]];
@@ -325,6 +330,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         if (slot >= 0) {
             inst->r_input_at_step[slot] = value[k];
             inst->r_input_der[slot] = 0.0; /* a new value without a slope is held */
+            inst->inputs_changed = 1;
         }
     }
     return fmi2OK;
@@ -440,6 +446,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSe
     /* outputs at the end of the step (inst->time still marks its start, for hamr_input) */
     if (m->outputs && m->outputs(inst, t + dt, inst->x)) return fmi2Error;
     inst->time = t + dt;
+    inst->inputs_changed = 0;
     /* a slope applies to the step it was set for only */
     memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
     for (int k = 0; k < m->n_real; ++k) {

@@ -55,6 +55,7 @@ struct HamrInstance {
     const void *callbacks;
     int logging_on;
     int initialized;
+    int inputs_changed; /* inputs set since the outputs were last computed */
 };
 
 /* Logging through the master's logger. */

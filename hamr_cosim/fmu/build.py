@@ -129,11 +129,33 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
     structure = ET.SubElement(root, "ModelStructure")
     out_el = ET.SubElement(structure, "Outputs")
     init_el = ET.SubElement(structure, "InitialUnknowns")
+    feedthrough = direct_feedthrough(spec)
+    index_of = {v.name: i for i, v in enumerate(spec.variables, start=1)}
     for index in outputs:
-        ET.SubElement(out_el, "Unknown", {"index": str(index)})
+        name = spec.variables[index - 1].name
+        deps = " ".join(str(index_of[n]) for n in feedthrough.get(name, []))
+        ET.SubElement(out_el, "Unknown", {"index": str(index), "dependencies": deps})
         ET.SubElement(init_el, "Unknown", {"index": str(index)})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
+def direct_feedthrough(spec: FmuSpec) -> dict[str, list[str]]:
+    """Inputs each output depends on directly (within a communication point).
+
+    For CasADi models, read off the sparsity of d(output function)/d(inputs); models written in C
+    compute their outputs in the step from the inputs at its start, so they have none."""
+    inputs = [v.name for v in spec.variables if v.causality == "input" and v.type == "Real"]
+    outputs = [v.name for v in spec.variables if v.causality == "output" and v.type == "Real"]
+    fn = next((f for f in spec.casadi_functions if f.name() in ("ode_out", "disc_out")), None)
+    if fn is None:
+        return {}
+    sparsity = fn.sparsity_jac(1, 0)  # d y / d u
+    deps = {name: [] for name in outputs}
+    rows, cols = sparsity.get_triplet()
+    for r, c in zip(rows, cols):
+        deps[outputs[r]].append(inputs[c])
+    return deps
 
 
 def _c_string(text: str) -> str:
