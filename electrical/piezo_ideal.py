@@ -35,6 +35,7 @@ def fmu_spec() -> FmuSpec:
         description="HAMR-VI ideal piezo drive: u_act = u_sig; current drawn by zeta*C || R || i_m",
         variables=[*ports.drive_ports(), *ports.circuit_parameters()],
         c_sources=[CASADI_MODEL_SOURCE],
+        input_hold=True,
         casadi_functions=equations(),
         discrete_states=16,
     )

@@ -44,6 +44,7 @@ def fmu_spec() -> FmuSpec:
         description="HAMR-VI piezo actuator circuits: drive through shunt Rs into zeta*C || R || i_m (paper eq. 18)",
         variables=[*ports.drive_ports(), *ports.circuit_parameters()],
         c_sources=[CASADI_MODEL_SOURCE],
+        input_hold=True,
         casadi_functions=equations(),
         n_states=8,
         uses_cvode=True,

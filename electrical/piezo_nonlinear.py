@@ -56,6 +56,7 @@ def fmu_spec() -> FmuSpec:
         description="HAMR-VI piezo drive: bandwidth- and slew-limited amplifier, shunt Rs, voltage-dependent C",
         variables=[*ports.drive_ports(), *ports.circuit_parameters(), *extra],
         c_sources=[CASADI_MODEL_SOURCE],
+        input_hold=True,
         casadi_functions=equations(description.neutral_voltage),
         n_states=16,
         uses_cvode=True,

@@ -36,7 +36,7 @@ def _linear_response(p, t, u0_act, drive, velocity):
 
 @pytest.mark.parametrize("tip_velocity", [0.0, 0.02], ids=["no-motion", "moving-tip"])
 def test_lumped_step_response(built_fmus, tip_velocity):
-    with FmuHarness(built_fmus["piezo_lumped"]) as h:
+    with FmuHarness(built_fmus["piezo_lumped"], {"input_hold": 0}) as h:  # a true step: zero-order hold
         p = _params(h)
         u0 = h.get_vector("u_act", 8)[0]
         np.testing.assert_allclose(u0, NEUTRAL * p["R"] * 1e6 / (p["R"] * 1e6 + p["Rs"]), rtol=1e-12)
@@ -91,7 +91,7 @@ def test_mechanical_current_changes_the_shunt_current(built_fmus):
 
 def test_ideal_drive_follows_the_signal(built_fmus):
     dt = 4e-4
-    with FmuHarness(built_fmus["piezo_ideal"]) as h:
+    with FmuHarness(built_fmus["piezo_ideal"], {"input_hold": 0}) as h:
         p = _params(h)
         previous = np.full(8, NEUTRAL)
         for k in range(20):
@@ -106,7 +106,7 @@ def test_ideal_drive_follows_the_signal(built_fmus):
 
 
 def test_nonlinear_drive_small_signal_bandwidth_and_slew(built_fmus):
-    with FmuHarness(built_fmus["piezo_nonlinear"]) as h:
+    with FmuHarness(built_fmus["piezo_nonlinear"], {"input_hold": 0}) as h:
         bandwidth, slew = h.get("bandwidth"), h.get("slew_rate")
         # large step: the amplifier ramps at the slew rate
         h.set_vector("u_sig", np.full(8, 220.0))
@@ -117,7 +117,7 @@ def test_nonlinear_drive_small_signal_bandwidth_and_slew(built_fmus):
             values.append(h.get_vector("u_act", 8)[0])
         slope = np.gradient(values, dt)[5:15]
         assert slope.mean() == pytest.approx(slew, rel=0.05)
-    with FmuHarness(built_fmus["piezo_nonlinear"]) as h:
+    with FmuHarness(built_fmus["piezo_nonlinear"], {"input_hold": 0}) as h:
         # small step: the amplifier pole (bandwidth) in series with the shunt's zeta*C*Rs pole
         p = _params(h)
         h.set_vector("u_sig", np.full(8, NEUTRAL + 1.0))
@@ -130,3 +130,27 @@ def test_nonlinear_drive_small_signal_bandwidth_and_slew(built_fmus):
         t = 2 * tau1
         two_pole = 1 - (tau1 * np.exp(-t / tau1) - tau2 * np.exp(-t / tau2)) / (tau1 - tau2)
         assert rise == pytest.approx(two_pole * p["R"] * 1e6 / (p["R"] * 1e6 + p["Rs"]), rel=2e-3)
+
+
+def test_first_order_hold_makes_a_sampled_drive_continuous(built_fmus):
+    """Default input_hold = 1: a drive sampled at 2.5 kHz (no derivatives given) is ramped between
+    samples, so the circuit sees the continuous 10 Hz sinusoid one communication step late."""
+    w, dt = 2 * np.pi * 10, 4e-4
+    with FmuHarness(built_fmus["piezo_lumped"]) as h:
+        p = _params(h)
+        u0 = h.get_vector("u_act", 8)[0]
+        times, values, currents = [], [], []
+        for k in range(500):
+            h.set_vector("u_sig", np.full(8, NEUTRAL + 100 * np.sin(w * k * dt)))
+            h.step(dt)
+            times.append(h.time)
+            values.append(h.get_vector("u_act", 8)[0])
+            currents.append(h.get_vector("i_shunt", 8)[0])
+        t = np.array(times) - dt  # one step late
+        expected = _linear_response(p, t, u0, (NEUTRAL, 100.0, 0, w), (0, 0, 0, w))
+        assert np.abs(np.array(values) - expected)[10:].max() / 100.0 < 1e-3
+        # and the shunt current carries the capacitive current of the ramp (the secant slope) and u/R
+        drive = NEUTRAL + 100 * np.sin(w * t)
+        slope = 100 * (np.sin(w * t) - np.sin(w * (t - dt))) / dt
+        current = (p["zeta"] * p["C"] * 1e-9 * slope + drive / (p["R"] * 1e6)) * 1e6
+        assert np.abs(np.array(currents) - current)[10:].max() < 1e-3 * np.abs(current).max()

@@ -39,24 +39,23 @@ def test_every_variable_has_unit_and_description(built_fmus, name):
             assert float(unit.baseUnit.factor) == pytest.approx(UNITS[v.unit].factor)
 
 
-def test_direct_feedthrough_is_declared_from_the_equations(built_fmus):
-    def deps(name):
+def test_no_fmu_feeds_an_input_straight_through(built_fmus):
+    """Circuits describe the end of the last step (input_hold), discrete models compute in the step:
+    so no loop of ours needs a delay to be well defined."""
+    for name in DEFINITIONS:
         md = read_model_description(str(built_fmus[name]))
-        return {u.variable.name: sorted(d.name for d in u.dependencies) for u in md.outputs}
-
-    lumped = deps("piezo_lumped")
-    assert lumped["u_act[1]"] == []  # a state: no feedthrough, so the circuit-mechanics loop needs no delay
-    assert lumped["i_shunt[3]"] == ["u_sig[3]"]
-    ideal = deps("piezo_ideal")
-    assert ideal["u_act[2]"] == ["u_sig[2]"]
-    assert ideal["i_shunt[2]"] == ["tip_velocity[2]", "u_sig[2]"]
-    for name in ("sfb_mechanics", "encoder", "mocap", "controller", "piezo_nonlinear"):
-        assert all(d == [] for d in deps(name).values()), name
+        assert all(not u.dependencies for u in md.outputs), name
 
 
-def test_feedthrough_outputs_follow_inputs_between_steps(built_fmus):
-    from fmu_harness import FmuHarness
+def test_feedthrough_is_read_off_the_equations():
+    from hamr_cosim.fmu.build import direct_feedthrough, fmu_spec
 
-    with FmuHarness(built_fmus["piezo_ideal"]) as h:
-        h.set_vector("u_sig", [150.0] * 8)
-        assert h.get_vector("u_act", 8)[0] == 150.0
+    spec = fmu_spec("piezo_ideal")
+    spec.input_hold = False  # as a plain equation model, u_act = u_sig feeds through
+    deps = direct_feedthrough(spec)
+    assert deps["u_act[2]"] == ["u_sig[2]"]
+    assert deps["i_shunt[2]"] == ["u_sig[2]", "tip_velocity[2]"]
+    lumped = fmu_spec("piezo_lumped")
+    lumped.input_hold = False
+    deps = direct_feedthrough(lumped)
+    assert deps["u_act[1]"] == [] and deps["i_shunt[3]"] == ["u_sig[3]"]

@@ -232,8 +232,11 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->s = (char **)calloc((size_t)m->n_string + 1, sizeof(char *));
     inst->r_input_at_step = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
     inst->r_input_der = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
+    inst->r_input_prev = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
+    inst->r_input_der_set = (int *)calloc((size_t)m->n_real_inputs + 1, sizeof(int));
     inst->x = (double *)calloc((size_t)m->n_states + 1, sizeof(double));
-    if (!inst->r || !inst->i || !inst->s || !inst->x || !inst->r_input_at_step || !inst->r_input_der) return NULL;
+    if (!inst->r || !inst->i || !inst->s || !inst->x || !inst->r_input_at_step || !inst->r_input_der ||
+        !inst->r_input_prev || !inst->r_input_der_set) return NULL;
     memcpy(inst->r, m->real_start, sizeof(double) * (size_t)m->n_real);
     if (m->n_integer) memcpy(inst->i, m->integer_start, sizeof(int) * (size_t)m->n_integer);
     for (int k = 0; k < m->n_string; ++k) inst->s[k] = dup_string(m->string_start[k]);
@@ -257,6 +260,8 @@ void fmi2FreeInstance(fmi2Component c) {
     free(inst->x);
     free(inst->r_input_at_step);
     free(inst->r_input_der);
+    free(inst->r_input_prev);
+    free(inst->r_input_der_set);
     free(inst->instance_name);
     free(inst->resource_dir);
     free(inst);
@@ -274,7 +279,12 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     HamrInstance *inst = (HamrInstance *)c;
     const HamrModelInfo *m = inst->info;
-    for (int k = 0; k < m->n_real_inputs; ++k) inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
+    for (int k = 0; k < m->n_real_inputs; ++k)
+        inst->r_input_prev[k] = inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
+    if (m->input_hold_vr >= 0 && (inst->i[m->input_hold_vr] < 0 || inst->i[m->input_hold_vr] > 1)) {
+        hamr_log_error(inst, "input_hold must be 0 (zero-order) or 1 (first-order), got %d", inst->i[m->input_hold_vr]);
+        return fmi2Error;
+    }
     if (m->initialize && m->initialize(inst)) return fmi2Error;
     inst->initialized = 1;
     if (m->n_states > 0 && integrator_create(inst)) {
@@ -296,6 +306,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
         inst->s[k] = dup_string(inst->info->string_start[k]);
     }
     memset(inst->r_input_der, 0, sizeof(double) * (size_t)inst->info->n_real_inputs);
+    memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)inst->info->n_real_inputs);
     inst->time = 0;
     return fmi2OK;
 }
@@ -309,7 +320,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
 
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     HamrInstance *inst = (HamrInstance *)c;
-    if (inst->inputs_changed && inst->initialized && inst->info->outputs) {
+    if (inst->inputs_changed && inst->initialized && inst->info->has_feedthrough && inst->info->outputs) {
         /* outputs with direct feedthrough follow inputs set since the last step */
         if (inst->info->outputs(inst, inst->time, inst->x)) return fmi2Error;
         inst->inputs_changed = 0;
@@ -330,6 +341,7 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         if (slot >= 0) {
             inst->r_input_at_step[slot] = value[k];
             inst->r_input_der[slot] = 0.0; /* a new value without a slope is held */
+            inst->r_input_der_set[slot] = 0;
             inst->inputs_changed = 1;
         }
     }
@@ -412,6 +424,7 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference
             return fmi2Error;
         }
         inst->r_input_der[slot] = value[k];
+        inst->r_input_der_set[slot] = 1;
     }
     return fmi2OK;
 }
@@ -435,7 +448,18 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSe
         return fmi2Error;
     }
     inst->time = t;
-    for (int k = 0; k < m->n_real_inputs; ++k) inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
+    int first_order = m->input_hold_vr >= 0 && inst->i[m->input_hold_vr] == 1;
+    for (int k = 0; k < m->n_real_inputs; ++k) {
+        double now = inst->r[m->real_input_vr[k]];
+        if (first_order && !inst->r_input_der_set[k]) {
+            /* ramp from the previous sample to this one over the step (continuous drive) */
+            inst->r_input_at_step[k] = inst->r_input_prev[k];
+            inst->r_input_der[k] = (now - inst->r_input_prev[k]) / dt;
+        } else {
+            inst->r_input_at_step[k] = now;
+        }
+        inst->r_input_prev[k] = now;
+    }
     if (m->n_states > 0) {
         if (integrator_advance(inst, t + dt)) {
             hamr_log_error(inst, "integration failed in the step from t = %g s", t);
@@ -449,6 +473,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSe
     inst->inputs_changed = 0;
     /* a slope applies to the step it was set for only */
     memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
+    memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)m->n_real_inputs);
     for (int k = 0; k < m->n_real; ++k) {
         if (isnan(inst->r[k])) {
             hamr_log_error(inst, "value reference %d became NaN at t = %g s", k, inst->time);

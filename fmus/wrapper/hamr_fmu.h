@@ -27,6 +27,10 @@ typedef struct {
     /* value references of the real inputs (for input derivatives) */
     int n_real_inputs;
     const int *real_input_vr;
+    /* integer parameter selecting the input hold: 0 zero-order, 1 first-order from the previous
+       sample (a drive reconstructed linearly, one communication step late); -1: no such option */
+    int input_hold_vr;
+    int has_feedthrough; /* some output depends directly on an input: recompute outputs on read */
     /* continuous states integrated by the wrapper (0: discrete model) */
     int n_states;
     double rel_tol, abs_tol, max_internal_step; /* CVODE settings (max_internal_step in s, 0: none) */
@@ -46,6 +50,8 @@ struct HamrInstance {
     char **s;           /* string variables (owned copies) */
     double *r_input_at_step; /* real inputs at the start of the current step */
     double *r_input_der;     /* their time derivatives (1/s), set by fmi2SetRealInputDerivatives */
+    double *r_input_prev;    /* inputs at the start of the previous step (first-order hold) */
+    int *r_input_der_set;    /* the master set a derivative for this step */
     double time;
     double *x;          /* continuous states */
     char *instance_name;

@@ -67,6 +67,19 @@ class FmuSpec:
     discrete: bool = False  # outputs change only at communication points
     opt_level: str = "-O2"  # large generated models compile much faster at -O1
     defines: dict[str, int | float] = field(default_factory=dict)  # extra C macros for the model's hooks
+    # Offer the `input_hold` parameter (default 1: first-order hold from the previous sample, so a
+    # sampled drive becomes continuous, one step late). Outputs then describe the end of the last
+    # step and have no direct feedthrough.
+    input_hold: bool = False
+
+    @property
+    def all_variables(self) -> list[Variable]:
+        extra = []
+        if self.input_hold:
+            extra.append(Variable("input_hold", "parameter", start=1, type="Integer",
+                                  description="0: inputs held over a step; 1: ramped from the previous "
+                                              "sample (a continuous drive, one step late); set derivatives override both"))
+        return self.variables + extra
 
     def __post_init__(self):
         names = [v.name for v in self.variables]
