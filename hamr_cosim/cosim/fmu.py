@@ -1,0 +1,225 @@
+"""One running FMU behind one small interface: FMI 2.0 CS, FMI 3.0 CS, or FMI 2.0 Model Exchange
+integrated over each communication step by SUNDIALS CVODE (fmpy's wrapper).
+
+The master only needs: set the parameters, initialise, set inputs / get outputs (batched by value
+reference, Real/Float64), step from t by h, terminate. fmpy raises on every FMI status worse than
+warning; the FMU's own log messages are kept so a failure can quote them.
+"""
+
+from __future__ import annotations
+
+import shutil
+from ctypes import byref
+from pathlib import Path
+
+import numpy as np
+from fmpy import extract
+
+STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
+
+
+class _LogSink:
+    """Collects the FMU's log messages of status warning or worse (not printed: headless runs)."""
+
+    def __init__(self):
+        self.messages: list[str] = []
+
+    def add(self, status: int, message: bytes | str) -> None:
+        if status >= 1:
+            text = message.decode("utf-8", "replace") if isinstance(message, bytes) else str(message)
+            label = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+            self.messages.append(f"[{label}] {text}")
+            del self.messages[:-20]
+
+
+class RunningFMU:
+    """Base: extraction and the common calls. Subclasses fill the FMI-version specifics."""
+
+    def __init__(self, path: Path, md, instance_name: str, workdir: Path):
+        self.path, self.md, self.name = path, md, instance_name
+        self.log = _LogSink()
+        self.unzipdir = Path(extract(str(path), unzipdir=str(workdir / instance_name)))
+        self.fmu = None
+
+    # parameters: list of (valueReference, type, value) in the FMU's own units
+    def set_start_values(self, values) -> None:
+        for vr, typ, value in values:
+            if typ in ("Real", "Float64"):
+                self._set_real([vr], [float(value)])
+            elif typ in ("Integer", "Int32", "Int64", "Enumeration"):
+                self._set_int([vr], [int(value)])
+            elif typ == "Boolean":
+                self.fmu.setBoolean([vr], [bool(value)])
+            elif typ == "String":
+                self.fmu.setString([vr], [str(value)])
+
+    def close(self) -> None:
+        if self.fmu is not None:
+            try:
+                self.fmu.terminate()
+            except Exception:  # noqa: BLE001 - a failed FMU may refuse terminate; free it anyway
+                pass
+            try:
+                self.fmu.freeInstance()
+            except Exception:  # noqa: BLE001
+                pass
+            self.fmu = None
+        shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+
+class CoSim2(RunningFMU):
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+        from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+        from fmpy import calloc, free
+
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        cb = fmi2CallbackFunctions()
+        cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: self.log.add(status, msg))
+        cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        try:
+            from fmpy.logging import addLoggerProxy
+
+            addLoggerProxy(byref(cb))
+        except Exception:  # noqa: BLE001 - without the proxy, messages arrive unformatted
+            pass
+        self._callbacks = cb  # keep alive while the FMU runs
+        self.fmu.instantiate(callbacks=cb)
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode()
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+
+    def _set_real(self, vrs, values):
+        self.fmu.setReal(vrs, values)
+
+    def _set_int(self, vrs, values):
+        self.fmu.setInteger(vrs, values)
+
+    def set_real(self, vrs, values) -> None:
+        self.fmu.setReal(vrs, values)
+
+    def get_real(self, vrs) -> list[float]:
+        return self.fmu.getReal(vrs)
+
+    def step(self, t: float, h: float) -> None:
+        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+class CoSim3(RunningFMU):
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi3 import FMU3Slave
+
+        self.fmu = FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.log.add(status, msg))
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode(startTime=start_time)
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+
+    def _set_real(self, vrs, values):
+        self.fmu.setFloat64(vrs, values)
+
+    def _set_int(self, vrs, values):
+        self.fmu.setInt32(vrs, values)
+
+    def set_real(self, vrs, values) -> None:
+        self.fmu.setFloat64(vrs, values)
+
+    def get_real(self, vrs) -> list[float]:
+        return self.fmu.getFloat64(vrs)
+
+    def step(self, t: float, h: float) -> None:
+        _, terminate, early, last = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        if terminate:
+            raise RuntimeError(f"the FMU asked to terminate the simulation at t = {last:g} s")
+        if early:
+            raise RuntimeError(f"the FMU returned early from doStep at t = {last:g} s")
+
+
+class _HeldInputs:
+    """CVODE's root function re-applies inputs; ours are held constant over a communication step."""
+
+    def apply(self, *args, **kwargs):
+        return None
+
+
+class ModelExchange2(CoSim2):
+    """An FMI 2.0 ME FMU stepped like a CS FMU: the master integrates it with CVODE (BDF) between
+    communication points, inputs held. Inputs jump at communication points, so the integrator is
+    re-initialised there (it would otherwise step across the discontinuity with stale history)."""
+
+    def __init__(self, path, md, instance_name, workdir, tolerance: float = 1e-6):
+        super().__init__(path, md, instance_name, workdir)
+        self.tolerance = tolerance
+        self.solver = None
+
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi2 import FMU2Model
+
+        self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate()
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode()
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+        self._event_iteration()
+        self.fmu.enterContinuousTimeMode()
+        self.time = start_time
+        self._first = True
+
+    def _event_iteration(self):
+        more = True
+        while more:
+            more, terminate, *_ = self.fmu.newDiscreteStates()
+            if terminate:
+                raise RuntimeError("the FMU asked to terminate the simulation")
+
+    def _make_solver(self, h: float):
+        from fmpy.sundials import CVodeSolver
+
+        fmu = self.fmu
+        self.solver = CVodeSolver(
+            nx=self.md.numberOfContinuousStates, nz=self.md.numberOfEventIndicators,
+            get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates, get_dx=fmu.getDerivatives,
+            get_z=fmu.getEventIndicators, get_nominals=fmu.getNominalsOfContinuousStates,
+            set_time=fmu.setTime, input=_HeldInputs(), startTime=self.time, maxStep=h,
+            relativeTolerance=self.tolerance, maxNumSteps=100000,
+        )
+
+    def step(self, t: float, h: float) -> None:
+        if self.solver is None:
+            self._make_solver(h)
+        else:
+            self.solver.reset(t)  # inputs were just set: restart from the new right-hand side
+        t_end = t + h
+        time = t
+        while time < t_end - 1e-12 * max(1.0, abs(t_end)):
+            state_event, roots, time = self.solver.step(time, t_end)
+            self.fmu.setTime(time)
+            step_event, terminate = self.fmu.completedIntegratorStep()
+            if terminate:
+                raise RuntimeError(f"the FMU asked to terminate the simulation at t = {time:g} s")
+            if state_event or step_event:
+                self.fmu.enterEventMode()
+                self._event_iteration()
+                self.fmu.enterContinuousTimeMode()
+                self.solver.reset(time)
+        self.time = t_end
+
+
+def open_fmu(path: Path, md, interface: str, instance_name: str, workdir: Path, tolerance: float = 1e-6) -> RunningFMU:
+    major = int(str(md.fmiVersion).split(".")[0])
+    if interface == "me":
+        return ModelExchange2(path, md, instance_name, workdir, tolerance)
+    return (CoSim2 if major == 2 else CoSim3)(path, md, instance_name, workdir)
+
+
+def finite(values) -> bool:
+    return bool(np.all(np.isfinite(values)))

@@ -1,0 +1,372 @@
+"""From a loaded scenario and the FMUs' model descriptions to a checked, runnable system.
+
+Nothing is instantiated here (so `hamr-cosim validate` is cheap); every problem becomes one
+`ScenarioError` naming the scenario file, the key and the fix:
+
+* FMU files that fmpy cannot read, lack the requested interface or a binary for this platform;
+* connections naming variables that do not exist, from a non-output or into a non-input, between
+  different types or incompatible units (scale-only differences are converted), vectors of
+  different sizes, an input fed twice;
+* inputs left unconnected with neither a start value in the FMU nor a value in the scenario;
+* parameters that do not exist, are not parameters, or get a value of the wrong type;
+* algebraic loops: a cycle of direct feedthrough (ModelStructure dependencies; none declared means
+  "depends on every input", as FMI says) through connections without `delay = true`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import fmpy
+from fmpy.model_description import read_model_description
+
+from hamr_cosim.cosim.units import Unit, conversion, unit_table, variable_unit
+from hamr_cosim.scenario.errors import ScenarioError
+from hamr_cosim.scenario.loader import ENDPOINT, LoadedScenario
+
+REAL_TYPES = ("Real", "Float64")
+ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+
+
+@dataclass
+class Role:
+    name: str
+    path: Path
+    md: object
+    interface: str  # "cs" | "me"
+    fmi_major: int
+    variables: dict  # name -> fmpy ModelVariable
+    units: dict[str, Unit]
+    inputs: list[str]  # Real inputs, in value-reference order of the model description
+    outputs: list[str]
+    feedthrough: dict[str, set[str]]  # output -> the inputs it depends on directly
+    step: float
+    ratio: int
+    tolerance: float
+    parameters: list[tuple[int, str, object]] = field(default_factory=list)  # (vr, type, value)
+    input_starts: dict[str, float] = field(default_factory=dict)  # unconnected inputs -> value
+
+    def vr(self, name: str) -> int:
+        return self.variables[name].valueReference
+
+    def unit(self, name: str) -> Unit:
+        return variable_unit(self.variables[name], self.units)
+
+
+@dataclass(frozen=True)
+class Link:
+    src_role: str
+    src: str
+    dst_role: str
+    dst: str
+    factor: float  # v_dst = factor * v_src
+    delay: bool
+    key: str  # scenario key of the connection, for messages
+
+
+@dataclass
+class System:
+    scenario: LoadedScenario
+    roles: dict[str, Role]  # in the scenario's declaration order
+    links: list[Link]
+    order: list[str]  # exchange order: upstream of every direct-feedthrough path first
+    recorded: list[tuple[str, str]]  # (role, output) columns of the results
+
+
+def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
+    """Check the scenario against its FMUs. `plan_file` is the plan CSV to hand the controller
+    (resolved by the caller at run time; at validate time the String parameter is only checked)."""
+    spec, file = sc.spec, sc.file
+    roles: dict[str, Role] = {}
+    for name, rs in spec.fmus.items():
+        roles[name] = _read_role(sc, name)
+
+    links = _links(sc, roles)
+    fed = {(ln.dst_role, ln.dst) for ln in links}
+
+    # Parameters: the role's table, then the scenario-level conveniences (surface, gains, plan).
+    for name, rs in spec.fmus.items():
+        for pname, value in rs.parameters.items():
+            _set_parameter(file, roles[name], pname, value, f"fmus.{name}.parameters.{pname}")
+    if spec.surface is not None:
+        _set_parameter(file, roles[spec.surface.role], spec.surface.parameter, spec.surface.mu, "surface.mu")
+    if spec.gains is not None:
+        for pname, value in spec.gains.as_parameters().items():
+            _set_parameter(file, roles[spec.gains.role], pname, value, f"gains.{pname}")
+    if spec.plan.source != "none":
+        role = roles[spec.plan.role]
+        var = role.variables.get(spec.plan.parameter)
+        if var is None or var.type != "String" or var.causality != "parameter":
+            raise ScenarioError(file, "plan.parameter",
+                                f"role '{role.name}' ({role.path.name}) has no String parameter '{spec.plan.parameter}' for the plan file.",
+                                "point plan.role/plan.parameter at the controller's plan_file parameter, or set source = \"none\".")
+        if plan_file is not None:
+            _set_parameter(file, role, spec.plan.parameter, str(plan_file), "plan")
+
+    # Inputs: each must be fed, or have a value (scenario, else the FMU's start value).
+    for name, rs in spec.fmus.items():
+        role = roles[name]
+        for iname, value in rs.inputs.items():
+            key = f"fmus.{name}.inputs.{iname}"
+            names = _expand(file, role, iname, key, "input")
+            values = value if isinstance(value, list) else [value] * len(names)
+            if len(values) != len(names):
+                raise ScenarioError(file, key, f"{len(values)} values for {len(names)} inputs {iname}[1..{len(names)}].",
+                                    f"give {len(names)} values or one value for all.")
+            for n, v in zip(names, values):
+                if (name, n) in fed:
+                    raise ScenarioError(file, key, f"input '{n}' is both connected and given a constant value.",
+                                        "remove it from inputs or remove the connection.")
+                role.input_starts[n] = float(v)
+        for iname in role.inputs:
+            if (name, iname) in fed or iname in role.input_starts:
+                continue
+            start = role.variables[iname].start
+            if start is None:
+                raise ScenarioError(file, f"fmus.{name}",
+                                    f"input '{iname}' of {role.path.name} is not connected and has no default (no start value).",
+                                    f"connect it in [[connections]] or give it a value: `inputs = {{ \"{iname}\" = … }}`.")
+            role.input_starts[iname] = float(start)
+
+    order = _exchange_order(file, roles, links)
+    recorded = _recorded(sc, roles, links)
+    return System(sc, roles, links, order, recorded)
+
+
+def _read_role(sc: LoadedScenario, name: str) -> Role:
+    file, rs, path = sc.file, sc.spec.fmus[name], sc.fmu_paths[name]
+    key = f"fmus.{name}.fmu"
+    try:
+        md = read_model_description(str(path), validate=True)
+    except Exception as err:  # noqa: BLE001 - fmpy raises many kinds for a broken FMU; all mean "not readable"
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ScenarioError(file, key, f"{path.name} is not a readable FMU: {first}",
+                            "point at a valid FMI 2.0/3.0 .fmu (check it with `fmpy validate`).") from None
+    major = int(str(md.fmiVersion).split(".")[0])
+    if major not in (2, 3):
+        raise ScenarioError(file, key, f"{path.name} is FMI {md.fmiVersion}; the master runs FMI 2.0 and 3.0.",
+                            "export the FMU as FMI 2.0 or 3.0.")
+    has_cs, has_me = md.coSimulation is not None, md.modelExchange is not None
+    interface = rs.interface
+    if interface == "auto":
+        interface = "cs" if has_cs else "me"
+    if interface == "cs" and not has_cs:
+        raise ScenarioError(file, f"fmus.{name}.interface", f"{path.name} offers no Co-Simulation interface.",
+                            "set `interface = \"me\"` (the master integrates it with CVODE).")
+    if interface == "me" and not has_me:
+        raise ScenarioError(file, f"fmus.{name}.interface", f"{path.name} offers no Model Exchange interface.",
+                            "set `interface = \"cs\"` or `\"auto\"`.")
+    if interface == "me" and major == 3:
+        raise ScenarioError(file, f"fmus.{name}.interface", "FMI 3.0 Model Exchange is not supported by the master yet.",
+                            "use the FMU's Co-Simulation interface (`interface = \"cs\"`).")
+    platforms = fmpy.supported_platforms(str(path))
+    wanted = fmpy.platform if major == 2 else fmpy.platform_tuple
+    if wanted not in platforms:
+        raise ScenarioError(file, key, f"{path.name} has no binary for this platform ({wanted}; it has {platforms or 'none'}).",
+                            f"rebuild the FMU for {wanted}.")
+
+    variables = {v.name: v for v in md.modelVariables}
+    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    for n in inputs + outputs:
+        if variables[n].type not in REAL_TYPES:
+            pass  # refused only if a connection uses it (see _links)
+    feedthrough: dict[str, set[str]] = {}
+    input_set = set(inputs)
+    for unknown in md.outputs:
+        out = unknown.variable.name
+        if unknown.dependencies is None:  # FMI: no dependency list means "depends on all inputs"
+            feedthrough[out] = set(inputs)
+        else:
+            feedthrough[out] = {d.name for d in unknown.dependencies if d.name in input_set}
+    for out in outputs:
+        feedthrough.setdefault(out, set(inputs))
+    return Role(name, path, md, interface, major, variables, unit_table(md), inputs, outputs, feedthrough,
+                sc.steps[name], sc.ratios[name], rs.tolerance)
+
+
+def _expand(file: Path, role: Role, name: str, key: str, want: str) -> list[str]:
+    """A scalar variable, or a vector by its base name -> name[1..n]."""
+    if name in role.variables:
+        return [name]
+    elements = []
+    i = 1
+    while f"{name}[{i}]" in role.variables:
+        elements.append(f"{name}[{i}]")
+        i += 1
+    if elements:
+        return elements
+    pool = {v.name for v in role.variables.values() if v.causality == want} or set(role.variables)
+    bases = {ELEMENT.sub(r"\1", n) for n in pool}
+    close = difflib.get_close_matches(name, sorted(bases | pool), n=1)
+    hint = f"did you mean '{close[0]}'? " if close else ""
+    listing = ", ".join(sorted(bases)[:12]) + (", …" if len(bases) > 12 else "")
+    raise ScenarioError(file, key, f"{role.path.name} (role '{role.name}') has no variable '{name}'.",
+                        f"{hint}its {want}s are: {listing or 'none'}.")
+
+
+def _links(sc: LoadedScenario, roles: dict[str, Role]) -> list[Link]:
+    file = sc.file
+    links: list[Link] = []
+    seen: dict[tuple[str, str], str] = {}
+    for i, c in enumerate(sc.spec.connections):
+        key = f"connections[{i}]"
+        src_role_name, src_name = ENDPOINT.match(c.source).groups()
+        src_role = roles[src_role_name]
+        srcs = _expand(file, src_role, src_name, f"{key}.from", "output")
+        for s in srcs:
+            if src_role.variables[s].causality != "output":
+                raise ScenarioError(file, f"{key}.from", f"'{src_role_name}.{s}' is a {src_role.variables[s].causality}, not an output.",
+                                    "connect from an output of that FMU.")
+        for j, target in enumerate(c.targets):
+            tkey = f"{key}.to" if isinstance(c.to, str) else f"{key}.to[{j}]"
+            dst_role_name, dst_name = ENDPOINT.match(target).groups()
+            dst_role = roles[dst_role_name]
+            dsts = _expand(file, dst_role, dst_name, tkey, "input")
+            if len(dsts) != len(srcs):
+                raise ScenarioError(file, tkey, f"'{c.source}' has {len(srcs)} elements but '{target}' has {len(dsts)}.",
+                                    "connect vectors of the same size, or name single elements (e.g. u_sig[1]).")
+            for s, d in zip(srcs, dsts):
+                sv, dv = src_role.variables[s], dst_role.variables[d]
+                if dv.causality != "input":
+                    raise ScenarioError(file, tkey, f"'{dst_role_name}.{d}' is a {dv.causality}, not an input.",
+                                        "connect to an input; parameters are set under [fmus.<role>] parameters.")
+                if sv.type != dv.type:
+                    raise ScenarioError(file, tkey, f"types differ: '{src_role_name}.{s}' is {sv.type}, '{dst_role_name}.{d}' is {dv.type}.",
+                                        "connect variables of the same type.")
+                if sv.type not in REAL_TYPES:
+                    raise ScenarioError(file, tkey, f"'{src_role_name}.{s}' is {sv.type}; the master exchanges Real (Float64) signals only.",
+                                        "connect Real variables.")
+                su, du = src_role.unit(s), dst_role.unit(d)
+                factor = conversion(su, du)
+                if factor is None:
+                    raise ScenarioError(file, tkey,
+                                        f"units are incompatible: '{src_role_name}.{s}' is {su.describe()}, '{dst_role_name}.{d}' is {du.describe()}.",
+                                        "connect signals of the same quantity; units that differ by scale only (mm/m, uA/A) are converted.")
+                if (dst_role_name, d) in seen:
+                    raise ScenarioError(file, tkey, f"input '{dst_role_name}.{d}' is already fed by {seen[(dst_role_name, d)]}.",
+                                        "feed each input from one connection only.")
+                seen[(dst_role_name, d)] = key
+                links.append(Link(src_role_name, s, dst_role_name, d, factor, c.delay, key))
+    return links
+
+
+def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:
+    names = _expand(file, role, pname, key, "parameter")
+    values = value if isinstance(value, list) else [value] * len(names)
+    if len(values) != len(names):
+        raise ScenarioError(file, key, f"{len(values)} values for {len(names)} parameters {pname}[1..{len(names)}].",
+                            f"give {len(names)} values or one value for all.")
+    for n, v in zip(names, values):
+        var = role.variables[n]
+        if var.causality != "parameter":
+            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a {var.causality}, not a parameter.",
+                                "set inputs under `inputs`, or connect them; only parameters go under `parameters`.")
+        if var.variability == "constant":
+            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a constant.", "remove it; constants cannot be changed.")
+        ok = {
+            "Real": isinstance(v, (int, float)) and not isinstance(v, bool),
+            "Float64": isinstance(v, (int, float)) and not isinstance(v, bool),
+            "Integer": isinstance(v, int) and not isinstance(v, bool),
+            "Int32": isinstance(v, int) and not isinstance(v, bool),
+            "Boolean": isinstance(v, bool),
+            "String": isinstance(v, str),
+        }.get(var.type)
+        if not ok:
+            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is {var.type}, got {v!r}.",
+                                f"give a {var.type} value in the unit the FMU declares ({role.unit(n).describe()}).")
+        role.parameters = [p for p in role.parameters if p[0] != var.valueReference or p[1] != var.type]
+        role.parameters.append((var.valueReference, var.type, v))
+
+
+def _exchange_order(file: Path, roles: dict[str, Role], links: list[Link]) -> list[str]:
+    """Roles in an order where every direct-feedthrough path runs forward; refuse algebraic loops."""
+    # Variable-level graph: connection edges (not delayed) and feedthrough inside each FMU.
+    succ: dict[tuple, list[tuple]] = {}
+    for ln in links:
+        if not ln.delay:
+            succ.setdefault(("out", ln.src_role, ln.src), []).append(("in", ln.dst_role, ln.dst))
+    for r in roles.values():
+        for out, ins in r.feedthrough.items():
+            for i in sorted(ins):
+                succ.setdefault(("in", r.name, i), []).append(("out", r.name, out))
+    cycle = _find_cycle(succ)
+    if cycle:
+        chain = " -> ".join(f"{n[1]}.{n[2]}" for n in cycle if n[0] == "out")
+        keys = sorted({ln.key for ln in links if not ln.delay and ("out", ln.src_role, ln.src) in cycle
+                       and ("in", ln.dst_role, ln.dst) in cycle})
+        raise ScenarioError(file, ", ".join(keys) or "connections",
+                            f"algebraic loop with no delay: {chain} -> (back) — each FMU on it passes its input straight to its output.",
+                            "set `delay = true` on one of these connections (feeds the previous communication point's value).")
+    # Role level: A before B when a non-delayed connection carries a feedthrough output of A to B.
+    deps = {name: set() for name in roles}
+    for ln in links:
+        if not ln.delay and ln.src_role != ln.dst_role and roles[ln.src_role].feedthrough.get(ln.src):
+            deps[ln.dst_role].add(ln.src_role)
+    order, done = [], set()
+    names = list(roles)
+    while len(order) < len(names):
+        ready = [n for n in names if n not in done and deps[n] <= done]
+        if not ready:
+            stuck = [n for n in names if n not in done]
+            raise ScenarioError(file, "connections",
+                                f"the feedthrough between roles {stuck} runs both ways, so no exchange order exists.",
+                                "set `delay = true` on one connection between them.")
+        order.append(ready[0])
+        done.add(ready[0])
+    return order
+
+
+def _find_cycle(succ: dict) -> list | None:
+    color: dict = {}
+    for start in sorted(succ, key=repr):
+        if color.get(start):
+            continue
+        stack = [(start, iter(succ.get(start, ())))]
+        path = [start]
+        color[start] = 1
+        while stack:
+            node, it = stack[-1]
+            nxt = next(it, None)
+            if nxt is None:
+                color[node] = 2
+                stack.pop()
+                path.pop()
+                continue
+            c = color.get(nxt, 0)
+            if c == 1:
+                return path[path.index(nxt):]
+            if c == 0:
+                color[nxt] = 1
+                stack.append((nxt, iter(succ.get(nxt, ()))))
+                path.append(nxt)
+    return None
+
+
+def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> list[tuple[str, str]]:
+    """Every connected output, the scenario's extra `output.record`, and the outputs the metrics
+    read when the FMUs have them."""
+    cols: list[tuple[str, str]] = []
+    for ln in links:
+        cols.append((ln.src_role, ln.src))
+    for i, text in enumerate(sc.spec.output.record):
+        role_name, var = ENDPOINT.match(text).groups()
+        for n in _expand(sc.file, roles[role_name], var, f"output.record[{i}]", "output"):
+            if roles[role_name].variables[n].type not in REAL_TYPES:
+                raise ScenarioError(sc.file, f"output.record[{i}]", f"'{role_name}.{n}' is not a Real variable.", "record Real outputs.")
+            cols.append((role_name, n))
+    for name, text in sc.spec.metrics.model_dump().items():
+        if not isinstance(text, str):
+            continue
+        m = ENDPOINT.match(text)
+        if not m or m.group(1) not in roles:
+            continue
+        role = roles[m.group(1)]
+        names = [m.group(2)] if m.group(2) in role.variables else [
+            f"{m.group(2)}[{i}]" for i in range(1, 100) if f"{m.group(2)}[{i}]" in role.variables]
+        cols.extend((role.name, n) for n in names
+                    if role.variables[n].causality == "output" and role.variables[n].type in REAL_TYPES)
+    return list(dict.fromkeys(cols))

@@ -1,0 +1,283 @@
+"""Read a scenario TOML into a checked `LoadedScenario`, or raise one `ScenarioError`.
+
+Checks here need no FMU: TOML syntax, the schema, and the cross-key rules (one duration, roles
+that exist, steps that are whole multiples of the master step, files that exist). The checks
+against the FMUs' model descriptions live in `hamr_cosim.cosim.system`.
+"""
+
+from __future__ import annotations
+
+import difflib
+import importlib.util
+import math
+import re
+import tomllib
+import types
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel, ValidationError
+
+from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.scenario.errors import ScenarioError
+from hamr_cosim.scenario.schema import Scenario
+
+ROLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+ENDPOINT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\.(.+)$")
+HEURISTIC_MODULE = "hamr_cosim.gaits.heuristic"
+
+
+@dataclass(frozen=True)
+class LoadedScenario:
+    """A scenario that passed every check that needs no FMU."""
+
+    spec: Scenario
+    file: Path
+    fmu_paths: dict[str, Path]  # role -> resolved .fmu
+    steps: dict[str, float]  # role -> communication step, s
+    ratios: dict[str, int]  # role -> step / master step
+    n_steps: int  # master steps to run
+    plan_file: Path | None  # resolved plan CSV for source = "file"
+
+    @property
+    def duration(self) -> float:
+        return self.n_steps * self.spec.master.step
+
+    @property
+    def cycle_s(self) -> float | None:
+        f = self.spec.plan.frequency_hz
+        return 1.0 / f if f else None
+
+
+def load_scenario(path: str | Path) -> LoadedScenario:
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(path, "(file)", "the scenario file does not exist.", "give the path of an existing .toml file.")
+    try:
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except UnicodeDecodeError as err:
+        raise ScenarioError(path, "(file)", f"the file is not UTF-8 text ({err.reason}).", "save it as UTF-8 TOML.") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(path, "(syntax)", f"invalid TOML: {err}.", "correct the TOML syntax at that line.") from None
+    return load_scenario_data(data, path)
+
+
+def load_scenario_data(data: Any, file: str | Path) -> LoadedScenario:
+    """Check an already parsed document (what `tomllib` returns) that came from `file`."""
+    file = Path(file)
+    if not isinstance(data, dict):
+        raise ScenarioError(file, "(top level)", "the document is not a table.", "write the scenario as TOML key/value pairs.")
+    try:
+        spec = Scenario.model_validate(data)
+    except ValidationError as err:
+        raise _schema_error(file, data, err) from None
+    return _cross_checks(spec, file)
+
+
+def resolve_path(text: str, scenario_file: Path) -> list[Path]:
+    """Where a relative path may live: beside the scenario file, then in the project root."""
+    p = Path(text).expanduser()
+    if p.is_absolute():
+        return [p]
+    return [(scenario_file.parent / p).resolve(), (REPO_ROOT / p).resolve()]
+
+
+def _existing(text: str, scenario_file: Path, key: str, what: str) -> Path:
+    candidates = resolve_path(text, scenario_file)
+    for c in candidates:
+        if c.is_file():
+            return c
+    tried = " or ".join(str(c) for c in dict.fromkeys(candidates))
+    raise ScenarioError(scenario_file, key, f"{what} '{text}' does not exist (looked for {tried}).",
+                        f"correct the path, or create the file (our FMUs: `hamr-cosim build-fmus`).")
+
+
+def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
+    master_step = spec.master.step
+    roles = list(spec.fmus)
+    for role in roles:
+        if not ROLE_NAME.match(role):
+            raise ScenarioError(file, f"fmus.{role}", f"role name '{role}' is not an identifier.",
+                                "use letters, digits and underscores, starting with a letter (e.g. piezo_drive).")
+
+    # Duration: exactly one of seconds or gait cycles.
+    if (spec.duration_s is None) == (spec.duration_cycles is None):
+        raise ScenarioError(file, "duration_s", "give exactly one of duration_s and duration_cycles.",
+                            "keep one, e.g. `duration_s = 1.5` or `duration_cycles = 15`.")
+    if spec.duration_cycles is not None:
+        if spec.plan.frequency_hz is None:
+            raise ScenarioError(file, "duration_cycles", "a duration in cycles needs the gait frequency.",
+                                "add `frequency_hz = ...` under [plan], or give duration_s.")
+        duration = spec.duration_cycles / spec.plan.frequency_hz
+        key = "duration_cycles"
+    else:
+        duration = spec.duration_s
+        key = "duration_s"
+    n_steps = round(duration / master_step)
+    if n_steps < 1 or not math.isclose(n_steps * master_step, duration, rel_tol=1e-9, abs_tol=1e-12):
+        raise ScenarioError(file, key, f"the duration {duration:g} s is not a whole number of master steps ({master_step:g} s).",
+                            "choose a duration that is a multiple of master.step.")
+
+    steps, ratios = {}, {}
+    for role, rs in spec.fmus.items():
+        h = rs.step if rs.step is not None else master_step
+        ratio = round(h / master_step)
+        if ratio < 1 or not math.isclose(ratio * master_step, h, rel_tol=1e-9):
+            raise ScenarioError(file, f"fmus.{role}.step",
+                                f"the step {h:g} s is not a whole multiple of master.step = {master_step:g} s.",
+                                f"use a multiple of {master_step:g} s (e.g. {max(ratio, 1) * master_step:g}), or change master.step.")
+        steps[role], ratios[role] = ratio * master_step, ratio
+
+    fmu_paths = {role: _existing(rs.fmu, file, f"fmus.{role}.fmu", "the FMU") for role, rs in spec.fmus.items()}
+
+    def need_role(role: str, key: str) -> None:
+        if role not in spec.fmus:
+            close = difflib.get_close_matches(role, roles, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else ""
+            raise ScenarioError(file, key, f"role '{role}' is not one of the scenario's FMUs {roles}{hint}.",
+                                f"add a [fmus.{role}] table or name an existing role.")
+
+    def check_endpoint(text: str, key: str) -> None:
+        m = ENDPOINT.match(text)
+        if not m:
+            raise ScenarioError(file, key, f"'{text}' is not of the form role.variable.",
+                                "write e.g. \"controller.u_sig\" (a vector by its base name) or \"encoder.i_m[3]\".")
+        need_role(m.group(1), key)
+
+    for i, c in enumerate(spec.connections):
+        check_endpoint(c.source, f"connections[{i}].from")
+        if not c.targets:
+            raise ScenarioError(file, f"connections[{i}].to", "the connection has no target.", "list at least one role.variable.")
+        for j, t in enumerate(c.targets):
+            check_endpoint(t, f"connections[{i}].to" if isinstance(c.to, str) else f"connections[{i}].to[{j}]")
+    for i, r in enumerate(spec.output.record):
+        check_endpoint(r, f"output.record[{i}]")
+
+    if spec.surface is not None:
+        need_role(spec.surface.role, "surface.role")
+    if spec.gains is not None:
+        need_role(spec.gains.role, "gains.role")
+
+    plan_file = None
+    plan = spec.plan
+    if plan.source != "none":
+        need_role(plan.role, "plan.role")
+    if plan.source == "file":
+        if plan.file is None:
+            raise ScenarioError(file, "plan.file", "plan source 'file' needs the plan CSV.", "add `file = \"….plan.csv\"` under [plan].")
+        plan_file = _existing(plan.file, file, "plan.file", "the plan file")
+    elif plan.file is not None:
+        raise ScenarioError(file, "plan.file", f"a plan file is given but plan.source is '{plan.source}'.",
+                            "set `source = \"file\"` or remove `file`.")
+    if plan.source == "heuristic":
+        if plan.frequency_hz is None:
+            raise ScenarioError(file, "plan.frequency_hz", "the heuristic gait needs its frequency.", "add `frequency_hz = 10` under [plan].")
+        if importlib.util.find_spec(HEURISTIC_MODULE.rsplit(".", 1)[0]) is None or importlib.util.find_spec(HEURISTIC_MODULE) is None:
+            raise ScenarioError(file, "plan.source", f"the heuristic gait module {HEURISTIC_MODULE} is not installed.",
+                                "merge the planner branch (it provides heuristic_trot), or give a plan file with source = \"file\".")
+    elif plan.options:
+        raise ScenarioError(file, "plan.options", "plan options only apply to source = 'heuristic'.", "remove [plan] options.")
+
+    return LoadedScenario(spec, file, fmu_paths, steps, ratios, n_steps, plan_file)
+
+
+# ---------------------------------------------------------------------------------------------
+# pydantic's errors -> one message naming the key and the fix.
+
+def _schema_error(file: Path, data: dict, err: ValidationError) -> ScenarioError:
+    e = err.errors()[0]
+    loc = _document_loc(data, e["loc"])
+    key = _key_text(loc)
+    kind = e["type"]
+    if kind == "extra_forbidden":
+        allowed = _allowed_keys(loc[:-1])
+        close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        return ScenarioError(file, key, f"unknown key '{loc[-1]}'.",
+                             f"{hint}remove it or use one of: {', '.join(allowed)}.")
+    if kind == "missing":
+        return ScenarioError(file, key, "this key is required but missing.", f"add `{loc[-1]} = …`.")
+    value = e.get("input")
+    same = [x for x in err.errors() if _document_loc(data, x["loc"]) == loc]
+    if len(same) > 1 and all(x["type"].endswith("_type") for x in same):
+        # a union (e.g. a parameter value): list the types it accepts
+        wanted = ", ".join(dict.fromkeys(x["msg"].removeprefix("Input should be ") for x in same))
+        return ScenarioError(file, key, f"the value {_short(value)} has the wrong type.", f"give one of: {wanted}.")
+    shown = _short(value)
+    fixes = {
+        "greater_than": "give a positive value.",
+        "greater_than_equal": "give a larger value.",
+        "less_than": "give a smaller value.",
+        "less_than_equal": "give a smaller value.",
+        "literal_error": "use one of the listed values.",
+        "string_pattern_mismatch": "correct the text to the pattern shown.",
+        "too_short": "give a non-empty value.",
+    }
+    fix = fixes.get(kind, f"give a value of the right type ({e['msg'].removeprefix('Input should be ')}).")
+    return ScenarioError(file, key, f"{e['msg']} (got {shown}).", fix)
+
+
+def _short(value: Any) -> str:
+    shown = repr(value)
+    return shown if len(shown) <= 60 else shown[:57] + "..."
+
+
+def _document_loc(data: Any, loc: tuple) -> tuple:
+    """pydantic's location, keeping only the parts that exist in the document (union members and
+    the like are pydantic's own names); the missing/unknown key itself is kept."""
+    out, node = [], data
+    for part in loc:
+        if isinstance(node, dict) and part in node:
+            out.append(part)
+            node = node[part]
+        elif isinstance(node, list) and isinstance(part, int) and 0 <= part < len(node):
+            out.append(part)
+            node = node[part]
+        elif part == "from_" or (isinstance(node, dict) and isinstance(part, str) and not _is_type_name(part)):
+            out.append(part)  # a missing key, named as in the file
+            node = None
+    return tuple(out)
+
+
+def _is_type_name(part: str) -> bool:
+    return bool(re.match(r"^(bool|int|float|str|list\[.*\]|dict\[.*\]|none|literal\[.*\])$", part, re.I))
+
+
+def _key_text(loc: tuple) -> str:
+    text = ""
+    for part in loc:
+        if isinstance(part, int):
+            text += f"[{part}]"
+        else:
+            text += ("." if text else "") + str(part)
+    return text or "(top level)"
+
+
+def _allowed_keys(loc: tuple) -> list[str]:
+    """The keys the schema allows in the table at `loc`."""
+    import typing
+
+    def strip_optional(ann):
+        args = [a for a in typing.get_args(ann) if a is not type(None)]
+        return args[0] if typing.get_origin(ann) in (typing.Union, types.UnionType) and len(args) == 1 else ann
+
+    ann: Any = Scenario
+    for part in loc:
+        ann = strip_optional(ann)
+        origin = typing.get_origin(ann)
+        if origin is dict:
+            ann = typing.get_args(ann)[1]
+        elif origin is list:
+            ann = typing.get_args(ann)[0]
+        elif isinstance(ann, type) and issubclass(ann, BaseModel):
+            field = next((f for n, f in ann.model_fields.items() if (f.alias or n) == part), None)
+            if field is None:
+                return []
+            ann = field.annotation
+        else:
+            return []
+    ann = strip_optional(ann)
+    if isinstance(ann, type) and issubclass(ann, BaseModel):
+        return [f.alias or name for name, f in ann.model_fields.items()]
+    return []

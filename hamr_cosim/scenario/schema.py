@@ -1,0 +1,125 @@
+"""The scenario file's schema (pydantic, strict: no unknown keys, no silent type coercion).
+
+This checks the document's shape and the values that need no FMU; `hamr_cosim.scenario.loader`
+adds the cross-key checks and `hamr_cosim.cosim.system` the checks against the FMUs' model
+descriptions (variables, units, causality, unconnected inputs, algebraic loops).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+ParameterValue = bool | int | float | str | list[float]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+class RoleSpec(_Strict):
+    """One FMU filling one role (`[fmus.<role>]`)."""
+
+    fmu: str = Field(min_length=1, description="Path of the .fmu (relative: to the scenario's folder, then the project root).")
+    interface: Literal["auto", "cs", "me"] = Field(
+        "auto", description="Co-Simulation, Model Exchange (integrated by the master with CVODE), or auto (CS if offered)."
+    )
+    step: float | None = Field(None, gt=0, description="Communication step of this FMU, s (default: master.step).")
+    parameters: dict[str, ParameterValue] = Field(
+        default_factory=dict, description="Parameter start values in the unit the FMU declares; a list sets name[1..n]."
+    )
+    inputs: dict[str, float | list[float]] = Field(
+        default_factory=dict, description="Constant values of inputs that no connection feeds."
+    )
+    tolerance: float = Field(1e-6, gt=0, lt=1, description="Relative tolerance of CVODE (Model Exchange only).")
+
+
+class Connection(_Strict):
+    """`[[connections]]`: one output feeding one or more inputs. A vector name (`u_sig`) connects
+    every element `u_sig[1..n]` in order."""
+
+    source: str = Field(alias="from", min_length=1)
+    to: str | list[str]
+    delay: bool = Field(False, description="Feed the value of the previous communication point (breaks an algebraic loop).")
+
+    @property
+    def targets(self) -> list[str]:
+        return [self.to] if isinstance(self.to, str) else list(self.to)
+
+
+class Master(_Strict):
+    step: float = Field(0.0004, gt=0, description="Base (macro) step, s; every FMU's step is a whole multiple of it.")
+    algorithm: Literal["jacobi"] = Field("jacobi", description="Stepping order (see README: the master).")
+    start_time: float = Field(0.0, ge=0)
+
+
+class Surface(_Strict):
+    mu: float = Field(ge=0, le=10, description="Coulomb friction coefficient of the ground.")
+    role: str = "mechanics"
+    parameter: str = "mu"
+
+
+class Plan(_Strict):
+    source: Literal["heuristic", "file", "none"] = "none"
+    file: str | None = Field(None, description="Plan CSV (source = 'file').")
+    frequency_hz: float | None = Field(None, gt=0, le=1000, description="Gait frequency; also defines a cycle.")
+    options: dict[str, bool | int | float | str] = Field(
+        default_factory=dict, description="Keyword arguments of the heuristic gait generator."
+    )
+    role: str = "controller"
+    parameter: str = "plan_file"
+
+
+class Gains(_Strict):
+    role: str = "controller"
+    Kf_swing: float | None = None
+    Kf_lift: float | None = None
+    Kp_swing: float | None = None
+    Kp_lift: float | None = None
+    Kd_swing: float | None = None
+    Kd_lift: float | None = None
+    ramp_time: float | None = Field(None, ge=0)
+
+    def as_parameters(self) -> dict[str, float]:
+        return {k: v for k, v in self.model_dump(exclude={"role"}).items() if v is not None}
+
+
+class Output(_Strict):
+    results: str = Field("results.csv", pattern=r"\.csv$", description="Tabular results (CSV), in the run folder.")
+    rrd: str = Field("trial.rrd", pattern=r"\.rrd$", description="Rerun recording, in the run folder.")
+    metrics: str = Field("metrics.json", pattern=r"\.json$")
+    record: list[str] = Field(default_factory=list, description="Extra 'role.variable' outputs to record.")
+    flush_s: float = Field(1.0, gt=0, le=60, description="Write results to disk every this many simulated seconds.")
+
+
+class MetricSignals(_Strict):
+    """Which recorded signals the metrics read (role.variable; vectors by base name)."""
+
+    skip_cycles: int = Field(2, ge=0, description="Initial (ramp) cycles left out of the steady-state figures.")
+    body_x: str = "mechanics.com_x"
+    body_z: str = "mechanics.com_z"
+    foot_x: str = "mechanics.foot_x"
+    leg_planned_x: str = "controller.leg_des_x"
+    leg_planned_z: str = "controller.leg_des_z"
+    leg_true_x: str = "mechanics.leg_x"
+    leg_true_z: str = "mechanics.leg_z"
+    leg_est_x: str = "encoder.leg_est_x"
+    leg_est_z: str = "encoder.leg_est_z"
+    drive_voltage: str = "controller.u_sig"
+    drive_current: str = "piezo_drive.i_shunt"
+
+
+class Scenario(_Strict):
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    description: str = ""
+    duration_s: float | None = Field(None, gt=0, le=3600)
+    duration_cycles: float | None = Field(None, gt=0, le=100000)
+    master: Master = Field(default_factory=Master)
+    fmus: dict[str, RoleSpec] = Field(min_length=1)
+    connections: list[Connection] = Field(default_factory=list)
+    surface: Surface | None = None
+    plan: Plan = Field(default_factory=Plan)
+    gains: Gains | None = None
+    output: Output = Field(default_factory=Output)
+    metrics: MetricSignals = Field(default_factory=MetricSignals)

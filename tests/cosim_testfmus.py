@@ -1,0 +1,452 @@
+"""Small hand-written C FMUs for testing the co-simulation master (not made by our exporter).
+
+Each test FMU is a few lines of C model code (derivatives, outputs, discrete update) dropped into a
+generic FMI 2.0 (Co-Simulation + Model Exchange) or FMI 3.0 (Co-Simulation) runtime written here,
+compiled with gcc and zipped with a modelDescription.xml generated from the variable list. The FMUs
+are loaded by the master through fmpy exactly like third-party FMUs; nothing of the FMI layer is
+mocked.
+
+Every test FMU has two extra parameters used by the failure tests: `fail_at` (s; doStep returns
+fmi2Error from that communication point on; < 0: never) and `nan_at` (s; the first output becomes
+NaN from that time on; < 0: never).
+
+C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` is `VEC(u_sig, 3)`;
+states are `X[i]`, derivatives `DX[i]`, time `TIME`.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import uuid
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+# SI base-unit exponents (kg, m, s, A) and factor of the units the test FMUs use.
+UNITS = {
+    "V": (1, 2, -3, -1, 1.0),
+    "A": (0, 0, 0, 1, 1.0),
+    "uA": (0, 0, 0, 1, 1e-6),
+    "mm": (0, 1, 0, 0, 1e-3),
+    "m": (0, 1, 0, 0, 1.0),
+    "m/s": (0, 1, -1, 0, 1.0),
+    "mm/s": (0, 1, -1, 0, 1e-3),
+    "s": (0, 0, 1, 0, 1.0),
+    "Hz": (0, 0, -1, 0, 1.0),
+    "Ohm": (1, 2, -3, -2, 1.0),
+    "F": (-1, -2, 4, 2, 1.0),
+    "nF": (-1, -2, 4, 2, 1e-9),
+    "m/s/A": (0, 1, -1, -1, 1.0),
+    "1": (0, 0, 0, 0, 1.0),
+}
+
+
+@dataclass
+class Var:
+    name: str
+    causality: str  # input | output | parameter | local
+    unit: str | None = None
+    start: float | None = 0.0
+    deps: list[str] | None = None  # outputs: input names it depends on; None = all (FMI default)
+    type: str = "Real"
+
+
+def vec(base: str, n: int, causality: str, unit: str | None, start: float | None = 0.0, deps=None, type="Real"):
+    return [Var(f"{base}[{i}]", causality, unit, start, deps, type) for i in range(1, n + 1)]
+
+
+def _cname(name: str) -> str:
+    return re.sub(r"\W", "_", name.replace("]", ""))
+
+
+FMI2_RUNTIME = r"""
+#include <math.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+typedef void* fmi2Component; typedef unsigned int fmi2ValueReference; typedef double fmi2Real;
+typedef int fmi2Integer; typedef int fmi2Boolean; typedef const char* fmi2String;
+typedef struct { void (*logger)(void*, fmi2String, int, fmi2String, fmi2String, ...);
+  void* a; void* f; void* s; void* env; } fmi2CallbackFunctions;
+typedef struct { fmi2Boolean newDiscreteStatesNeeded, terminateSimulation,
+  nominalsOfContinuousStatesChanged, valuesOfContinuousStatesChanged, nextEventTimeDefined;
+  fmi2Real nextEventTime; } fmi2EventInfo;
+typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time;
+  const fmi2CallbackFunctions* cb; char name[128]; } Inst;
+#define V(k) (m->r[VR_##k])
+#define VEC(b, i) (m->r[VR_##b##_1 + (i) - 1])
+#define X (m->x)
+#define DX (m->dx)
+#define TIME (m->time)
+static void model_init(Inst* m) { (void)m; MODEL_INIT }
+static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
+static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
+static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
+static void outputs(Inst* m) {
+  model_outputs(m);
+  if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
+}
+const char* fmi2GetTypesPlatform(void) { return "default"; }
+const char* fmi2GetVersion(void) { return "2.0"; }
+int fmi2SetDebugLogging(void* c, int l, size_t n, const char* cat[]) { return 0; }
+void* fmi2Instantiate(const char* name, int type, const char* guid, const char* res,
+                      const fmi2CallbackFunctions* cb, int vis, int log) {
+  Inst* m = calloc(1, sizeof(Inst)); m->cb = cb; snprintf(m->name, 128, "%s", name);
+  START_VALUES
+  model_init(m); return m; }
+void fmi2FreeInstance(void* c) { free(c); }
+int fmi2SetupExperiment(void* c, int td, double tol, double t0, int sd, double t1) {
+  ((Inst*)c)->time = t0; return 0; }
+int fmi2EnterInitializationMode(void* c) { return 0; }
+int fmi2ExitInitializationMode(void* c) { model_init((Inst*)c); outputs((Inst*)c); return 0; }
+int fmi2Terminate(void* c) { return 0; }
+int fmi2Reset(void* c) { return 0; }
+int fmi2GetReal(void* c, const fmi2ValueReference vr[], size_t n, double v[]) {
+  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
+  return 0; }
+int fmi2SetReal(void* c, const fmi2ValueReference vr[], size_t n, const double v[]) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; m->r[vr[i]] = v[i]; }
+  return 0; }
+int fmi2GetInteger(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
+int fmi2SetInteger(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
+int fmi2GetBoolean(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
+int fmi2SetBoolean(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
+int fmi2GetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) { return n ? 3 : 0; }
+int fmi2SetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) { return n ? 3 : 0; }
+static void rhs(Inst* m, const double* x, double* k) {
+  double save[NX + 1]; memcpy(save, m->x, sizeof save); memcpy(m->x, x, sizeof save);
+  model_derivatives(m); memcpy(k, m->dx, sizeof save); memcpy(m->x, save, sizeof save); }
+int fmi2DoStep(void* c, double t, double h, int noSet) {
+  Inst* m = c;
+  if (V(fail_at) >= 0 && t >= V(fail_at) - 1e-12) {
+    if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logError", "failing as asked at t = %g", t);
+    return 3; }
+  int ns = SUBSTEPS; double dt = h / ns;
+  for (int s = 0; s < ns && NX > 0; s++) {
+    double k1[NX + 1], k2[NX + 1], k3[NX + 1], k4[NX + 1], y[NX + 1];
+    m->time = t + s * dt; rhs(m, m->x, k1);
+    for (int i = 0; i < NX; i++) y[i] = m->x[i] + 0.5 * dt * k1[i];
+    m->time = t + (s + 0.5) * dt; rhs(m, y, k2);
+    for (int i = 0; i < NX; i++) y[i] = m->x[i] + 0.5 * dt * k2[i];
+    rhs(m, y, k3);
+    for (int i = 0; i < NX; i++) y[i] = m->x[i] + dt * k3[i];
+    m->time = t + (s + 1) * dt; rhs(m, y, k4);
+    for (int i = 0; i < NX; i++) m->x[i] += dt / 6 * (k1[i] + 2 * k2[i] + 2 * k3[i] + k4[i]);
+  }
+  m->time = t + h; model_discrete(m, h); outputs(m); return 0; }
+int fmi2SetTime(void* c, double t) { ((Inst*)c)->time = t; return 0; }
+int fmi2SetContinuousStates(void* c, const double x[], size_t n) { memcpy(((Inst*)c)->x, x, n * sizeof(double)); return 0; }
+int fmi2GetContinuousStates(void* c, double x[], size_t n) { memcpy(x, ((Inst*)c)->x, n * sizeof(double)); return 0; }
+int fmi2GetDerivatives(void* c, double dx[], size_t n) { Inst* m = c; model_derivatives(m); memcpy(dx, m->dx, n * sizeof(double)); return 0; }
+int fmi2GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size_t i = 0; i < n; i++) x[i] = 1.0; return 0; }
+int fmi2GetEventIndicators(void* c, double z[], size_t n) { return 0; }
+int fmi2EnterEventMode(void* c) { return 0; }
+int fmi2EnterContinuousTimeMode(void* c) { return 0; }
+int fmi2NewDiscreteStates(void* c, fmi2EventInfo* e) { memset(e, 0, sizeof *e); return 0; }
+int fmi2CompletedIntegratorStep(void* c, int ns, int* ev, int* term) {
+  Inst* m = c; *ev = 0; *term = 0;
+  if (V(fail_at) >= 0 && m->time >= V(fail_at) - 1e-12) return 3;
+  return 0; }
+"""
+
+FMI3_RUNTIME = r"""
+#include <math.h>
+#include <stdbool.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; } Inst;
+#define V(k) (m->r[VR_##k])
+#define VEC(b, i) (m->r[VR_##b##_1 + (i) - 1])
+#define X (m->x)
+#define DX (m->dx)
+#define TIME (m->time)
+static void model_init(Inst* m) { (void)m; MODEL_INIT }
+static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
+static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
+static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
+static void outputs(Inst* m) {
+  model_outputs(m);
+  if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
+}
+const char* fmi3GetVersion(void) { return "3.0"; }
+int fmi3SetDebugLogging(void* c, bool l, size_t n, const char* cat[]) { return 0; }
+void* fmi3InstantiateCoSimulation(const char* name, const char* token, const char* res, bool vis,
+    bool log, bool evm, bool early, const uint32_t* req, size_t nreq, void* env, void* logm, void* upd) {
+  Inst* m = calloc(1, sizeof(Inst));
+  START_VALUES
+  model_init(m); return m; }
+void fmi3FreeInstance(void* c) { free(c); }
+int fmi3EnterInitializationMode(void* c, bool td, double tol, double t0, bool sd, double t1) {
+  ((Inst*)c)->time = t0; return 0; }
+int fmi3ExitInitializationMode(void* c) { model_init((Inst*)c); outputs((Inst*)c); return 0; }
+int fmi3Terminate(void* c) { return 0; }
+int fmi3GetFloat64(void* c, const uint32_t vr[], size_t n, double v[], size_t nv) {
+  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
+  return 0; }
+int fmi3SetFloat64(void* c, const uint32_t vr[], size_t n, const double v[], size_t nv) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; m->r[vr[i]] = v[i]; }
+  return 0; }
+int fmi3DoStep(void* c, double t, double h, bool noSet, bool* ev, bool* term, bool* early, double* last) {
+  Inst* m = c; *ev = false; *term = false; *early = false;
+  if (V(fail_at) >= 0 && t >= V(fail_at) - 1e-12) { *last = t; return 3; }
+  int ns = SUBSTEPS; double dt = h / ns;
+  for (int s = 0; s < ns && NX > 0; s++) {
+    m->time = t + s * dt; model_derivatives(m);
+    for (int i = 0; i < NX; i++) m->x[i] += dt * m->dx[i];
+  }
+  m->time = t + h; model_discrete(m, h); outputs(m); *last = t + h; return 0; }
+"""
+
+
+def build_test_fmu(
+    out_dir: Path,
+    model_id: str,
+    variables: list[Var],
+    *,
+    n_states: int = 0,
+    init: str = "",
+    derivatives: str = "",
+    outputs: str = "",
+    discrete: str = "",
+    substeps: int = 8,
+    fmi: int = 2,
+    interfaces: tuple[str, ...] = ("cs", "me"),
+) -> Path:
+    """Compile the model into `out_dir/<model_id>.fmu` and return its path."""
+    variables = [*variables, Var("fail_at", "parameter", "s", -1.0), Var("nan_at", "parameter", "s", -1.0)]
+    build = out_dir / f"{model_id}_src"
+    build.mkdir(parents=True, exist_ok=True)
+    index = {v.name: i for i, v in enumerate(variables)}
+    first_output = next(i for i, v in enumerate(variables) if v.causality == "output")
+    defines = [f"#define VR_{_cname(v.name)} {i}" for i, v in enumerate(variables)]
+    starts = "\n  ".join(f"m->r[{i}] = {v.start!r};" for i, v in enumerate(variables) if v.start is not None)
+    header = "\n".join(
+        [f"#define NR {len(variables)}", f"#define NX {n_states}", f"#define SUBSTEPS {substeps}",
+         f"#define FIRST_OUTPUT {first_output}", *defines]
+    )
+    runtime = FMI2_RUNTIME if fmi == 2 else FMI3_RUNTIME
+    for key, text in {"MODEL_INIT": init, "MODEL_DERIVATIVES": derivatives, "MODEL_OUTPUTS": outputs,
+                      "MODEL_DISCRETE": discrete, "START_VALUES": starts}.items():
+        runtime = runtime.replace(key, text)
+    # fmpy binds every function of the FMI API; the ones these FMUs do not need return fmi2Error.
+    from fmpy.fmi2 import FMU2Model, FMU2Slave
+    from fmpy.fmi3 import FMU3Slave
+
+    prefix = "fmi2" if fmi == 2 else "fmi3"
+    api = sorted({n for cls in ((FMU2Model, FMU2Slave) if fmi == 2 else (FMU3Slave,)) for n in dir(cls) if n.startswith(prefix)})
+    stubs = "\n".join(f"int {n}(void) {{ return 3; }}" for n in api if not re.search(rf"\b{n}\(", runtime))
+    src = build / f"{model_id}.c"
+    src.write_text(header + "\n" + runtime + "\n" + stubs + "\n")
+    platform = "linux64" if fmi == 2 else "x86_64-linux"
+    so = build / "binaries" / platform / f"{model_id}.so"
+    so.parent.mkdir(parents=True, exist_ok=True)
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", str(so), str(src), "-lm"], check=True)
+    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces)
+    fmu = out_dir / f"{model_id}.fmu"
+    with zipfile.ZipFile(fmu, "w") as z:
+        z.writestr("modelDescription.xml", xml)
+        z.write(so, f"binaries/{platform}/{model_id}.so")
+        z.write(src, f"sources/{model_id}.c")
+    return fmu
+
+
+def _model_description(model_id, variables, index, n_states, fmi, interfaces) -> str:
+    token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, model_id)) + "}"
+    used = sorted({v.unit for v in variables if v.unit})
+    units = []
+    for u in used:
+        kg, m, s, a, factor = UNITS[u]
+        attrs = " ".join(f'{k}="{e}"' for k, e in zip(("kg", "m", "s", "A"), (kg, m, s, a)) if e)
+        units.append(f'<Unit name="{u}"><BaseUnit {attrs} factor="{factor!r}"/></Unit>')
+    outputs = [v for v in variables if v.causality == "output"]
+    if fmi == 2:
+        sv = []
+        for v in variables:
+            variability = ' variability="fixed"' if v.causality == "parameter" else ""
+            initial = ' initial="exact"' if v.causality in ("parameter", "local") else ""
+            unit = f' unit="{v.unit}"' if v.unit else ""
+            start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
+            sv.append(f'<ScalarVariable name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
+                      f'{variability}{initial}><{v.type}{unit}{start}/></ScalarVariable>')
+        outs = []
+        for v in outputs:
+            deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d] + 1) for d in v.deps)}"'
+            outs.append(f'<Unknown index="{index[v.name] + 1}"{deps}/>')
+        # Model Exchange needs the states and derivatives declared (fmpy counts <Derivatives>);
+        # their value references lie past the runtime's table, the master never reads them.
+        ders = []
+        for i in range(n_states):
+            n = len(sv)
+            sv.append(f'<ScalarVariable name="_x[{i + 1}]" valueReference="{10000 + i}" causality="local"><Real/></ScalarVariable>')
+            sv.append(f'<ScalarVariable name="der(_x[{i + 1}])" valueReference="{20000 + i}" causality="local">'
+                      f'<Real derivative="{n + 1}"/></ScalarVariable>')
+            ders.append(f'<Unknown index="{n + 2}"/>')
+        derivs = f"<Derivatives>{''.join(ders)}</Derivatives>" if ders else ""
+        kinds = ""
+        if "cs" in interfaces:
+            kinds += f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
+        if "me" in interfaces:
+            kinds += f'<ModelExchange modelIdentifier="{model_id}"/>'
+        return (
+            f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="2.0" modelName="{model_id}" '
+            f'guid="{token}" variableNamingConvention="structured" numberOfEventIndicators="0">{kinds}'
+            f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(sv)}</ModelVariables>'
+            f'<ModelStructure><Outputs>{"".join(outs)}</Outputs>{derivs}</ModelStructure></fmiModelDescription>'
+        )
+    fv = [f'<Float64 name="time" valueReference="{len(variables)}" causality="independent" variability="continuous"/>']
+    for v in variables:
+        variability = ' variability="fixed"' if v.causality == "parameter" else ""
+        unit = f' unit="{v.unit}"' if v.unit else ""
+        start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
+        fv.append(f'<Float64 name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
+                  f'{variability}{unit}{start}/>')
+    outs = []
+    for v in outputs:
+        deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d]) for d in v.deps)}"'
+        outs.append(f'<Output valueReference="{index[v.name]}"{deps}/>')
+    return (
+        f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="3.0" modelName="{model_id}" '
+        f'instantiationToken="{token}" variableNamingConvention="structured">'
+        f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
+        f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(fv)}</ModelVariables>'
+        f'<ModelStructure>{"".join(outs)}</ModelStructure></fmiModelDescription>'
+    )
+
+
+# ---------------------------------------------------------------------------------------------
+# The test models: a toy HAMR loop with the piezo_drive ports of fmus/PORTS.md.
+
+def circuit_fmu(out_dir: Path, model_id="circuit", current_unit="uA", fmi=2, interfaces=("cs", "me")) -> Path:
+    """First-order circuit with the piezo_drive ports: C du_act/dt = (u_sig - u_act)/Rs - v/X.
+    `current_unit="A"` makes the plain-SI third-party variant (i_shunt in A instead of uA)."""
+    scale = {"uA": 1e6, "A": 1.0}[current_unit]
+    variables = [
+        *vec("u_sig", 8, "input", "V", 112.5),
+        *vec("tip_velocity", 8, "input", "m/s", 0.0),
+        *vec("u_act", 8, "output", "V", deps=[]),
+        *vec("i_shunt", 8, "output", current_unit, deps=[f"u_sig[{i}]" for i in range(1, 9)]),
+        Var("Rs", "parameter", "Ohm", 2.0e5),
+        Var("C", "parameter", "F", 1.0e-8),
+        Var("X", "parameter", "m/s/A", 1.0e4),
+    ]
+    return build_test_fmu(
+        out_dir, model_id, variables, n_states=8, fmi=fmi, interfaces=interfaces,
+        init="for (int i = 0; i < 8; i++) X[i] = VEC(u_sig, i + 1);",
+        derivatives="for (int i = 0; i < 8; i++) DX[i] = ((VEC(u_sig, i + 1) - X[i]) / V(Rs)"
+                    " - VEC(tip_velocity, i + 1) / V(X)) / V(C);",
+        outputs="for (int i = 0; i < 8; i++) { VEC(u_act, i + 1) = X[i];"
+                f" VEC(i_shunt, i + 1) = {scale!r} * (VEC(u_sig, i + 1) - X[i]) / V(Rs); }}",
+    )
+
+
+def controller_fmu(out_dir: Path, model_id="controller", feedthrough=False) -> Path:
+    """Open-loop trot-like drive: u_sig = 112.5 + amp sin(2 pi f t + phase), + Kp (0 - leg_est_x)."""
+    deps = [f"leg_est_x[{i}]" for i in range(1, 5)] if feedthrough else []
+    variables = [
+        *vec("leg_est_x", 4, "input", "mm", 0.0),
+        *vec("u_sig", 8, "output", "V", deps=deps),
+        Var("frequency", "parameter", "Hz", 10.0),
+        Var("amplitude", "parameter", "V", 100.0),
+        Var("Kp", "parameter", "1", 0.0),
+    ]
+    return build_test_fmu(
+        out_dir, model_id, variables,
+        outputs="for (int i = 0; i < 8; i++) { double ph = (i % 2) * 1.5707963 + ((i / 2) % 3 == 0 ? 0 : 3.1415926);"
+                " double u = 112.5 + V(amplitude) * sin(6.283185307 * V(frequency) * TIME + ph)"
+                " - V(Kp) * VEC(leg_est_x, i / 2 + 1);"
+                " VEC(u_sig, i + 1) = u < 0 ? 0 : (u > 225 ? 225 : u); }",
+    )
+
+
+def mechanics_fmu(out_dir: Path, model_id="mechanics") -> Path:
+    """Toy legs: each actuator tip is a damped oscillator driven by (u_act - 112.5); the body moves
+    forward when the swing tips move back while the lift tips are down."""
+    variables = [
+        *vec("u_act", 8, "input", "V", 112.5),
+        *vec("tip_deflection", 8, "output", "mm", deps=[]),
+        *vec("tip_velocity", 8, "output", "m/s", deps=[]),
+        *vec("leg_x", 4, "output", "mm", deps=[]),
+        *vec("foot_x", 4, "output", "mm", deps=[]),
+        Var("com_x", "output", "mm", deps=[]),
+        Var("com_z", "output", "mm", deps=[]),
+        Var("mu", "parameter", "1", 0.5),
+    ]
+    # States: 8 deflections (mm), 8 velocities (m/s = mm/ms), body x (mm).
+    return build_test_fmu(
+        out_dir, model_id, variables, n_states=17,
+        derivatives="double w = 6.283185307 * 200.0, push = 0;"
+                    " for (int i = 0; i < 8; i++) { DX[i] = 1000.0 * X[8 + i];"
+                    " DX[8 + i] = 1e-3 * w * w * (0.001 * (VEC(u_act, i + 1) - 112.5) - X[i]) - 2 * 0.3 * w * X[8 + i]; }"
+                    " for (int l = 0; l < 4; l++) { double down = X[2 * l + 1] < 0 ? 1.0 : 0.0;"
+                    " push += down * V(mu) * (X[8 + 2 * l] < 0 ? -X[8 + 2 * l] : 0); }"
+                    " DX[16] = 1000.0 * 14.3 * push / 4.0;",
+        outputs="for (int i = 0; i < 8; i++) { VEC(tip_deflection, i + 1) = X[i]; VEC(tip_velocity, i + 1) = X[8 + i]; }"
+                " for (int l = 0; l < 4; l++) { VEC(leg_x, l + 1) = -14.3 * X[2 * l];"
+                " VEC(foot_x, l + 1) = X[16] + VEC(leg_x, l + 1); }"
+                " V(com_x) = X[16]; V(com_z) = 12.0 + 13.0 * X[1];",
+    )
+
+
+def mocap_fmu(out_dir: Path, model_id="mocap") -> Path:
+    """Sample and hold: the outputs are the inputs sampled at the start of each communication step."""
+    variables = [
+        *vec("leg_x", 4, "input", "mm", 0.0),
+        *vec("mocap_leg_x", 4, "output", "mm", deps=[]),
+        *vec("held", 4, "local", "mm", 0.0),
+    ]
+    return build_test_fmu(
+        out_dir, model_id, variables,
+        outputs="for (int l = 1; l <= 4; l++) VEC(mocap_leg_x, l) = VEC(held, l);",
+        discrete="for (int l = 1; l <= 4; l++) VEC(held, l) = VEC(leg_x, l);",
+    )
+
+
+def gain_fmu(out_dir: Path, model_id="gain", unit="mm", fmi=2, feedthrough=True) -> Path:
+    """y = k u, with direct feedthrough (declared in ModelStructure) unless feedthrough=False."""
+    variables = [
+        Var("u", "input", unit, 0.0),
+        Var("y", "output", unit, deps=["u"] if feedthrough else []),
+        Var("k", "parameter", "1", 2.0),
+        Var("offset", "parameter", unit, 0.0),
+    ]
+    return build_test_fmu(out_dir, model_id, variables, fmi=fmi, interfaces=("cs",),
+                          outputs="V(y) = V(k) * V(u) + V(offset);")
+
+
+def ramp_fmu(out_dir: Path, model_id="ramp", unit="mm", fmi=2) -> Path:
+    """y = slope t: a source with no inputs."""
+    variables = [Var("y", "output", unit, deps=[]), Var("slope", "parameter", unit, 1.0)]
+    return build_test_fmu(out_dir, model_id, variables, fmi=fmi, interfaces=("cs",), outputs="V(y) = V(slope) * TIME;")
+
+
+def integrator_fmu(out_dir: Path, model_id="integrator", unit="mm") -> Path:
+    """x' = u (an ME-capable FMU with one state)."""
+    variables = [Var("u", "input", unit, 0.0), Var("x", "output", unit, deps=[]), Var("x0", "parameter", unit, 0.0)]
+    return build_test_fmu(out_dir, model_id, variables, n_states=1, init="X[0] = V(x0);",
+                          derivatives="DX[0] = V(u);", outputs="V(x) = X[0];")
+
+
+@pytest.fixture(scope="session")
+def test_fmus(tmp_path_factory):
+    """All test FMUs, built once per session: name -> path."""
+    d = tmp_path_factory.mktemp("fmus")
+    return {
+        "circuit": circuit_fmu(d),
+        "circuit_si": circuit_fmu(d, "circuit_si", current_unit="A"),
+        "controller": controller_fmu(d),
+        "controller_ft": controller_fmu(d, "controller_ft", feedthrough=True),
+        "mechanics": mechanics_fmu(d),
+        "mocap": mocap_fmu(d),
+        "gain": gain_fmu(d),
+        "gain_m": gain_fmu(d, "gain_m", unit="m"),
+        "gain_V": gain_fmu(d, "gain_V", unit="V"),
+        "gain3": gain_fmu(d, "gain3", fmi=3),
+        "ramp": ramp_fmu(d),
+        "ramp3": ramp_fmu(d, "ramp3", fmi=3),
+        "integrator": integrator_fmu(d),
+    }
