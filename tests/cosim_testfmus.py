@@ -450,3 +450,47 @@ def test_fmus(tmp_path_factory):
         "ramp3": ramp_fmu(d, "ramp3", fmi=3),
         "integrator": integrator_fmu(d),
     }
+
+
+def toy_loop_toml(fmus: dict, *, circuit: str = "circuit", cycles: float = 5, extra: str = "", name: str = "toy",
+                  circuit_lines: str = "") -> str:
+    """The toy HAMR loop: controller -> circuit -> mechanics -> (tip velocity back to the circuit),
+    mechanics -> mocap (2 ms) -> controller. `circuit` picks the FMU in the piezo_drive role."""
+    return f'''
+name = "{name}"
+duration_cycles = {cycles}
+[plan]
+frequency_hz = 10
+[fmus.controller]
+fmu = "{fmus['controller']}"
+[fmus.piezo_drive]
+fmu = "{fmus[circuit]}"
+{circuit_lines}
+[fmus.mechanics]
+fmu = "{fmus['mechanics']}"
+[fmus.mocap]
+fmu = "{fmus['mocap']}"
+step = 0.002
+[[connections]]
+from = "controller.u_sig"
+to = "piezo_drive.u_sig"
+[[connections]]
+from = "piezo_drive.u_act"
+to = "mechanics.u_act"
+[[connections]]
+from = "mechanics.tip_velocity"
+to = "piezo_drive.tip_velocity"
+[[connections]]
+from = "mechanics.leg_x"
+to = "mocap.leg_x"
+[[connections]]
+from = "mocap.mocap_leg_x"
+to = "controller.leg_est_x"
+{extra}
+'''
+
+
+def write(path: Path, text: str) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
+    return path

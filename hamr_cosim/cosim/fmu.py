@@ -32,6 +32,19 @@ class _LogSink:
             del self.messages[:-20]
 
 
+# fmpy's native logger proxy (it formats the variadic message) keeps one Python logger for the
+# whole process, so the messages are routed to each FMU's sink by instance name (the role).
+_SINKS: dict[str, _LogSink] = {}
+_FMI2_LOGGER: list = []
+
+
+def _dispatch_fmi2(env, instance_name: bytes, status: int, category: bytes, message: bytes) -> None:
+    name = instance_name.decode("utf-8", "replace") if instance_name else ""
+    sink = _SINKS.get(name)
+    if sink is not None:
+        sink.add(status, message)
+
+
 class RunningFMU:
     """Base: extraction and the common calls. Subclasses fill the FMI-version specifics."""
 
@@ -76,7 +89,9 @@ class CoSim2(RunningFMU):
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         cb = fmi2CallbackFunctions()
-        cb.logger = fmi2CallbackLoggerTYPE(lambda env, inst, status, cat, msg: self.log.add(status, msg))
+        _SINKS[self.name] = self.log
+        cb.logger = _FMI2_LOGGER[0] if _FMI2_LOGGER else fmi2CallbackLoggerTYPE(_dispatch_fmi2)
+        _FMI2_LOGGER[:] = [cb.logger]
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
         try:

@@ -3,12 +3,13 @@
 Every FMU r has a communication step h_r = n_r · H (H = master.step). At each master time
 t_k = t_0 + k·H the master
 
-1. **exchanges**: for each FMU due at t_k (k divisible by n_r), in the *exchange order* (roles
-   upstream of a direct-feedthrough path first; see `system._exchange_order`), it sets the
-   FMU's connected inputs from the current outputs (converted by the unit factor; `delay = true`
-   connections take the value from before this exchange) and then reads the FMU's outputs —
-   so an output that depends directly on an input already reflects it. FMUs that are not due
-   keep their last outputs (zero-order hold): a slow FMU's outputs appear only at its own
+1. **exchanges**: it reads the outputs of every FMU due at t_k (k divisible by n_r); then, in
+   the *exchange order* (roles upstream of a direct-feedthrough path first; see
+   `system._exchange_order`), it sets each due FMU's connected inputs from the current outputs
+   (converted by the unit factor; `delay = true` connections take the value from before this
+   exchange) and re-reads the outputs of FMUs with direct feedthrough, so every value at t_k is
+   consistent: an output that depends directly on an input already reflects it. FMUs that are
+   not due keep their last outputs (zero-order hold): a slow FMU's outputs appear only at its own
    communication points, when its time equals the master's;
 2. **records** the row of all recorded signals at t_k (the values every FMU used);
 3. **steps** every due FMU from t_k by h_r (Jacobi: all from the same, consistent inputs; the
@@ -114,6 +115,7 @@ class _Slot:
         self.in_vrs, self.src_idx, self.delayed, self.factor = in_vrs, src_idx, delayed, factor
         self.out_vrs, self.out_slice = out_vrs, out_slice
         self.any_delayed = bool(delayed.any()) if len(delayed) else False
+        self.feedthrough = any(role.feedthrough.get(n) for n in role.outputs)
 
 
 class Master:
@@ -203,17 +205,23 @@ class Master:
                 t = t0 + k * H
                 # 1. exchange, in feedthrough order
                 y_prev[:] = y
-                for s in slots:
-                    if k % s.role.ratio:
-                        continue
+                due = [s for s in slots if k % s.role.ratio == 0]
+                for s in due:  # outputs that follow from the FMU's state at t_k
+                    if s.out_vrs:
+                        try:
+                            y[s.out_slice] = s.fmu.get_real(s.out_vrs)
+                        except Exception as err:  # noqa: BLE001
+                            raise self._failure(s, t, err) from None
+                for s in due:  # inputs, and the outputs they feed through, upstream first
                     try:
                         if s.in_vrs:
                             src = np.where(s.delayed, y_prev[s.src_idx], y[s.src_idx]) if s.any_delayed else y[s.src_idx]
                             s.fmu.set_real(s.in_vrs, (src * s.factor).tolist())
-                        if s.out_vrs:
-                            y[s.out_slice] = s.fmu.get_real(s.out_vrs)
+                            if s.feedthrough and s.out_vrs:
+                                y[s.out_slice] = s.fmu.get_real(s.out_vrs)
                     except Exception as err:  # noqa: BLE001
                         raise self._failure(s, t, err) from None
+                for s in due:
                     block = y[s.out_slice]
                     if not np.all(np.isfinite(block)):
                         bad = slices[s.role.name][1][int(np.flatnonzero(~np.isfinite(block))[0])]

@@ -164,7 +164,7 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
                             "use the FMU's Co-Simulation interface (`interface = \"cs\"`).")
     platforms = fmpy.supported_platforms(str(path))
     wanted = fmpy.platform if major == 2 else fmpy.platform_tuple
-    if wanted not in platforms:
+    if fmpy.platform not in platforms and fmpy.platform_tuple not in platforms:  # fmpy names either way
         raise ScenarioError(file, key, f"{path.name} has no binary for this platform ({wanted}; it has {platforms or 'none'}).",
                             f"rebuild the FMU for {wanted}.")
 
@@ -234,7 +234,7 @@ def _links(sc: LoadedScenario, roles: dict[str, Role]) -> list[Link]:
                 if dv.causality != "input":
                     raise ScenarioError(file, tkey, f"'{dst_role_name}.{d}' is a {dv.causality}, not an input.",
                                         "connect to an input; parameters are set under [fmus.<role>] parameters.")
-                if sv.type != dv.type:
+                if _type_kind(sv.type) != _type_kind(dv.type):
                     raise ScenarioError(file, tkey, f"types differ: '{src_role_name}.{s}' is {sv.type}, '{dst_role_name}.{d}' is {dv.type}.",
                                         "connect variables of the same type.")
                 if sv.type not in REAL_TYPES:
@@ -252,6 +252,11 @@ def _links(sc: LoadedScenario, roles: dict[str, Role]) -> list[Link]:
                 seen[(dst_role_name, d)] = key
                 links.append(Link(src_role_name, s, dst_role_name, d, factor, c.delay, key))
     return links
+
+
+def _type_kind(fmi_type: str) -> str:
+    """FMI 2 `Real` and FMI 3 `Float64` are the same kind of signal (likewise Integer/Int32)."""
+    return {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer"}.get(fmi_type, fmi_type)
 
 
 def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:

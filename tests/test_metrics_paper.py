@@ -1,0 +1,68 @@
+"""The paper's metrics on synthetic signals whose answers are known in closed form."""
+
+import numpy as np
+import pytest
+
+from hamr_cosim import metrics as m
+
+
+def test_mm_per_cycle_ignores_the_wiggle_within_a_cycle_and_the_ramp_cycles():
+    f, T = 10.0, 0.1
+    t = np.arange(0, 1.5 + 1e-12, 0.0004)
+    # 1 mm/cycle during a two-cycle ramp, then 5 mm per cycle, plus a wiggle with no net travel
+    x = np.where(t < 2 * T, 1.0 * t / T, 2.0 + 5.0 * (t - 2 * T) / T) + 0.7 * np.sin(2 * np.pi * t / T)
+    d = m.per_cycle_displacement(t, x, f)
+    assert len(d) == 15
+    assert d[:2] == pytest.approx(1.0, abs=1e-9)
+    assert d[2:] == pytest.approx(5.0, abs=1e-9)
+    assert m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=3) == pytest.approx(5.0, abs=1e-9)
+    assert m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=0) != pytest.approx(5.0, abs=1e-3)
+    assert np.isnan(m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=20))
+
+
+def test_slip_of_eq_23_is_backward_foot_travel_over_body_travel():
+    # Body at v; each foot slides backwards at s during stance (half the cycle) and swings forward
+    # the rest: per cycle it travels s T/2 backwards while the body advances v T -> s̄ = s / (2 v).
+    v, s, T = 40.0, 10.0, 0.1
+    t = np.linspace(0, 1.0, 10001)
+    phase = (t % T) / T
+    stance = phase < 0.5
+    dt = np.diff(t, prepend=0)
+    vel = np.where(stance, -s, 2 * v + s)  # forward swing speed keeps the foot with the body on average
+    feet = np.stack([np.cumsum(vel * dt) + k for k in range(4)], axis=1)
+    body = v * t
+    assert m.normalised_slip(t, feet, body) == pytest.approx(s / (2 * v), rel=2e-3)
+    assert m.normalised_slip(t, np.stack([body] * 4, axis=1), body) == 0.0  # feet never go backwards
+    assert np.isnan(m.normalised_slip(t, feet, -body))  # no forward travel: undefined, not a number
+
+
+def test_jump_apex_and_height_above_the_start():
+    t = np.linspace(0, 0.3, 3001)
+    z = 12.0 + np.where(t < 0.1, 9.65 * np.sin(np.pi * t / 0.1), 0.0)
+    j = m.jump_metrics(t, z)
+    assert j["apex_mm"] == pytest.approx(21.65, abs=1e-6)
+    assert j["height_mm"] == pytest.approx(9.65, abs=1e-6)
+    assert j["apex_time_s"] == pytest.approx(0.05, abs=1e-4)
+
+
+def test_rms_tracking_errors_between_planned_true_and_estimated():
+    n = 500
+    planned = np.zeros((n, 4, 2))
+    true = planned + np.array([3.0, 4.0])  # every leg off by (3, 4) mm: 5 mm
+    est = true.copy()
+    est[:, 2, 0] += np.where(np.arange(n) % 2, 1.0, -1.0)  # leg 3's estimate off by ±1 mm in x
+    e = m.tracking_errors(planned, true, est)
+    assert e["planned_vs_true"]["rms_mm"] == pytest.approx(5.0)
+    assert e["true_vs_estimated"]["per_leg_mm"] == pytest.approx([0, 0, 1, 0])
+    assert e["true_vs_estimated"]["rms_mm"] == pytest.approx(0.5)
+    assert set(m.tracking_errors(planned, true, None)) == {"planned_vs_true"}
+
+
+def test_drive_energy_is_the_integral_of_u_times_i():
+    t = np.linspace(0, 2.0, 4001)
+    u = np.full((len(t), 8), 100.0)
+    i = np.full((len(t), 8), 1e-3)
+    assert m.drive_energy(t, u, i) == pytest.approx(8 * 100 * 1e-3 * 2.0)
+    w = 2 * np.pi * 10
+    u1, i1 = 200 * np.sin(w * t), 2e-3 * np.sin(w * t)  # in phase: mean power U I / 2
+    assert m.drive_energy(t, u1, i1) == pytest.approx(200 * 2e-3 / 2 * 2.0, rel=1e-4)
