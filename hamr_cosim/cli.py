@@ -40,3 +40,63 @@ def model_info_command(
 
 def main() -> None:  # pragma: no cover - console entry
     app()
+
+
+# -- co-simulation: `validate` and `run` (thin wrappers over hamr_cosim.cosim) -----------------
+
+
+@app.command("validate")
+def validate_command(scenario: Path = typer.Argument(..., help="Scenario TOML file.")) -> None:
+    """Check a scenario (schema, files, FMU ports, units, loops) without running it."""
+    from hamr_cosim.cosim import validate_scenario
+    from hamr_cosim.scenario import ScenarioError
+
+    try:
+        system = validate_scenario(scenario)
+    except ScenarioError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    sc = system.scenario
+    typer.echo(f"{scenario}: ok — {len(system.roles)} FMUs, {len(system.links)} connected signals, "
+               f"{sc.duration:g} s in {sc.n_steps} steps of {sc.spec.master.step:g} s")
+
+
+@app.command("run")
+def run_command(
+    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    out: Path = typer.Option(None, "--out", help="Run folder (default runs/<scenario name>)."),
+    headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
+    cleanly and keeps what was recorded. Exit code 0 ok, 1 the run failed, 2 bad scenario, 130 interrupted."""
+    from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.scenario import ScenarioError
+
+    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
+                  TimeElapsedColumn(), disable=quiet, transient=False) as bar:
+        task = bar.add_task(scenario.stem, total=1.0, sim="")
+
+        def progress(t: float, duration: float) -> None:
+            bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
+
+        try:
+            result = run_scenario(scenario, out, live=not headless, progress=progress)
+        except ScenarioError as err:
+            bar.stop()
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(2) from None
+    m = result.metrics
+    summary = {k: m[k] for k in ("mean_velocity_mm_per_cycle", "slip", "drive_energy_J") if k in m}
+    typer.echo(f"{result.status}: {result.sim_time:.4g} s simulated in {result.wall_time:.3g} s -> {result.out_dir}")
+    if summary:
+        typer.echo("  " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in summary.items()))
+    if result.status == "failed":
+        f = result.failure
+        typer.echo(f"error: FMU '{f['fmu']}' ({f.get('fmu_file')}) failed at t = {f['time']:.6g} s: {f['message']}", err=True)
+        raise typer.Exit(1)
+    if result.status == "interrupted":
+        typer.echo(f"interrupted at t = {result.sim_time:.4g} s; results kept in {result.out_dir}", err=True)
+        raise typer.Exit(130)

@@ -406,10 +406,10 @@ def mocap_fmu(out_dir: Path, model_id="mocap") -> Path:
     )
 
 
-def gain_fmu(out_dir: Path, model_id="gain", unit="mm", fmi=2, feedthrough=True) -> Path:
+def gain_fmu(out_dir: Path, model_id="gain", unit="mm", fmi=2, feedthrough=True, input_start=0.0) -> Path:
     """y = k u, with direct feedthrough (declared in ModelStructure) unless feedthrough=False."""
     variables = [
-        Var("u", "input", unit, 0.0),
+        Var("u", "input", unit, input_start),
         Var("y", "output", unit, deps=["u"] if feedthrough else []),
         Var("k", "parameter", "1", 2.0),
         Var("offset", "parameter", unit, 0.0),

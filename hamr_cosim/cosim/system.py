@@ -124,12 +124,13 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
         for iname in role.inputs:
             if (name, iname) in fed or iname in role.input_starts:
                 continue
+            # An input nobody feeds is most often a forgotten connection, so the FMU's start value
+            # is not taken silently: the scenario must give the value.
             start = role.variables[iname].start
-            if start is None:
-                raise ScenarioError(file, f"fmus.{name}",
-                                    f"input '{iname}' of {role.path.name} is not connected and has no default (no start value).",
-                                    f"connect it in [[connections]] or give it a value: `inputs = {{ \"{iname}\" = … }}`.")
-            role.input_starts[iname] = float(start)
+            shown = f"its start value is {start}" if start is not None else "it has no start value"
+            raise ScenarioError(file, f"fmus.{name}",
+                                f"input '{iname}' of {role.path.name} is not connected and the scenario gives it no default ({shown}).",
+                                f"connect it in [[connections]] or give it a value: `inputs = {{ \"{iname}\" = … }}` under [fmus.{name}].")
 
     order = _exchange_order(file, roles, links)
     recorded = _recorded(sc, roles, links)
@@ -142,7 +143,8 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
     try:
         md = read_model_description(str(path), validate=True)
     except Exception as err:  # noqa: BLE001 - fmpy raises many kinds for a broken FMU; all mean "not readable"
-        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        lines = [ln.strip(" -") for ln in str(err).strip().splitlines() if ln.strip(" -")]
+        first = "; ".join(lines[:3]) if lines else type(err).__name__
         raise ScenarioError(file, key, f"{path.name} is not a readable FMU: {first}",
                             "point at a valid FMI 2.0/3.0 .fmu (check it with `fmpy validate`).") from None
     major = int(str(md.fmiVersion).split(".")[0])

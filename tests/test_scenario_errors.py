@@ -1,0 +1,155 @@
+"""Bad scenarios stop before anything runs, with one message naming the file, the key and the fix
+(never a traceback); a fuzz test throws random documents at the loader."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from hamr_cosim.cosim import validate_scenario
+from hamr_cosim.scenario import ScenarioError, load_scenario_data
+
+CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
+
+
+def two_gains(fmus, a="gain", b="gain", extra="", delay=False):
+    return f'''
+name = "loop"
+duration_s = 0.01
+[master]
+step = 0.001
+[fmus.a]
+fmu = "{fmus[a]}"
+[fmus.b]
+fmu = "{fmus[b]}"
+[[connections]]
+from = "a.y"
+to = "b.u"
+[[connections]]
+from = "b.y"
+to = "a.u"
+delay = {str(delay).lower()}
+{extra}
+'''
+
+
+def toy(fmus, **kw):
+    return toy_loop_toml(fmus, **kw)
+
+
+# (case id, scenario text from the fixture's FMUs, the key named, words the message must contain)
+CASES = [
+    ("unknown-top-level-key", lambda f: toy(f).replace("duration_cycles", "duraton_cycles"), "duraton_cycles", ["unknown key", "did you mean 'duration_cycles'"]),
+    ("unknown-role-key", lambda f: toy(f, circuit_lines="stepp = 0.001"), "fmus.piezo_drive.stepp", ["unknown key", "'step'"]),
+    ("missing-fmu-file", lambda f: toy(f).replace(str(f["mocap"]), "/nonexistent/mocap.fmu"), "fmus.mocap.fmu", ["does not exist", "build-fmus"]),
+    ("wrong-type", lambda f: toy(f).replace("duration_cycles = 5", 'duration_cycles = "5"'), "duration_cycles", ["valid number"]),
+    ("negative-step", lambda f: toy(f, circuit_lines="step = -0.0004"), "fmus.piezo_drive.step", ["greater than 0", "positive"]),
+    ("step-not-a-multiple", lambda f: toy(f).replace("step = 0.002", "step = 0.0015"), "fmus.mocap.step", ["whole multiple"]),
+    ("unit-mismatch", lambda f: two_gains(f, "gain", "gain_V"), "connections[0].to", ["units are incompatible", "'mm'", "'V'"]),
+    ("unconnected-input", lambda f: toy(f) + f'[fmus.extra]\nfmu = "{f["gain"]}"\n', "fmus.extra", ["input 'u'", "not connected", "no default", "inputs = "]),
+    ("algebraic-loop", lambda f: two_gains(f), "connections[0], connections[1]", ["algebraic loop", "a.y -> b.y", "delay = true"]),
+    ("unknown-variable", lambda f: toy(f).replace('from = "controller.u_sig"', 'from = "controller.u_sgi"'), "connections[0].from", ["no variable 'u_sgi'", "did you mean 'u_sig'"]),
+    ("unknown-role", lambda f: toy(f).replace('to = "mechanics.u_act"', 'to = "mechanic.u_act"'), "connections[1].to", ["role 'mechanic'", "did you mean 'mechanics'"]),
+    ("vector-size-mismatch", lambda f: toy(f).replace('from = "mocap.mocap_leg_x"', 'from = "controller.u_sig"'), "connections[4].to", ["8 elements", "4"]),
+    ("input-fed-twice", lambda f: toy(f) + '[[connections]]\nfrom = "mechanics.tip_velocity"\nto = "piezo_drive.tip_velocity"\n', "connections[5].to", ["already fed"]),
+    ("into-an-output", lambda f: toy(f).replace('to = "piezo_drive.tip_velocity"', 'to = "mechanics.tip_velocity"'), "connections[2].to", ["is a output", "not an input"]),
+    ("unknown-parameter", lambda f: toy(f, circuit_lines="parameters = { Rss = 1.0 }"), "fmus.piezo_drive.parameters.Rss", ["no variable 'Rss'", "'Rs'"]),
+    ("parameter-wrong-type", lambda f: toy(f, circuit_lines='parameters = { Rs = "big" }'), "fmus.piezo_drive.parameters.Rs", ["Real", "'big'"]),
+    ("two-durations", lambda f: toy(f).replace("duration_cycles = 5", "duration_cycles = 5\nduration_s = 0.5"), "duration_s", ["exactly one"]),
+    ("cycles-without-frequency", lambda f: toy(f).replace("frequency_hz = 10", ""), "duration_cycles", ["frequency"]),
+    ("toml-syntax", lambda f: toy(f).replace("[fmus.mocap]", "[fmus.mocap"), "(syntax)", ["invalid TOML", "line"]),
+    ("me-not-offered", lambda f: two_gains(f, extra="", delay=True).replace('[fmus.b]', '[fmus.b]\ninterface = "me"'), "fmus.b.interface", ["no Model Exchange"]),
+    ("not-an-fmu", lambda f: toy(f).replace(str(f["mocap"]), __file__), "fmus.mocap.fmu", ["not a readable FMU"]),
+    ("missing-plan-file", lambda f: toy(f).replace("frequency_hz = 10", 'frequency_hz = 10\nsource = "file"\nfile = "nope.plan.csv"'), "plan.file", ["does not exist"]),
+    ("surface-role-missing", lambda f: toy(f).replace("[fmus.mechanics]", "[fmus.legs]").replace('"mechanics.', '"legs.') + "[surface]\nmu = 0.5\n", "surface.role", ["role 'mechanics'"]),
+    ("mu-negative", lambda f: toy(f) + "[surface]\nmu = -0.5\n", "surface.mu", ["greater than or equal to 0"]),
+]
+
+
+@pytest.mark.parametrize("case,make,key,words", CASES, ids=[c[0] for c in CASES])
+def test_bad_scenario_gives_one_clear_error(test_fmus, tmp_path, case, make, key, words):
+    path = write(tmp_path / f"{case}.toml", make(test_fmus))
+    with pytest.raises(ScenarioError) as info:
+        validate_scenario(path)
+    err = info.value
+    msg = str(err)
+    assert msg.startswith(str(path) + ": "), msg
+    assert err.key == key, msg
+    assert f"[{key}]" in msg and " Fix: " in msg
+    for w in words:
+        assert w in msg, msg
+    assert "\n" not in msg
+
+
+def test_there_are_at_least_twelve_kinds_of_bad_scenario():
+    assert len(CASES) >= 12
+
+
+def test_a_delayed_connection_breaks_the_algebraic_loop(test_fmus, tmp_path):
+    validate_scenario(write(tmp_path / "ok.toml", two_gains(test_fmus, delay=True)))
+
+
+def test_an_unconnected_input_with_a_scenario_value_is_accepted(test_fmus, tmp_path):
+    text = toy_loop_toml(test_fmus) + f'[fmus.extra]\nfmu = "{test_fmus["gain"]}"\ninputs = {{ u = 1.5 }}\n'
+    system = validate_scenario(write(tmp_path / "ok.toml", text))
+    assert system.roles["extra"].input_starts == {"u": 1.5}
+
+
+def test_missing_scenario_file_names_it(tmp_path):
+    with pytest.raises(ScenarioError, match="does not exist"):
+        validate_scenario(tmp_path / "nope.toml")
+
+
+def test_the_cli_prints_the_message_and_no_traceback(test_fmus, tmp_path):
+    bad = write(tmp_path / "bad.toml", two_gains(test_fmus, "gain", "gain_V"))
+    for command in ("validate", "run"):
+        r = subprocess.run([*CLI, command, str(bad)], capture_output=True, text=True)
+        assert r.returncode == 2
+        assert str(bad) in r.stderr and "units are incompatible" in r.stderr
+        assert "Traceback" not in r.stderr + r.stdout
+    assert not (tmp_path / "runs").exists()  # nothing ran
+    good = write(tmp_path / "good.toml", toy_loop_toml(test_fmus))
+    r = subprocess.run([*CLI, "validate", str(good)], capture_output=True, text=True)
+    assert r.returncode == 0 and "ok" in r.stdout
+
+
+# -- fuzz ----------------------------------------------------------------------------------------
+
+KEYS = ["name", "duration_s", "duration_cycles", "master", "fmus", "connections", "surface", "plan", "gains",
+        "output", "metrics", "step", "fmu", "from", "to", "delay", "parameters", "inputs", "interface", "mu",
+        "source", "file", "frequency_hz", "record", "piezo_drive", "controller", "u_sig"]
+scalars = st.one_of(st.none(), st.booleans(), st.integers(-10**6, 10**6), st.floats(allow_nan=True),
+                    st.text(max_size=12), st.sampled_from(["controller.u_sig", "a.y", "/etc/passwd", "x.fmu", ""]))
+documents = st.recursive(
+    scalars,
+    lambda inner: st.one_of(st.lists(inner, max_size=4),
+                            st.dictionaries(st.one_of(st.sampled_from(KEYS), st.text(max_size=8)), inner, max_size=6)),
+    max_leaves=25,
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(doc=st.dictionaries(st.sampled_from(KEYS), documents, max_size=8))
+def test_fuzzed_documents_never_give_a_traceback(doc):
+    try:
+        load_scenario_data(doc, "fuzz.toml")
+    except ScenarioError as err:
+        assert str(err).startswith("fuzz.toml: [") and " Fix: " in str(err)
+
+
+@settings(max_examples=150, deadline=None)
+@given(text=st.text(max_size=200))
+def test_fuzzed_text_files_never_give_a_traceback(tmp_path_factory, text):
+    path = tmp_path_factory.mktemp("fuzz") / "s.toml"
+    path.write_text(text)
+    try:
+        load_scenario_data  # the file path: syntax, encoding and schema errors
+        from hamr_cosim.scenario import load_scenario
+
+        load_scenario(path)
+    except ScenarioError as err:
+        assert " Fix: " in str(err)
