@@ -449,7 +449,38 @@ def test_fmus(tmp_path_factory):
         "ramp": ramp_fmu(d),
         "ramp3": ramp_fmu(d, "ramp3", fmi=3),
         "integrator": integrator_fmu(d),
+        "piezo_si": piezo_si_fmu(d),
     }
+
+
+def piezo_si_fmu(out_dir: Path, model_id="piezo_si") -> Path:
+    """A third-party lumped piezo circuit (paper eq. 18) with the piezo_drive ports in plain SI:
+    (u_sig - u_act)/Rs = zeta C du_act/dt + u_act/R + i_m, i_m = v/X; i_shunt in A, C in F, R and
+    Rs in Ohm. Integrated exactly over each step for the held inputs (the circuit is linear), so
+    its stiffness (Rs zeta C ~ 14 us) needs no substeps."""
+    variables = [
+        *vec("u_sig", 8, "input", "V", 112.5),
+        *vec("tip_velocity", 8, "input", "m/s", 0.0),
+        *vec("u_act", 8, "output", "V", deps=[]),
+        *vec("i_shunt", 8, "output", "A", deps=[f"u_sig[{i}]" for i in range(1, 9)]),
+        *vec("state", 8, "local", "V", 112.5),
+        Var("C", "parameter", "F", 15e-9),
+        Var("R", "parameter", "Ohm", 50e6),
+        Var("zeta", "parameter", "1", 0.95),
+        Var("Rs", "parameter", "Ohm", 1000.0),
+        Var("X_swing", "parameter", "m/s/A", 140.0),
+        Var("X_lift", "parameter", "m/s/A", 120.0),
+    ]
+    return build_test_fmu(
+        out_dir, model_id, variables,
+        init="for (int i = 1; i <= 8; i++) VEC(state, i) = VEC(u_sig, i);",
+        discrete="double g = 1 / V(Rs) + 1 / V(R), a = g / (V(zeta) * V(C));"
+                 " for (int i = 1; i <= 8; i++) { double xg = (i % 2) ? V(X_swing) : V(X_lift);"
+                 " double uinf = (VEC(u_sig, i) / V(Rs) - VEC(tip_velocity, i) / xg) / g;"
+                 " VEC(state, i) = uinf + (VEC(state, i) - uinf) * exp(-a * h); }",
+        outputs="for (int i = 1; i <= 8; i++) { VEC(u_act, i) = VEC(state, i);"
+                " VEC(i_shunt, i) = (VEC(u_sig, i) - VEC(state, i)) / V(Rs); }",
+    )
 
 
 def toy_loop_toml(fmus: dict, *, circuit: str = "circuit", cycles: float = 5, extra: str = "", name: str = "toy",

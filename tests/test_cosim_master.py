@@ -159,6 +159,17 @@ def test_third_party_si_circuit_agrees_with_ours_through_unit_conversion(test_fm
     assert theirs.metrics["mean_velocity_mm_per_cycle"] == pytest.approx(ours.metrics["mean_velocity_mm_per_cycle"], rel=1e-9)
 
 
+def test_the_si_lumped_piezo_circuit_follows_its_drive_closely(test_fmus, tmp_path):
+    # The third-party circuit used against our piezo_lumped in test_cosim_hamr: at 10 Hz its
+    # Rs·zeta·C = 14 us lag leaves u_act within a fraction of a volt of u_sig.
+    r = run_scenario(write(tmp_path / "p.toml", toy_loop_toml(test_fmus, circuit="piezo_si", cycles=1)), tmp_path / "o")
+    assert r.status == "ok"
+    res = read_results(tmp_path / "o" / "results.csv")
+    u_sig, u_act = res.vector("controller.u_sig"), res.vector("piezo_drive.u_act")
+    assert np.abs(u_act[1:] - u_sig[:-1]).max() < 1.0 and np.abs(u_act - u_sig).max() > 1e-3
+    assert res.units["piezo_drive.i_shunt[1]"]["si_factor"] == 1.0
+
+
 def test_an_fmu_failing_at_half_a_second_leaves_results_and_a_failed_metrics_json(test_fmus, tmp_path):
     sc = write(tmp_path / "f.toml", toy_loop_toml(test_fmus, cycles=10, circuit_lines="parameters = { fail_at = 0.5 }"))
     r = run_scenario(sc, tmp_path / "out")

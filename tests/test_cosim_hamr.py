@@ -1,0 +1,90 @@
+"""The issue's Must-show items on OUR FMUs (fmus/build/, made by `hamr-cosim build-fmus`) and the
+heuristic gait (hamr_cosim.gaits.heuristic). Skipped, with the reason, only while those files are
+absent; every piece of master logic they use is tested on hand-written FMUs in test_cosim_master.py."""
+
+import importlib.util
+import json
+
+import numpy as np
+import pytest
+from cosim_testfmus import piezo_si_fmu, write
+
+from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
+from hamr_cosim.paths import REPO_ROOT, SCENARIO_DIR
+
+BUILD = REPO_ROOT / "fmus" / "build"
+BASELINE = SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml"
+CORE = ["controller", "sfb_mechanics", "mocap", "encoder"]
+
+
+def need(*fmus):
+    missing = [f"{n}.fmu" for n in (*CORE, *fmus) if not (BUILD / f"{n}.fmu").is_file()]
+    if missing:
+        pytest.skip(f"needs our FMUs {missing} in fmus/build/ (run `hamr-cosim build-fmus`)")
+    if importlib.util.find_spec("hamr_cosim.gaits") is None or importlib.util.find_spec("hamr_cosim.gaits.heuristic") is None:
+        pytest.skip("needs hamr_cosim.gaits.heuristic (the planner branch) for the heuristic plan")
+
+
+def variant(tmp_path, name, circuit=None, cycles=None):
+    text = BASELINE.read_text()
+    if circuit is not None:
+        text = text.replace('fmu = "fmus/build/piezo_lumped.fmu"', f'fmu = "{circuit}"')
+    if cycles is not None:
+        text = text.replace("duration_cycles = 15", f"duration_cycles = {cycles}")
+    return write(tmp_path / f"{name}.toml", text.replace('name = "trot_10hz_cardstock_heuristic"', f'name = "{name}"'))
+
+
+def test_shipped_scenarios_validate_against_our_fmus():
+    need("piezo_lumped", "piezo_ideal", "piezo_nonlinear")
+    for path in sorted(SCENARIO_DIR.glob("*.toml")):
+        validate_scenario(path)
+
+
+def test_two_cycles_of_the_heuristic_trot_run(tmp_path):
+    need("piezo_lumped")
+    r = run_scenario(variant(tmp_path, "short", cycles=2), tmp_path / "out")
+    assert r.status == "ok", r.failure
+    res = read_results(tmp_path / "out" / "results.csv")
+    assert np.all(np.isfinite(res["mechanics.com_x"]))
+
+
+@pytest.mark.slow
+def test_heuristic_trot_at_10hz_on_card_stock_walks_forward(tmp_path):
+    need("piezo_lumped")
+    r = run_scenario(BASELINE, tmp_path / "out")
+    assert r.status == "ok", r.failure
+    m = r.metrics
+    print(f"heuristic trot: {m['mean_velocity_mm_per_cycle']:.2f} mm/cycle, slip {m['slip']:.2f}")
+    assert 2.0 < m["mean_velocity_mm_per_cycle"] < 12.0  # the paper's manually tuned gaits: ~4-8
+    assert 0.0 < m["slip"] < 1.0
+
+
+@pytest.mark.slow
+def test_swapping_lumped_for_ideal_changes_u_act_but_not_the_velocity_much(tmp_path):
+    need("piezo_lumped", "piezo_ideal")
+    a = run_scenario(SCENARIO_DIR / "circuit_piezo_lumped.toml", tmp_path / "lumped")
+    b = run_scenario(SCENARIO_DIR / "circuit_piezo_ideal.toml", tmp_path / "ideal")
+    assert a.status == b.status == "ok"
+    ra, rb = read_results(tmp_path / "lumped" / "results.csv"), read_results(tmp_path / "ideal" / "results.csv")
+    du = np.abs(ra.vector("piezo_drive.u_act") - rb.vector("piezo_drive.u_act")).max()
+    va, vb = a.metrics["mean_velocity_mm_per_cycle"], b.metrics["mean_velocity_mm_per_cycle"]
+    print(f"lumped {va:.3f} vs ideal {vb:.3f} mm/cycle: difference {vb - va:+.3f} mm/cycle; max |du_act| {du:.2f} V")
+    assert du > 0.5  # the circuit matters to u_act...
+    assert vb == pytest.approx(va, rel=0.25, abs=0.5)  # ...but hardly to the gait at 10 Hz
+
+
+@pytest.mark.slow
+def test_third_party_si_circuit_in_place_of_piezo_lumped_agrees(tmp_path):
+    need("piezo_lumped")
+    si = piezo_si_fmu(tmp_path / "fmus")
+    ours = run_scenario(variant(tmp_path, "ours"), tmp_path / "ours")
+    theirs = run_scenario(variant(tmp_path, "theirs", circuit=si), tmp_path / "theirs")
+    assert ours.status == theirs.status == "ok"
+    ro, rt = read_results(tmp_path / "ours" / "results.csv"), read_results(tmp_path / "theirs" / "results.csv")
+    # i_shunt is uA in ours and A in theirs: compare in SI through the recorded units
+    io = ro.vector("piezo_drive.i_shunt") * ro.si_factor("piezo_drive.i_shunt")
+    it = rt.vector("piezo_drive.i_shunt") * rt.si_factor("piezo_drive.i_shunt")
+    assert np.sqrt(np.mean((io - it) ** 2)) < 0.05 * np.sqrt(np.mean(io**2)) + 1e-7
+    assert theirs.metrics["mean_velocity_mm_per_cycle"] == pytest.approx(ours.metrics["mean_velocity_mm_per_cycle"], rel=0.05, abs=0.2)
+    assert theirs.metrics["drive_energy_J"] == pytest.approx(ours.metrics["drive_energy_J"], rel=0.05)
+    assert json.loads((tmp_path / "theirs" / "metrics.json").read_text())["status"] == "ok"

@@ -1,0 +1,41 @@
+"""The scenario files we ship: valid against the schema now; the circuit scenarios differ in the
+one line that names the circuit FMU (plus their name)."""
+
+import difflib
+import tomllib
+
+import pytest
+
+from hamr_cosim.paths import SCENARIO_DIR
+from hamr_cosim.scenario import Scenario
+from hamr_cosim.scenario.loader import ENDPOINT
+
+SHIPPED = sorted(SCENARIO_DIR.glob("*.toml"))
+
+
+def test_the_baseline_and_one_scenario_per_circuit_model_ship():
+    names = {p.stem for p in SHIPPED}
+    assert {"trot_10hz_cardstock_heuristic", "circuit_piezo_lumped", "circuit_piezo_ideal", "circuit_piezo_nonlinear"} <= names
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+def test_shipped_scenarios_pass_the_schema_and_name_declared_roles(path):
+    spec = Scenario.model_validate(tomllib.loads(path.read_text()))
+    assert spec.name == path.stem
+    roles = set(spec.fmus)
+    assert roles == {"controller", "piezo_drive", "mechanics", "mocap", "encoder"}
+    for c in spec.connections:
+        for end in [c.source, *c.targets]:
+            assert ENDPOINT.match(end).group(1) in roles
+    assert spec.fmus["mocap"].step == pytest.approx(0.002) and spec.master.step == pytest.approx(0.0004)
+    assert spec.gains.Kp_swing == spec.gains.Kd_lift == 0.0  # open loop
+    assert spec.surface.mu == pytest.approx(0.51)
+
+
+def test_swapping_the_circuit_model_is_one_line():
+    a = (SCENARIO_DIR / "circuit_piezo_lumped.toml").read_text().splitlines()
+    for other in ("circuit_piezo_ideal.toml", "circuit_piezo_nonlinear.toml"):
+        b = (SCENARIO_DIR / other).read_text().splitlines()
+        changed = [ln for ln in difflib.unified_diff(a, b, lineterm="", n=0) if ln[:1] in "+-" and ln[:3] not in ("+++", "---")]
+        body = [ln for ln in changed if not ln[1:].startswith(("name =", "description ="))]
+        assert len(body) == 2 and all("fmu = \"fmus/build/" in ln for ln in body), changed
