@@ -75,19 +75,23 @@ def run_command(
     from hamr_cosim.cosim import run_scenario
     from hamr_cosim.scenario import ScenarioError
 
-    with Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
-                  TimeElapsedColumn(), disable=quiet, transient=False) as bar:
-        task = bar.add_task(scenario.stem, total=1.0, sim="")
+    # The bar starts with the first simulated step, so a bad scenario prints only its error.
+    bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
+                   TimeElapsedColumn(), disable=quiet)
+    task = bar.add_task(scenario.stem, total=1.0, sim="")
 
-        def progress(t: float, duration: float) -> None:
-            bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
+    def progress(t: float, duration: float) -> None:
+        if not bar.live.is_started:
+            bar.start()
+        bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
 
-        try:
-            result = run_scenario(scenario, out, live=not headless, progress=progress)
-        except ScenarioError as err:
-            bar.stop()
-            typer.echo(f"error: {err}", err=True)
-            raise typer.Exit(2) from None
+    try:
+        result = run_scenario(scenario, out, live=not headless, progress=progress)
+    except ScenarioError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    finally:
+        bar.stop()
     m = result.metrics
     summary = {k: m[k] for k in ("mean_velocity_mm_per_cycle", "slip", "drive_energy_J") if k in m}
     typer.echo(f"{result.status}: {result.sim_time:.4g} s simulated in {result.wall_time:.3g} s -> {result.out_dir}")

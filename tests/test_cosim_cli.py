@@ -1,0 +1,72 @@
+"""`hamr-cosim run` as users run it: files written, Ctrl-C stops cleanly, a killed run keeps its data."""
+
+import json
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
+
+from hamr_cosim.cosim import read_results
+
+CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
+
+
+def test_run_writes_metrics_results_and_recording(test_fmus, tmp_path):
+    sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=2))
+    r = subprocess.run([*CLI, "run", str(sc), "--out", str(tmp_path / "o"), "--headless"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "ok: 0.2 s simulated" in r.stdout and "mean_velocity_mm_per_cycle" in r.stdout
+    for f in ("metrics.json", "results.csv", "results.columns.json", "trial.rrd"):
+        assert (tmp_path / "o" / f).is_file()
+
+
+def test_a_failed_run_exits_1_naming_the_fmu_and_time(test_fmus, tmp_path):
+    sc = write(tmp_path / "f.toml", toy_loop_toml(test_fmus, cycles=10, circuit_lines="parameters = { fail_at = 0.5 }"))
+    r = subprocess.run([*CLI, "run", str(sc), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 1
+    assert "piezo_drive" in r.stderr and "t = 0.5 s" in r.stderr and "Traceback" not in r.stderr
+
+
+def _start_long_run(test_fmus, tmp_path):
+    sc = write(tmp_path / "long.toml", toy_loop_toml(test_fmus, cycles=2000, name="long"))
+    out = tmp_path / "o"
+    proc = subprocess.Popen([*CLI, "run", str(sc), "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    results = out / "results.csv"
+    deadline = time.time() + 60
+    while time.time() < deadline:  # wait until at least two flushes (two simulated seconds) are on disk
+        if results.exists() and results.stat().st_size > 0 and results.read_bytes().count(b"\n") > 2 * 2500 + 1:
+            break
+        time.sleep(0.1)
+    else:
+        proc.kill()
+        pytest.fail("the run wrote no results")
+    return proc, out
+
+
+def test_ctrl_c_stops_cleanly_and_keeps_what_was_recorded(test_fmus, tmp_path):
+    proc, out = _start_long_run(test_fmus, tmp_path)
+    proc.send_signal(signal.SIGINT)
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == 130, stderr
+    assert "Traceback" not in stderr and "interrupted" in stderr
+    doc = json.loads((out / "metrics.json").read_text())
+    assert doc["status"] == "interrupted"
+    res = read_results(out / "results.csv")
+    assert res.time[-1] == pytest.approx(doc["sim_time_s"]) and res.time[-1] >= 2.0
+    assert doc["metrics"]["cycles_simulated"] >= 20
+    assert (out / "trial.rrd").stat().st_size > 0
+
+
+def test_a_killed_run_leaves_a_readable_results_file(test_fmus, tmp_path):
+    proc, out = _start_long_run(test_fmus, tmp_path)
+    proc.kill()
+    proc.communicate(timeout=30)
+    res = read_results(out / "results.csv")  # complete rows, up to the last flush
+    assert res.time[-1] >= 2.0 - 0.0004
+    assert len(res.time) == round(res.time[-1] / 0.0004) + 1
+    assert json.loads((out / "metrics.json").read_text())["status"] == "running"
