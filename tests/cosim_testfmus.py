@@ -16,6 +16,7 @@ states are `X[i]`, derivatives `DX[i]`, time `TIME`.
 
 from __future__ import annotations
 
+import json
 import re
 import subprocess
 import uuid
@@ -75,7 +76,8 @@ typedef struct { fmi2Boolean newDiscreteStatesNeeded, terminateSimulation,
   nominalsOfContinuousStatesChanged, valuesOfContinuousStatesChanged, nextEventTimeDefined;
   fmi2Real nextEventTime; } fmi2EventInfo;
 typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time;
-  const fmi2CallbackFunctions* cb; char name[128]; } Inst;
+  const fmi2CallbackFunctions* cb; char name[128]; char* s[NR + 1]; } Inst;
+#define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
 #define V(k) (m->r[VR_##k])
 #define VEC(b, i) (m->r[VR_##b##_1 + (i) - 1])
 #define X (m->x)
@@ -97,7 +99,7 @@ void* fmi2Instantiate(const char* name, int type, const char* guid, const char* 
   Inst* m = calloc(1, sizeof(Inst)); m->cb = cb; snprintf(m->name, 128, "%s", name);
   START_VALUES
   model_init(m); return m; }
-void fmi2FreeInstance(void* c) { free(c); }
+void fmi2FreeInstance(void* c) { Inst* m = c; for (int i = 0; i <= NR; i++) free(m->s[i]); free(c); }
 int fmi2SetupExperiment(void* c, int td, double tol, double t0, int sd, double t1) {
   ((Inst*)c)->time = t0; return 0; }
 int fmi2EnterInitializationMode(void* c) { return 0; }
@@ -114,8 +116,10 @@ int fmi2GetInteger(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { 
 int fmi2SetInteger(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
 int fmi2GetBoolean(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
 int fmi2SetBoolean(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
-int fmi2GetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) { return n ? 3 : 0; }
-int fmi2SetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) { return n ? 3 : 0; }
+int fmi2GetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->s[vr[i]] ? m->s[vr[i]] : ""; } return 0; }
+int fmi2SetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; free(m->s[vr[i]]); m->s[vr[i]] = strdup(v[i]); } return 0; }
 static void rhs(Inst* m, const double* x, double* k) {
   double save[NX + 1]; memcpy(save, m->x, sizeof save); memcpy(m->x, x, sizeof save);
   model_derivatives(m); memcpy(k, m->dx, sizeof save); memcpy(m->x, save, sizeof save); }
@@ -224,7 +228,9 @@ def build_test_fmu(
     index = {v.name: i for i, v in enumerate(variables)}
     first_output = next(i for i, v in enumerate(variables) if v.causality == "output")
     defines = [f"#define VR_{_cname(v.name)} {i}" for i, v in enumerate(variables)]
-    starts = "\n  ".join(f"m->r[{i}] = {v.start!r};" for i, v in enumerate(variables) if v.start is not None)
+    starts = "\n  ".join(
+        (f"m->s[{i}] = strdup({json.dumps(v.start)});" if v.type == "String" else f"m->r[{i}] = {v.start!r};")
+        for i, v in enumerate(variables) if v.start is not None)
     header = "\n".join(
         [f"#define NR {len(variables)}", f"#define NX {n_states}", f"#define SUBSTEPS {substeps}",
          f"#define FIRST_OUTPUT {first_output}", *defines]
@@ -271,6 +277,8 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces) ->
             initial = ' initial="exact"' if v.causality in ("parameter", "local") else ""
             unit = f' unit="{v.unit}"' if v.unit else ""
             start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
+            if v.type == "String":
+                start = f' start="{v.start}"'
             sv.append(f'<ScalarVariable name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
                       f'{variability}{initial}><{v.type}{unit}{start}/></ScalarVariable>')
         outs = []
@@ -345,22 +353,30 @@ def circuit_fmu(out_dir: Path, model_id="circuit", current_unit="uA", fmi=2, int
 
 
 def controller_fmu(out_dir: Path, model_id="controller", feedthrough=False) -> Path:
-    """Open-loop trot-like drive: u_sig = 112.5 + amp sin(2 pi f t + phase), + Kp (0 - leg_est_x)."""
+    """Open-loop trot-like drive: u_sig = 112.5 + amp sin(2 pi f t + phase), + Kp (0 - leg_est_x).
+    `plan_rows` reports the number of lines of the file named by the String parameter `plan_file`
+    (so a test sees which plan the master handed over)."""
     deps = [f"leg_est_x[{i}]" for i in range(1, 5)] if feedthrough else []
     variables = [
         *vec("leg_est_x", 4, "input", "mm", 0.0),
         *vec("u_sig", 8, "output", "V", deps=deps),
+        Var("plan_rows", "output", "1", deps=[]),
         Var("frequency", "parameter", "Hz", 10.0),
         Var("amplitude", "parameter", "V", 100.0),
         Var("Kp", "parameter", "1", 0.0),
+        Var("Kp_swing", "parameter", "1", 0.0),
+        Var("Kd_lift", "parameter", "1", 0.0),
+        Var("plan_file", "parameter", None, "", type="String"),
     ]
     return build_test_fmu(
         out_dir, model_id, variables,
+        init="V(plan_rows) = -1; if (S(plan_file)[0]) { FILE* f = fopen(S(plan_file), \"r\"); if (f) { int c, n = 0;"
+             " while ((c = fgetc(f)) != EOF) n += c == '\\n'; fclose(f); V(plan_rows) = n; } }",
         outputs="for (int i = 0; i < 8; i++) { double ph = (i % 2) * 1.5707963 + ((i / 2) % 3 == 0 ? 0 : 3.1415926);"
                 " double u = 112.5 + V(amplitude) * sin(6.283185307 * V(frequency) * TIME + ph)"
                 " - V(Kp) * VEC(leg_est_x, i / 2 + 1);"
                 " VEC(u_sig, i + 1) = u < 0 ? 0 : (u > 225 ? 225 : u); }",
-    )
+    )  # plan_rows keeps the value model_init computed
 
 
 def mechanics_fmu(out_dir: Path, model_id="mechanics") -> Path:
