@@ -66,6 +66,28 @@ class RunningFMU:
             elif typ == "String":
                 self.fmu.setString([vr], [str(value)])
 
+    # Fast exchange: value-reference and value buffers built once, so a communication point costs
+    # one FMI call per direction instead of fmpy's per-call array building.
+    def bind_io(self, in_vrs: list[int], out_vrs: list[int]) -> None:
+        from ctypes import c_double, c_uint32
+
+        self._n_in, self._n_out = len(in_vrs), len(out_vrs)
+        self._in_vr = (c_uint32 * max(self._n_in, 1))(*in_vrs)
+        self._out_vr = (c_uint32 * max(self._n_out, 1))(*out_vrs)
+        self._in_buf = (c_double * max(self._n_in, 1))()
+        self._out_buf = (c_double * max(self._n_out, 1))()
+        self.in_values = np.ctypeslib.as_array(self._in_buf)[: self._n_in]
+        self.out_values = np.ctypeslib.as_array(self._out_buf)[: self._n_out]
+
+    def push_inputs(self) -> None:
+        """Send `in_values` (already filled) to the bound inputs."""
+        self._raw_set(self._in_vr, self._n_in, self._in_buf)
+
+    def pull_outputs(self) -> np.ndarray:
+        """Read the bound outputs into `out_values` (a view: copy it out before the next read)."""
+        self._raw_get(self._out_vr, self._n_out, self._out_buf)
+        return self.out_values
+
     def close(self) -> None:
         if self.fmu is not None:
             try:
@@ -120,6 +142,12 @@ class CoSim2(RunningFMU):
     def get_real(self, vrs) -> list[float]:
         return self.fmu.getReal(vrs)
 
+    def _raw_set(self, vr, n, buf) -> None:
+        self.fmu.fmi2SetReal(self.fmu.component, vr, n, buf)
+
+    def _raw_get(self, vr, n, buf) -> None:
+        self.fmu.fmi2GetReal(self.fmu.component, vr, n, buf)
+
     def step(self, t: float, h: float) -> None:
         self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
 
@@ -147,6 +175,12 @@ class CoSim3(RunningFMU):
 
     def get_real(self, vrs) -> list[float]:
         return self.fmu.getFloat64(vrs)
+
+    def _raw_set(self, vr, n, buf) -> None:
+        self.fmu.fmi3SetFloat64(self.fmu.component, vr, n, buf, n)
+
+    def _raw_get(self, vr, n, buf) -> None:
+        self.fmu.fmi3GetFloat64(self.fmu.component, vr, n, buf, n)
 
     def step(self, t: float, h: float) -> None:
         _, terminate, early, last = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)

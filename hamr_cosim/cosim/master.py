@@ -195,6 +195,7 @@ class Master:
                 try:
                     starts = [(role.vr(n), "Real", v) for n, v in role.input_starts.items()]
                     fmu.instantiate(t0, role.parameters, starts)
+                    fmu.bind_io(slot.in_vrs, slot.out_vrs)
                 except Exception as err:  # noqa: BLE001 - any FMI/fmpy failure is reported, not raised
                     raise self._failure(slot, t0, err) from None
             step_order = [s for name in sysm.roles for s in slots if s.role.name == name]
@@ -209,19 +210,22 @@ class Master:
                 for s in due:  # outputs that follow from the FMU's state at t_k
                     if s.out_vrs:
                         try:
-                            y[s.out_slice] = s.fmu.get_real(s.out_vrs)
+                            y[s.out_slice] = s.fmu.pull_outputs()
                         except Exception as err:  # noqa: BLE001
                             raise self._failure(s, t, err) from None
                 for s in due:  # inputs, and the outputs they feed through, upstream first
                     try:
                         if s.in_vrs:
-                            src = np.where(s.delayed, y_prev[s.src_idx], y[s.src_idx]) if s.any_delayed else y[s.src_idx]
-                            s.fmu.set_real(s.in_vrs, (src * s.factor).tolist())
+                            if s.any_delayed:
+                                np.multiply(np.where(s.delayed, y_prev[s.src_idx], y[s.src_idx]), s.factor, out=s.fmu.in_values)
+                            else:
+                                np.multiply(y[s.src_idx], s.factor, out=s.fmu.in_values)
+                            s.fmu.push_inputs()
                             if s.feedthrough and s.out_vrs:
-                                y[s.out_slice] = s.fmu.get_real(s.out_vrs)
+                                y[s.out_slice] = s.fmu.pull_outputs()
                     except Exception as err:  # noqa: BLE001
                         raise self._failure(s, t, err) from None
-                for s in due:
+                for s in due if not math.isfinite(y.sum()) else ():  # one cheap test per step; details on failure
                     block = y[s.out_slice]
                     if not np.all(np.isfinite(block)):
                         bad = slices[s.role.name][1][int(np.flatnonzero(~np.isfinite(block))[0])]
