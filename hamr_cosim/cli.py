@@ -104,3 +104,25 @@ def run_command(
     if result.status == "interrupted":
         typer.echo(f"interrupted at t = {result.sim_time:.4g} s; results kept in {result.out_dir}", err=True)
         raise typer.Exit(130)
+
+
+@app.command("compare")
+def compare_command(
+    a: Path = typer.Argument(..., help="First run folder (or its metrics.json)."),
+    b: Path = typer.Argument(..., help="Second run folder."),
+    as_json: bool = typer.Option(False, "--json", help="Print machine-readable JSON."),
+) -> None:
+    """Metrics of two trials side by side, with the difference b - a."""
+    from hamr_cosim.cosim.compare import compare_runs
+
+    try:
+        result = compare_runs(a, b)
+    except (OSError, ValueError) as err:
+        typer.echo(f"error: cannot read the runs' metrics.json: {err}", err=True)
+        raise typer.Exit(2) from None
+    if as_json:
+        typer.echo(json.dumps(result, indent=2))
+        return
+    typer.echo(f"a: {result['a']['scenario']} ({result['a']['status']})   b: {result['b']['scenario']} ({result['b']['status']})")
+    for k, row in result["metrics"].items():
+        typer.echo(f"  {k:34s} {row['a']:12.5g} {row['b']:12.5g} {row['difference']:+12.4g}")

@@ -70,3 +70,19 @@ def test_a_killed_run_leaves_a_readable_results_file(test_fmus, tmp_path):
     assert res.time[-1] >= 2.0 - 0.0004
     assert len(res.time) == round(res.time[-1] / 0.0004) + 1
     assert json.loads((out / "metrics.json").read_text())["status"] == "running"
+
+
+def test_compare_reports_the_difference_in_mean_velocity(test_fmus, tmp_path):
+    a = write(tmp_path / "a.toml", toy_loop_toml(test_fmus, cycles=3, name="a"))
+    b = write(tmp_path / "b.toml", toy_loop_toml(test_fmus, cycles=3, name="b", circuit="piezo_si"))
+    for sc, out in ((a, "ra"), (b, "rb")):
+        subprocess.run([*CLI, "run", str(sc), "--out", str(tmp_path / out), "--quiet"], check=True, capture_output=True)
+    r = subprocess.run([*CLI, "compare", str(tmp_path / "ra"), str(tmp_path / "rb"), "--json"], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    row = json.loads(r.stdout)["metrics"]["mean_velocity_mm_per_cycle"]
+    ma = json.loads((tmp_path / "ra" / "metrics.json").read_text())["metrics"]["mean_velocity_mm_per_cycle"]
+    mb = json.loads((tmp_path / "rb" / "metrics.json").read_text())["metrics"]["mean_velocity_mm_per_cycle"]
+    assert row == pytest.approx({"a": ma, "b": mb, "difference": mb - ma})
+    assert row["difference"] != 0.0
+    text = subprocess.run([*CLI, "compare", str(tmp_path / "ra"), str(tmp_path / "rb")], capture_output=True, text=True).stdout
+    assert "mean_velocity_mm_per_cycle" in text

@@ -10,6 +10,7 @@ import pytest
 from cosim_testfmus import piezo_si_fmu, write
 
 from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
+from hamr_cosim.cosim.compare import compare_runs
 from hamr_cosim.paths import REPO_ROOT, SCENARIO_DIR
 
 BUILD = REPO_ROOT / "fmus" / "build"
@@ -67,8 +68,9 @@ def test_swapping_lumped_for_ideal_changes_u_act_but_not_the_velocity_much(tmp_p
     assert a.status == b.status == "ok"
     ra, rb = read_results(tmp_path / "lumped" / "results.csv"), read_results(tmp_path / "ideal" / "results.csv")
     du = np.abs(ra.vector("piezo_drive.u_act") - rb.vector("piezo_drive.u_act")).max()
-    va, vb = a.metrics["mean_velocity_mm_per_cycle"], b.metrics["mean_velocity_mm_per_cycle"]
-    print(f"lumped {va:.3f} vs ideal {vb:.3f} mm/cycle: difference {vb - va:+.3f} mm/cycle; max |du_act| {du:.2f} V")
+    row = compare_runs(tmp_path / "lumped", tmp_path / "ideal")["metrics"]["mean_velocity_mm_per_cycle"]
+    va, vb = row["a"], row["b"]
+    print(f"lumped {va:.3f} vs ideal {vb:.3f} mm/cycle: difference {row['difference']:+.3f} mm/cycle; max |du_act| {du:.2f} V")
     assert du > 0.5  # the circuit matters to u_act...
     assert vb == pytest.approx(va, rel=0.25, abs=0.5)  # ...but hardly to the gait at 10 Hz
 
