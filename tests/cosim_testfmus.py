@@ -461,6 +461,7 @@ def test_fmus(tmp_path_factory):
         "gain": gain_fmu(d),
         "gain_m": gain_fmu(d, "gain_m", unit="m"),
         "gain_V": gain_fmu(d, "gain_V", unit="V"),
+        "gain_nounit": gain_fmu(d, "gain_nounit", unit=None),
         "gain3": gain_fmu(d, "gain3", fmi=3),
         "ramp": ramp_fmu(d),
         "ramp3": ramp_fmu(d, "ramp3", fmi=3),

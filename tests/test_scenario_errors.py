@@ -50,6 +50,7 @@ CASES = [
     ("negative-step", lambda f: toy(f, circuit_lines="step = -0.0004"), "fmus.piezo_drive.step", ["greater than 0", "positive"]),
     ("step-not-a-multiple", lambda f: toy(f).replace("step = 0.002", "step = 0.0015"), "fmus.mocap.step", ["whole multiple"]),
     ("unit-mismatch", lambda f: two_gains(f, "gain", "gain_V"), "connections[0].to", ["units are incompatible", "'mm'", "'V'"]),
+    ("undeclared-unit", lambda f: two_gains(f, "gain", "gain_nounit"), "connections[0].to", ["cannot check units", "no unit", "declare the unit"]),
     ("unconnected-input", lambda f: toy(f) + f'[fmus.extra]\nfmu = "{f["gain"]}"\n', "fmus.extra", ["input 'u'", "not connected", "no default", "inputs = "]),
     ("algebraic-loop", lambda f: two_gains(f), "connections[0], connections[1]", ["algebraic loop", "a.y -> b.y", "delay = true"]),
     ("unknown-variable", lambda f: toy(f).replace('from = "controller.u_sig"', 'from = "controller.u_sgi"'), "connections[0].from", ["no variable 'u_sgi'", "did you mean 'u_sig'"]),
@@ -107,7 +108,7 @@ def test_missing_scenario_file_names_it(tmp_path):
 def test_the_cli_prints_the_message_and_no_traceback(test_fmus, tmp_path):
     bad = write(tmp_path / "bad.toml", two_gains(test_fmus, "gain", "gain_V"))
     for command in ("validate", "run"):
-        r = subprocess.run([*CLI, command, str(bad)], capture_output=True, text=True)
+        r = subprocess.run([*CLI, command, str(bad)], capture_output=True, text=True, cwd=tmp_path)
         assert r.returncode == 2
         assert str(bad) in r.stderr and "units are incompatible" in r.stderr
         assert "Traceback" not in r.stderr + r.stdout

@@ -75,6 +75,7 @@ def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: b
     """Run a scenario file and write metrics.json, the results CSV and trial.rrd into out_dir
     (default runs/<scenario name>). Raises ScenarioError before anything runs for a bad scenario."""
     sc = load_scenario(path)
+    build_system(sc, plan_file=None)  # every check first: a bad scenario leaves nothing behind
     out = Path(out_dir) if out_dir is not None else Path("runs") / sc.spec.name
     out.mkdir(parents=True, exist_ok=True)
     plan_file = resolve_plan(sc, out)
@@ -286,6 +287,7 @@ class Master:
             "wall_time_s": wall,
             "real_time_factor": (sim_end - t0) / wall if wall > 0 else None,
             "rows": writer.rows_written,
+            "live_viewer": None if not self.live else (recording.live_error or "streamed"),
             "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,

@@ -16,9 +16,14 @@ class TrialRecording:
     def __init__(self, path: Path, name: str, columns: list[tuple[str, str]], live: bool = False):
         # A fixed recording id: repeated runs of a scenario are the same recording in the viewer.
         self.rec = rr.RecordingStream("hamr-cosim", recording_id=name)
+        self.live_error = None
         if live:
-            self.rec.spawn(connect=False)
-            self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink())
+            try:  # a viewer next to the file: the trial is recorded either way
+                self.rec.spawn(connect=False)
+                self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink())
+            except Exception as err:  # noqa: BLE001 - no viewer (headless machine): keep the file
+                self.live_error = str(err)
+                self.rec.save(str(path))
         else:
             self.rec.save(str(path))
         groups: dict[str, list[int]] = {}

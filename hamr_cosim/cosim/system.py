@@ -244,6 +244,10 @@ def _links(sc: LoadedScenario, roles: dict[str, Role]) -> list[Link]:
                                         "connect Real variables.")
                 su, du = src_role.unit(s), dst_role.unit(d)
                 factor = conversion(su, du)
+                if factor is None and (su.name is None or du.name is None):
+                    raise ScenarioError(file, tkey,
+                                        f"cannot check units: '{src_role_name}.{s}' is {su.describe()}, '{dst_role_name}.{d}' is {du.describe()}.",
+                                        "declare the unit of both variables in the FMUs' modelDescription (UnitDefinitions).")
                 if factor is None:
                     raise ScenarioError(file, tkey,
                                         f"units are incompatible: '{src_role_name}.{s}' is {su.describe()}, '{dst_role_name}.{d}' is {du.describe()}.",
