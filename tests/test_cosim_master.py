@@ -102,6 +102,22 @@ def test_exchange_follows_the_feedthrough_chain_within_one_communication_point(t
     assert res["g2.y"][0] == 0.0
 
 
+def test_exchange_order_is_computed_from_the_feedthrough_and_the_declaration_order_does_not_matter(test_fmus, tmp_path):
+    system = validate_scenario(write(tmp_path / "c.toml", chain_toml(test_fmus)))
+    assert list(system.roles) == ["g2", "g1", "src"] and system.order.index("g1") < system.order.index("g2")
+    # Jacobi stepping: the toy loop with its FMU tables in reverse order gives the same bytes.
+    text = toy_loop_toml(test_fmus, cycles=1)
+    head, rest = text.split("[fmus.controller]", 1)
+    tables, conns = rest.split("[[connections]]", 1)
+    blocks = ("[fmus.controller]" + tables).split("\n[fmus.")
+    parts = ["[fmus." + b if i else b for i, b in enumerate(blocks)]
+    reordered = head + "\n".join(parts[::-1]) + "\n[[connections]]" + conns
+    assert reordered.index("[fmus.mocap]") < reordered.index("[fmus.controller]")
+    run_scenario(write(tmp_path / "a.toml", text), tmp_path / "a")
+    run_scenario(write(tmp_path / "b.toml", reordered), tmp_path / "b")
+    assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+
+
 def test_units_that_differ_by_scale_are_converted(test_fmus, tmp_path):
     # src.y in mm feeds a gain declared in m: its output is 1e-3 times the mm gain's.
     run_scenario(write(tmp_path / "c.toml", chain_toml(test_fmus, first="gain_m", second="gain")), tmp_path / "o")

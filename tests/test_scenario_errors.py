@@ -154,3 +154,36 @@ def test_fuzzed_text_files_never_give_a_traceback(tmp_path_factory, text):
         load_scenario(path)
     except ScenarioError as err:
         assert " Fix: " in str(err)
+
+
+# Mutations of a valid scenario reach the checks against the FMUs (ports, units, loops).
+PATHS = [("duration_cycles",), ("master", "step"), ("plan", "frequency_hz"), ("fmus", "mocap", "step"),
+         ("fmus", "piezo_drive", "fmu"), ("fmus", "piezo_drive", "parameters"), ("fmus", "piezo_drive", "inputs"),
+         ("fmus", "mechanics", "interface"), ("connections", 0, "from"), ("connections", 1, "to"),
+         ("connections", 2, "delay"), ("connections", 4), ("surface",), ("gains",), ("output", "record"), ("fmus", "new")]
+values = st.one_of(scalars, st.lists(scalars, max_size=3), st.dictionaries(st.sampled_from(KEYS + ["Rs", "u_sig", "fail_at"]), scalars, max_size=3),
+                   st.sampled_from(["mechanics.leg_x", "piezo_drive.u_sig", "controller.u_sig[2]", "mocap.leg_x", "cs", "me"]))
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(mutations=st.lists(st.tuples(st.sampled_from(PATHS), values), min_size=1, max_size=3))
+def test_mutated_valid_scenarios_never_give_a_traceback(test_fmus, tmp_path, mutations):
+    import tomllib
+
+    from hamr_cosim.cosim.system import build_system
+
+    doc = tomllib.loads(toy_loop_toml(test_fmus))
+    for path, value in mutations:
+        node = doc
+        for part in path[:-1]:
+            node = node[part] if isinstance(node, dict) and part in node or isinstance(node, list) and isinstance(part, int) and part < len(node) else None
+            if node is None:
+                break
+        if isinstance(node, dict):
+            node[path[-1]] = value
+        elif isinstance(node, list) and isinstance(path[-1], int) and path[-1] < len(node):
+            node[path[-1]] = value
+    try:
+        build_system(load_scenario_data(doc, tmp_path / "mutated.toml"))
+    except ScenarioError as err:
+        assert " Fix: " in str(err)
