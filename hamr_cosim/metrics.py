@@ -48,8 +48,10 @@ def normalised_slip(t, foot_x_mm, body_x_mm, t0: float | None = None, tf: float 
     if tf is not None:
         keep &= t <= tf + 1e-12
     feet, body = feet[keep], body[keep]
+    if len(body) < 2:
+        return float("nan")  # no interval to measure
     forward = body[-1] - body[0]
-    if len(body) < 2 or forward <= 0:
+    if forward <= 0:
         return float("nan")  # undefined when the body does not advance
     backward = -np.minimum(np.diff(feet, axis=0), 0.0).sum(axis=0)
     return float(backward.mean() / forward)

@@ -490,7 +490,7 @@ def piezo_si_fmu(out_dir: Path, model_id="piezo_si") -> Path:
     ]
     return build_test_fmu(
         out_dir, model_id, variables,
-        init="for (int i = 1; i <= 8; i++) VEC(state, i) = VEC(u_sig, i);",
+        init="for (int i = 1; i <= 8; i++) VEC(state, i) = VEC(u_sig, i) * V(R) / (V(R) + V(Rs));",  # DC equilibrium
         discrete="double g = 1 / V(Rs) + 1 / V(R), a = g / (V(zeta) * V(C));"
                  " for (int i = 1; i <= 8; i++) { double xg = (i % 2) ? V(X_swing) : V(X_lift);"
                  " double uinf = (VEC(u_sig, i) / V(Rs) - VEC(tip_velocity, i) / xg) / g;"

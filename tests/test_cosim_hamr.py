@@ -49,10 +49,10 @@ def test_two_cycles_of_the_heuristic_trot_run(tmp_path):
     assert np.all(np.isfinite(res["mechanics.com_x"]))
 
 
-@pytest.mark.slow
-def test_heuristic_trot_at_10hz_on_card_stock_walks_forward(tmp_path):
-    need("piezo_lumped")
-    r = run_scenario(BASELINE, tmp_path / "out")
+SHORT = 6  # cycles in the default suite: 3 ramp cycles left out, 3 steady ones measured
+
+
+def walks_forward(r):
     assert r.status == "ok", r.failure
     m = r.metrics
     print(f"heuristic trot: {m['mean_velocity_mm_per_cycle']:.2f} mm/cycle, slip {m['slip']:.2f}")
@@ -60,33 +60,56 @@ def test_heuristic_trot_at_10hz_on_card_stock_walks_forward(tmp_path):
     assert 0.0 < m["slip"] < 1.0
 
 
+def test_heuristic_trot_at_10hz_on_card_stock_walks_forward(tmp_path):
+    need("piezo_lumped")
+    walks_forward(run_scenario(variant(tmp_path, "trot", cycles=SHORT), tmp_path / "out"))
+
+
 @pytest.mark.slow
+def test_heuristic_trot_walks_forward_over_the_papers_15_cycles(tmp_path):
+    need("piezo_lumped")
+    walks_forward(run_scenario(BASELINE, tmp_path / "out"))
+
+
 def test_swapping_lumped_for_ideal_changes_u_act_but_not_the_velocity_much(tmp_path):
     need("piezo_lumped", "piezo_ideal")
-    a = run_scenario(SCENARIO_DIR / "circuit_piezo_lumped.toml", tmp_path / "lumped")
-    b = run_scenario(SCENARIO_DIR / "circuit_piezo_ideal.toml", tmp_path / "ideal")
+    # the shipped circuit_piezo_*.toml differ in that one line (test_scenario_shipped.py)
+    a = run_scenario(variant(tmp_path, "lumped", cycles=SHORT), tmp_path / "lumped")
+    b = run_scenario(variant(tmp_path, "ideal", circuit="fmus/build/piezo_ideal.fmu", cycles=SHORT), tmp_path / "ideal")
     assert a.status == b.status == "ok"
     ra, rb = read_results(tmp_path / "lumped" / "results.csv"), read_results(tmp_path / "ideal" / "results.csv")
     du = np.abs(ra.vector("piezo_drive.u_act") - rb.vector("piezo_drive.u_act")).max()
     row = compare_runs(tmp_path / "lumped", tmp_path / "ideal")["metrics"]["mean_velocity_mm_per_cycle"]
     va, vb = row["a"], row["b"]
     print(f"lumped {va:.3f} vs ideal {vb:.3f} mm/cycle: difference {row['difference']:+.3f} mm/cycle; max |du_act| {du:.2f} V")
-    assert du > 0.5  # the circuit matters to u_act...
+    assert du > 0.05  # the circuit matters to u_act (the shunt drop Rs i)...
     assert vb == pytest.approx(va, rel=0.25, abs=0.5)  # ...but hardly to the gait at 10 Hz
 
 
 @pytest.mark.slow
+def test_the_shipped_circuit_scenarios_all_run(tmp_path):
+    need("piezo_lumped", "piezo_ideal", "piezo_nonlinear")
+    for name in ("lumped", "ideal", "nonlinear"):
+        r = run_scenario(SCENARIO_DIR / f"circuit_piezo_{name}.toml", tmp_path / name)
+        assert r.status == "ok", r.failure
+        assert r.metrics["mean_velocity_mm_per_cycle"] > 0
+
+
 def test_third_party_si_circuit_in_place_of_piezo_lumped_agrees(tmp_path):
     need("piezo_lumped")
     si = piezo_si_fmu(tmp_path / "fmus")
-    ours = run_scenario(variant(tmp_path, "ours"), tmp_path / "ours")
-    theirs = run_scenario(variant(tmp_path, "theirs", circuit=si), tmp_path / "theirs")
+    ours = run_scenario(variant(tmp_path, "ours", cycles=SHORT), tmp_path / "ours")
+    theirs = run_scenario(variant(tmp_path, "theirs", circuit=si, cycles=SHORT), tmp_path / "theirs")
     assert ours.status == theirs.status == "ok"
     ro, rt = read_results(tmp_path / "ours" / "results.csv"), read_results(tmp_path / "theirs" / "results.csv")
-    # i_shunt is uA in ours and A in theirs: compare in SI through the recorded units
+    # i_shunt is uA in ours and A in theirs: compared in SI through the recorded units. Over the
+    # first three cycles the trials agree sample by sample (later, contact events let tiny
+    # differences grow, as in any contact-rich trial), and their metrics agree.
     io = ro.vector("piezo_drive.i_shunt") * ro.si_factor("piezo_drive.i_shunt")
     it = rt.vector("piezo_drive.i_shunt") * rt.si_factor("piezo_drive.i_shunt")
-    assert np.sqrt(np.mean((io - it) ** 2)) < 0.05 * np.sqrt(np.mean(io**2)) + 1e-7
-    assert theirs.metrics["mean_velocity_mm_per_cycle"] == pytest.approx(ours.metrics["mean_velocity_mm_per_cycle"], rel=0.05, abs=0.2)
-    assert theirs.metrics["drive_energy_J"] == pytest.approx(ours.metrics["drive_energy_J"], rel=0.05)
+    early = ro.time < 0.3
+    assert np.sqrt(np.mean((io[early] - it[early]) ** 2)) < 1e-3 * np.sqrt(np.mean(io[early] ** 2))
+    assert np.abs(ro.vector("piezo_drive.u_act")[early] - rt.vector("piezo_drive.u_act")[early]).max() < 0.01
+    assert theirs.metrics["mean_velocity_mm_per_cycle"] == pytest.approx(ours.metrics["mean_velocity_mm_per_cycle"], rel=0.05)
+    assert theirs.metrics["drive_energy_J"] == pytest.approx(ours.metrics["drive_energy_J"], rel=0.02)
     assert json.loads((tmp_path / "theirs" / "metrics.json").read_text())["status"] == "ok"

@@ -100,6 +100,11 @@ def test_exchange_follows_the_feedthrough_chain_within_one_communication_point(t
     res = read_results(tmp_path / "o2" / "results.csv")
     assert res["g2.y"][1:] == pytest.approx(4.0 * 1000.0 * res.time[:-1], abs=1e-9)
     assert res["g2.y"][0] == 0.0
+    # at t = 0 a delayed connection feeds the source's initial output, not zero
+    run_scenario(write(tmp_path / "e.toml", chain_toml(test_fmus, delay=True).replace(
+        "[fmus.g1]", "[fmus.g1]\nparameters = { offset = 1.0 }")), tmp_path / "o3")
+    res = read_results(tmp_path / "o3" / "results.csv")
+    assert res["g2.y"][0] == pytest.approx(2.0 * 1.0) and res["g2.y"][1] == pytest.approx(2.0 * 1.0)
 
 
 def test_exchange_order_is_computed_from_the_feedthrough_and_the_declaration_order_does_not_matter(test_fmus, tmp_path):

@@ -27,17 +27,21 @@ def test_a_plan_file_is_handed_to_the_controller(test_fmus, tmp_path):
 
 
 def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeypatch):
-    # A stand-in for hamr_cosim.gaits.heuristic (on the planner branch) with its API:
-    # heuristic_trot(frequency_hz, **options) and write_plan_csv(plan, path).
+    # A stand-in for hamr_cosim.gaits.heuristic (planner branch) with its API: heuristic_trot(
+    # frequency_hz, **options) returns a trajectory whose write_csv(path) writes the plan CSV.
     calls = {}
     module = types.ModuleType(loader.HEURISTIC_MODULE)
 
+    class Trajectory:
+        def write_csv(self, path):
+            path.write_text(PLAN)
+
     def heuristic_trot(frequency_hz, amplitude=1.0):
         calls["args"] = (frequency_hz, amplitude)
-        return {"f": frequency_hz}
+        return Trajectory()
 
-    def write_plan_csv(plan, path):
-        path.write_text(PLAN)
+    def write_plan_csv(path, *arrays):
+        raise AssertionError("the trajectory's own writer is used")
 
     module.heuristic_trot, module.write_plan_csv = heuristic_trot, write_plan_csv
     package = types.ModuleType("hamr_cosim.gaits")

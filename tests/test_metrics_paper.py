@@ -34,6 +34,7 @@ def test_slip_of_eq_23_is_backward_foot_travel_over_body_travel():
     assert m.normalised_slip(t, feet, body) == pytest.approx(s / (2 * v), rel=2e-3)
     assert m.normalised_slip(t, np.stack([body] * 4, axis=1), body) == 0.0  # feet never go backwards
     assert np.isnan(m.normalised_slip(t, feet, -body))  # no forward travel: undefined, not a number
+    assert np.isnan(m.normalised_slip(t, feet, body, t0=2.0))  # an empty interval
 
 
 def test_jump_apex_and_height_above_the_start():

@@ -100,11 +100,18 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
                             "merge the planner branch, or give a plan file with source = \"file\".") from None
     try:
         gait = module.heuristic_trot(plan.frequency_hz, **plan.options)
-    except TypeError as err:
+    except (TypeError, ValueError) as err:
         raise ScenarioError(sc.file, "plan.options", f"heuristic_trot does not accept these options ({err}).",
                             "use the keyword arguments of hamr_cosim.gaits.heuristic.heuristic_trot.") from None
     target = out / "plan.plan.csv"
-    module.write_plan_csv(gait, target)
+    try:
+        if hasattr(gait, "write_csv"):  # the gait module's trajectory writes its own plan CSV
+            gait.write_csv(target)
+        else:
+            module.write_plan_csv(gait, target)
+    except (TypeError, ValueError) as err:
+        raise ScenarioError(sc.file, "plan", f"the heuristic gait could not be written as a plan ({err}).",
+                            "check [plan] frequency_hz and options against heuristic_trot's arguments.") from None
     return target.resolve()
 
 
@@ -214,6 +221,8 @@ class Master:
                             y[s.out_slice] = s.fmu.pull_outputs()
                         except Exception as err:  # noqa: BLE001
                             raise self._failure(s, t, err) from None
+                if k == 0:
+                    y_prev[:] = y  # no earlier point: a delayed connection starts from the initial outputs
                 for s in due:  # inputs, and the outputs they feed through, upstream first
                     try:
                         if s.in_vrs:

@@ -186,6 +186,8 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
             feedthrough[out] = {d.name for d in unknown.dependencies if d.name in input_set}
     for out in outputs:
         feedthrough.setdefault(out, set(inputs))
+    if rs.direct_feedthrough == "none":  # the scenario vouches that outputs only change in doStep
+        feedthrough = {out: set() for out in outputs}
     return Role(name, path, md, interface, major, variables, unit_table(md), inputs, outputs, feedthrough,
                 sc.steps[name], sc.ratios[name], rs.tolerance)
 
@@ -309,9 +311,13 @@ def _exchange_order(file: Path, roles: dict[str, Role], links: list[Link]) -> li
         chain = " -> ".join(f"{n[1]}.{n[2]}" for n in cycle if n[0] == "out")
         keys = sorted({ln.key for ln in links if not ln.delay and ("out", ln.src_role, ln.src) in cycle
                        and ("in", ln.dst_role, ln.dst) in cycle})
+        roles_on = sorted({n[1] for n in cycle})
         raise ScenarioError(file, ", ".join(keys) or "connections",
-                            f"algebraic loop with no delay: {chain} -> (back) — each FMU on it passes its input straight to its output.",
-                            "set `delay = true` on one of these connections (feeds the previous communication point's value).")
+                            f"algebraic loop with no delay: {chain} -> (back) — each FMU on it passes its input straight "
+                            f"to its output (by its ModelStructure; none declared means all inputs).",
+                            "set `delay = true` on one of these connections (feeds the previous communication point's value), "
+                            f"or, if an FMU's outputs only change in doStep, set `direct_feedthrough = \"none\"` under "
+                            f"[fmus.<role>] for it ({', '.join(roles_on)}).")
     # Role level: A before B when a non-delayed connection carries a feedthrough output of A to B.
     deps = {name: set() for name in roles}
     for ln in links:

@@ -33,6 +33,11 @@ class RoleSpec(_Strict):
         default_factory=dict, description="Constant values of inputs that no connection feeds."
     )
     tolerance: float = Field(1e-6, gt=0, lt=1, description="Relative tolerance of CVODE (Model Exchange only).")
+    direct_feedthrough: Literal["declared", "none"] = Field(
+        "declared",
+        description="'declared': from the ModelStructure (no dependency list = depends on every input, as FMI "
+                    "says); 'none': the outputs are results of the FMU's last step only (outputs computed in doStep).",
+    )
 
 
 class Connection(_Strict):
