@@ -12,6 +12,7 @@ Prints medians over N repeats (the machine is shared: medians, not single runs).
 from __future__ import annotations
 
 import argparse
+import json
 import statistics
 import sys
 import tempfile
@@ -72,7 +73,7 @@ def main() -> None:
             built = all((ROOT / "fmus" / "build" / f"{n}.fmu").exists()
                         for n in ("controller", "piezo_lumped", "sfb_mechanics", "mocap", "encoder"))
             scenario = real if built else _toy_scenario(tmp)
-        rtf, walls, sims = [], [], []
+        rtf, walls, sims, inside = [], [], [], []
         for i in range(args.repeats):
             r = run_scenario(scenario, tmp / f"run{i}")
             if r.status != "ok":
@@ -80,15 +81,22 @@ def main() -> None:
             walls.append(r.wall_time)
             sims.append(r.sim_time)
             rtf.append(r.sim_time / r.wall_time)
+            doc = json.loads(r.files["metrics"].read_text())
+            inside.append({n: f["step_wall_s"] for n, f in doc["fmus"].items()})
         bare = [_bare_stepping(scenario, tmp / f"bare{i}") for i in range(args.repeats)]
         master_wall, bare_wall = statistics.median(walls), statistics.median(bare)
         print(f"scenario: {scenario}")
         print(f"simulated time per trial:         {sims[0]:.3f} s")
         print(f"real-time factor (sim s / wall s): {statistics.median(rtf):.3f}   (median of {args.repeats})")
         print(f"master wall time per trial:        {master_wall:.3f} s")
-        print(f"bare stepping, no exchange:        {bare_wall:.3f} s")
-        print(f"master overhead:                   {master_wall - bare_wall:.3f} s "
-              f"({(master_wall / bare_wall - 1) * 100:.0f} % over bare stepping)")
+        in_fmus = {n: statistics.median(d[n] for d in inside) for n in inside[0]}
+        in_total = sum(in_fmus.values())
+        print("time inside each FMU's doStep:     " + ", ".join(f"{n} {v:.3f} s" for n, v in in_fmus.items()))
+        print(f"master's own share (exchange, checks, recording, set-up): {master_wall - in_total:.3f} s "
+              f"({(master_wall - in_total) / master_wall * 100:.0f} % of the trial)")
+        print(f"bare stepping, no exchange:        {bare_wall:.3f} s  (inputs held at their start values: an idle robot,")
+        print(f"                                   so the FMUs do less work than in the trial; overhead vs it: "
+              f"{(master_wall / bare_wall - 1) * 100:.0f} %)")
 
 
 if __name__ == "__main__":

@@ -124,6 +124,7 @@ class _Slot:
         self.out_vrs, self.out_slice = out_vrs, out_slice
         self.any_delayed = bool(delayed.any()) if len(delayed) else False
         self.feedthrough = any(role.feedthrough.get(n) for n in role.outputs)
+        self.step_wall = 0.0  # wall time inside doStep (benchmarks: the master's own share is the rest)
 
 
 class Master:
@@ -177,6 +178,7 @@ class Master:
         workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
         pending_t: list[float] = []
         pending_rows: list[np.ndarray] = []
+        clock = wallclock.perf_counter
 
         def ship():
             if pending_t:
@@ -254,10 +256,12 @@ class Master:
                 for s in step_order:
                     if k % s.role.ratio:
                         continue
+                    c0 = clock()
                     try:
                         s.fmu.step(t, s.role.step)
                     except Exception as err:  # noqa: BLE001
                         raise self._failure(s, t, err) from None
+                    s.step_wall += clock() - c0
                 if self.progress is not None and k % report_every == 0:
                     self.progress(t + H - t0, self.sc.duration)
         except RunFailure as err:
@@ -297,7 +301,8 @@ class Master:
             "real_time_factor": (sim_end - t0) / wall if wall > 0 else None,
             "rows": writer.rows_written,
             "live_viewer": None if not self.live else (recording.live_error or "streamed"),
-            "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step}
+            "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step,
+                         "step_wall_s": next((s.step_wall for s in slots if s.role.name == n), 0.0)}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,
         }
