@@ -232,3 +232,32 @@ def test_validate_reads_the_fmus_without_running(test_fmus, tmp_path):
     assert set(system.roles) == {"controller", "piezo_drive", "mechanics", "mocap"}
     assert system.roles["mocap"].ratio == 5
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_failing_model_exchange_fmu_is_reported_with_its_time(test_fmus, tmp_path):
+    toml = f'''
+name = "me_fail"
+duration_s = 0.1
+[master]
+step = 0.001
+[fmus.src]
+fmu = "{test_fmus['ramp']}"
+[fmus.int]
+fmu = "{test_fmus['integrator']}"
+interface = "me"
+parameters = {{ fail_at = 0.05 }}
+[[connections]]
+from = "src.y"
+to = "int.u"
+'''
+    r = run_scenario(write(tmp_path / "me.toml", toml), tmp_path / "o")
+    assert r.status == "failed" and r.failure["fmu"] == "int"
+    assert 0.049 <= r.failure["time"] <= 0.05
+    assert read_results(tmp_path / "o" / "results.csv").time[-1] == pytest.approx(r.failure["time"])
+
+
+def test_the_results_reader_drops_a_line_cut_short_by_a_kill(tmp_path):
+    p = tmp_path / "r.csv"
+    p.write_text("time,a.x\n0,1\n0.0004,2\n0.0008,3")  # no newline: the writer was killed mid-line
+    res = read_results(p)
+    assert res.time.tolist() == [0, 0.0004] and res["a.x"].tolist() == [1, 2]

@@ -147,10 +147,9 @@ def test_fuzzed_documents_never_give_a_traceback(doc):
 def test_fuzzed_text_files_never_give_a_traceback(tmp_path_factory, text):
     path = tmp_path_factory.mktemp("fuzz") / "s.toml"
     path.write_text(text)
-    try:
-        load_scenario_data  # the file path: syntax, encoding and schema errors
-        from hamr_cosim.scenario import load_scenario
+    from hamr_cosim.scenario import load_scenario
 
+    try:  # the file path: syntax, encoding and schema errors
         load_scenario(path)
     except ScenarioError as err:
         assert " Fix: " in str(err)
@@ -185,5 +184,18 @@ def test_mutated_valid_scenarios_never_give_a_traceback(test_fmus, tmp_path, mut
             node[path[-1]] = value
     try:
         build_system(load_scenario_data(doc, tmp_path / "mutated.toml"))
+    except ScenarioError as err:
+        assert " Fix: " in str(err)
+
+
+@settings(max_examples=100, deadline=None)
+@given(data=st.binary(max_size=200))
+def test_fuzzed_bytes_never_give_a_traceback(tmp_path_factory, data):
+    from hamr_cosim.scenario import load_scenario
+
+    path = tmp_path_factory.mktemp("fuzzb") / "s.toml"
+    path.write_bytes(data)
+    try:
+        load_scenario(path)
     except ScenarioError as err:
         assert " Fix: " in str(err)

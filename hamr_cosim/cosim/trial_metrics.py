@@ -51,6 +51,7 @@ def trial_metrics(res: Results, sc: LoadedScenario) -> dict:
         out["unavailable"].append("velocity")
     body_z = _signal(res, cfg.body_z, mm)
     if body_z is not None:
+        out["body_height_mm"] = float(np.mean(body_z[:, 0]))
         out["jump"] = m.jump_metrics(t, body_z[:, 0])
     else:
         out["unavailable"].append("jump")
