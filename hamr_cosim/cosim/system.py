@@ -173,9 +173,6 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
     variables = {v.name: v for v in md.modelVariables}
     inputs = [v.name for v in md.modelVariables if v.causality == "input"]
     outputs = [v.name for v in md.modelVariables if v.causality == "output"]
-    for n in inputs + outputs:
-        if variables[n].type not in REAL_TYPES:
-            pass  # refused only if a connection uses it (see _links)
     feedthrough: dict[str, set[str]] = {}
     input_set = set(inputs)
     for unknown in md.outputs:

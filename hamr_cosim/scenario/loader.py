@@ -89,8 +89,9 @@ def _existing(text: str, scenario_file: Path, key: str, what: str) -> Path:
         if c.is_file():
             return c
     tried = " or ".join(str(c) for c in dict.fromkeys(candidates))
+    hint = " (our FMUs: `hamr-cosim build-fmus`)" if what == "the FMU" else ""
     raise ScenarioError(scenario_file, key, f"{what} '{text}' does not exist (looked for {tried}).",
-                        f"correct the path, or create the file (our FMUs: `hamr-cosim build-fmus`).")
+                        f"correct the path, or create the file{hint}.")
 
 
 def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
