@@ -273,7 +273,8 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces) ->
     if fmi == 2:
         sv = []
         for v in variables:
-            variability = ' variability="fixed"' if v.causality == "parameter" else ""
+            variability = ' variability="fixed"' if v.causality == "parameter" else (
+                ' variability="discrete"' if v.type != "Real" else "")
             initial = ' initial="exact"' if v.causality in ("parameter", "local") else ""
             unit = f' unit="{v.unit}"' if v.unit else ""
             start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
@@ -462,6 +463,8 @@ def test_fmus(tmp_path_factory):
         "gain_m": gain_fmu(d, "gain_m", unit="m"),
         "gain_V": gain_fmu(d, "gain_V", unit="V"),
         "gain_nounit": gain_fmu(d, "gain_nounit", unit=None),
+        "counter": build_test_fmu(d, "counter", [Var("u", "input", None, 0, type="Integer"),
+                                                 Var("y", "output", "mm", deps=[])], interfaces=("cs",)),
         "gain3": gain_fmu(d, "gain3", fmi=3),
         "ramp": ramp_fmu(d),
         "ramp3": ramp_fmu(d, "ramp3", fmi=3),

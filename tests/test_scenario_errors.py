@@ -50,6 +50,7 @@ CASES = [
     ("negative-step", lambda f: toy(f, circuit_lines="step = -0.0004"), "fmus.piezo_drive.step", ["greater than 0", "positive"]),
     ("step-not-a-multiple", lambda f: toy(f).replace("step = 0.002", "step = 0.0015"), "fmus.mocap.step", ["whole multiple"]),
     ("unit-mismatch", lambda f: two_gains(f, "gain", "gain_V"), "connections[0].to", ["units are incompatible", "'mm'", "'V'"]),
+    ("types-differ", lambda f: two_gains(f, "gain", "counter"), "connections[0].to", ["types differ", "Real", "Integer"]),
     ("undeclared-unit", lambda f: two_gains(f, "gain", "gain_nounit"), "connections[0].to", ["cannot check units", "no unit", "declare the unit"]),
     ("unconnected-input", lambda f: toy(f) + f'[fmus.extra]\nfmu = "{f["gain"]}"\n', "fmus.extra", ["input 'u'", "not connected", "no default", "inputs = "]),
     ("algebraic-loop", lambda f: two_gains(f), "connections[0], connections[1]", ["algebraic loop", "a.y -> b.y", "delay = true"]),

@@ -143,7 +143,7 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
     try:
         md = read_model_description(str(path), validate=True)
     except Exception as err:  # noqa: BLE001 - fmpy raises many kinds for a broken FMU; all mean "not readable"
-        lines = [ln.strip(" -") for ln in str(err).strip().splitlines() if ln.strip(" -")]
+        lines = [ln.strip(" -").rstrip(":") for ln in str(err).strip().splitlines() if ln.strip(" -")]
         first = "; ".join(lines[:3]) if lines else type(err).__name__
         raise ScenarioError(file, key, f"{path.name} is not a readable FMU: {first}",
                             "point at a valid FMI 2.0/3.0 .fmu (check it with `fmpy validate`).") from None
