@@ -48,7 +48,7 @@ def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeyp
     package.__path__ = []
     monkeypatch.setitem(sys.modules, "hamr_cosim.gaits", package)
     monkeypatch.setitem(sys.modules, loader.HEURISTIC_MODULE, module)
-    monkeypatch.setattr(loader.importlib.util, "find_spec", lambda name: object())
+    monkeypatch.setattr(loader, "module_available", lambda name: True)
     sc = write(tmp_path / "s.toml", with_plan(test_fmus, 'source = "heuristic"\noptions = { amplitude = 0.8 }'))
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure

@@ -94,6 +94,14 @@ def _existing(text: str, scenario_file: Path, key: str, what: str) -> Path:
                         f"correct the path, or create the file{hint}.")
 
 
+def module_available(name: str) -> bool:
+    """Whether a module can be imported, without importing it (the gait module is heavy)."""
+    try:
+        return importlib.util.find_spec(name) is not None
+    except ImportError:  # a missing parent package
+        return False
+
+
 def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
     master_step = spec.master.step
     roles = list(spec.fmus)
@@ -174,7 +182,7 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
     if plan.source == "heuristic":
         if plan.frequency_hz is None:
             raise ScenarioError(file, "plan.frequency_hz", "the heuristic gait needs its frequency.", "add `frequency_hz = 10` under [plan].")
-        if importlib.util.find_spec(HEURISTIC_MODULE.rsplit(".", 1)[0]) is None or importlib.util.find_spec(HEURISTIC_MODULE) is None:
+        if not module_available(HEURISTIC_MODULE):
             raise ScenarioError(file, "plan.source", f"the heuristic gait module {HEURISTIC_MODULE} is not installed.",
                                 "merge the planner branch (it provides heuristic_trot), or give a plan file with source = \"file\".")
     elif plan.options:
