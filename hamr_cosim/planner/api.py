@@ -1,0 +1,118 @@
+"""The planner's library entry points: plan a scenario (cached), or make a plan from a spec."""
+
+from __future__ import annotations
+
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from hamr_cosim.planner import checks
+from hamr_cosim.planner.cache import cached_plan_path, code_hash, model_hash, plan_key
+from hamr_cosim.planner.nlp import PlannerError, build_and_solve
+from hamr_cosim.planner.plan import Plan
+from hamr_cosim.planner.spec import PlanScenario, load_scenario
+
+
+def _model(model):
+    if model is None:
+        from hamr_cosim.model import load_model
+
+        model = load_model()
+    return model
+
+
+def setup_for(model, scenario: PlanScenario):
+    spec, w = scenario.plan, scenario.plan.weights
+    ipopt = {"max_iter": spec.solver.max_iter, "tol": spec.solver.tol}
+    if spec.behaviour == "gait":
+        from hamr_cosim.planner.periodic import gait_setup
+
+        return gait_setup(model, spec.frequency_hz, scenario.surface.mu, n_intervals=spec.knots, goal_mm=spec.goal_mm,
+                          Q11=w.Q11, c1=w.c1, alpha=w.alpha, ipopt=ipopt)
+    from hamr_cosim.planner.jump import jump_setup
+
+    return jump_setup(model, scenario.surface.mu, n_intervals=spec.knots, duration_s=spec.duration_s,
+                      apex_mm=spec.apex_mm, apex_weight=w.apex, swing_input_weight=w.swing_input, alpha=w.alpha,
+                      ipopt=ipopt)
+
+
+def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan:
+    """Solve the NLP for a scenario and package the result with its checks and metrics."""
+    model = _model(model)
+    t0 = time.perf_counter()
+    setup = setup_for(model, scenario)
+    setup_time = time.perf_counter() - t0
+    sol = build_and_solve(model, setup, verbose=verbose)
+    sol.mu = setup.mu
+    res = checks.residuals(model, sol)
+    q = sol.q
+    legs = [np.asarray(model.kinematics.functions["leg_position"](qk)) for qk in q]
+    com = checks.com_trajectory(model, q)
+    N = setup.n_intervals
+    times = np.arange(len(q)) * sol.h * 1e-3
+    metrics: dict = {}
+    if setup.periodic:
+        period_s = N * sol.h * 1e-3
+        metrics["advance_mm_per_cycle"] = sol.dx
+        metrics["com_advance_mm_per_cycle"] = float(com[N, 0] - com[0, 0])
+        metrics["mean_velocity_mm_per_cycle"] = float(com[N, 0] - com[0, 0])  # periodic: the cycle's COM advance
+        metrics["mean_velocity_mm_per_s"] = metrics["mean_velocity_mm_per_cycle"] / period_s
+        metrics["slip"] = checks.slip(model, q[: N + 1], sol.h)
+    else:
+        period_s = None
+        standing = float(model.statics.standing_equilibrium.com[2])
+        metrics["standing_com_mm"] = standing
+        metrics["apex_com_mm"] = float(com[:, 2].max())
+        metrics["apex_ratio"] = metrics["apex_com_mm"] / standing
+        metrics["apex_time_s"] = float(times[int(np.argmax(com[:, 2]))])
+        metrics["final_com_xy_mm"] = com[-1, :2].tolist()
+    scenario_dump = {"name": scenario.name, "surface": scenario.surface.model_dump(mode="json"),
+                     "plan": scenario.plan.model_dump(mode="json")}
+    return Plan(
+        name=scenario.name, behaviour=scenario.plan.behaviour, periodic=setup.periodic, period_s=period_s, mu=setup.mu,
+        h_ms=sol.h, times_s=times.tolist(), q=q.tolist(), u=sol.u.tolist(), knots=sol.knots, lam=sol.lam.tolist(),
+        gamma=sol.gamma.tolist(), friction=sol.b.tolist(), beta=sol.beta.tolist(), psi=sol.psi.tolist(),
+        eta=sol.eta.tolist(), s=sol.s.tolist(), leg_x=[leg[0].tolist() for leg in legs],
+        leg_z=[leg[2].tolist() for leg in legs], com=com.tolist(), metrics=metrics, residuals=res,
+        solver={"name": "ipopt", "linear_solver": "mumps", "status": sol.status, "success": sol.success,
+                "objective": sol.objective, "iterations": sol.iterations, "solve_time_s": sol.solve_time_s,
+                "build_time_s": sol.build_time_s, "setup_time_s": setup_time, "n_variables": sol.n_variables,
+                "n_constraints": sol.n_constraints},
+        metadata={"model_hash": model_hash(model), "code_hash": code_hash(), "cache_key": plan_key(model, scenario),
+                  "casadi": ca.__version__, "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+                  "scenario": scenario_dump, "units": {"q": "mm, rad", "u": "V", "forces": "N", "h_ms": "ms",
+                                                       "times_s": "s", "psi_eta": "mm/ms", "s": "mN*mm"}},
+    )
+
+
+def plan_scenario(scenario: PlanScenario | Path | str, model=None, out: Path | str | None = None, use_cache: bool = True,
+                  cache_dir: Path | None = None, verbose: bool = False) -> tuple[Plan, Path]:
+    """Plan a scenario, or reuse the cached plan with the same content hash.  Returns the plan and
+    the path of its .plan.json (written to `out` if given, else to the cache)."""
+    model = _model(model)
+    if not isinstance(scenario, PlanScenario):
+        scenario = load_scenario(scenario)
+    key = plan_key(model, scenario)
+    cached = cached_plan_path(key, scenario.name, cache_dir)
+    if use_cache and cached.is_file():
+        plan = Plan.read(cached)
+    else:
+        plan = make_plan(scenario, model, verbose=verbose)
+        if not plan.solver["success"]:
+            # keep failed plans out of the cache, but still return them (callers decide)
+            plan.write(cached.with_name(cached.name.replace(".plan.json", ".failed.plan.json")))
+        else:
+            plan.write(cached)
+    if out is not None:
+        out = Path(out)
+        if not out.name.endswith(".plan.json"):
+            out = out.with_name(out.name.removesuffix(".csv").removesuffix(".plan") + ".plan.json")
+        plan.write(out)
+        return plan, out
+    return plan, cached
+
+
+__all__ = ["PlannerError", "make_plan", "plan_scenario", "setup_for"]

@@ -1,0 +1,50 @@
+"""Plan cache: a plan is stored under a hash of everything it depends on (the robot description
+files, the planner's source, the scenario's [surface] and [plan], CasADi's version)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import casadi as ca
+
+from hamr_cosim.paths import REPO_ROOT
+
+CACHE_DIR = REPO_ROOT / "build" / "plans"
+_PLANNER_SOURCES = ("hamr_cosim/planner", "hamr_cosim/gaits", "hamr_cosim/model")
+
+
+def _hash_files(paths) -> str:
+    digest = hashlib.sha256()
+    for path in sorted(paths):
+        digest.update(str(path.relative_to(REPO_ROOT)).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()
+
+
+def model_hash(model) -> str:
+    """Hash of the robot description (URDF + sidecar): the model and parameter set a plan was made for."""
+    d = model.description
+    return _hash_files([Path(d.urdf_path).resolve(), Path(d.sidecar_path).resolve()])
+
+
+def code_hash() -> str:
+    files = [p for folder in _PLANNER_SOURCES for p in (REPO_ROOT / folder).rglob("*.py")]
+    return _hash_files(files)
+
+
+def plan_key(model, scenario) -> str:
+    """Content hash of a plan's inputs; equal keys mean an identical plan."""
+    payload = {
+        "model": model_hash(model),
+        "code": code_hash(),
+        "surface": scenario.surface.model_dump(mode="json", exclude={"name"}),
+        "plan": scenario.plan.model_dump(mode="json"),
+        "casadi": ca.__version__,
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
+
+
+def cached_plan_path(key: str, name: str, cache_dir: Path | None = None) -> Path:
+    return Path(cache_dir or CACHE_DIR) / f"{name}-{key}.plan.json"

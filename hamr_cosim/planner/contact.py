@@ -1,0 +1,120 @@
+"""The per-knot constraints of the variational contact-implicit dynamics (paper eqs. 9-14), as one
+SX Function shared by the trajectory optimiser (mapped over the knots) and the contact
+time-stepper (solved one step at a time).
+
+Knot k links q_{k-1}, q_k, q_{k+1}; its contact forces act at q_{k+1} (Manchester & Kuindersma).
+Friction is the polyhedral cone with the 4 directions d = +x, +y, -x, -y per foot, so the world
+tangential force is b = [β1 - β3, β2 - β4], and the maximum-dissipation conditions read
+
+    g1 = d_i · v_j + ψ_j - η_ji = 0       v_j = D_j (q_{k+1} - q_k) / h, the foot's world x/y velocity
+    g2 = μ γ_j - Σ_i β_ji ≥ 0
+    0 ≤ γ ⊥ φ(q_{k+1}) ≥ 0,  0 ≤ ψ ⊥ g2 ≥ 0,  0 ≤ β ⊥ η ≥ 0   each relaxed to  product ≤ s_k
+
+(ψ_j is the foot's sliding speed, η the slack of each direction).  With the complementarities
+exact, β is non-zero only in the direction most opposed to the sliding velocity and then
+Σβ = μγ: Coulomb friction with maximum dissipation.
+
+Scaling (what the NLP sees; the planner converts back to model units): forces in mN (the robot
+weighs 14.5 mN), velocities in mm/ms, the DEL rows divided by h and in mN, so every row and
+variable is of order one.  Complementarity products are therefore in mN·mm and mN·mm/ms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+FORCE_SCALE = 1e3  # NLP force unit per model force unit: mN per N
+DIRECTIONS = np.array([[1.0, 0.0], [0.0, 1.0], [-1.0, 0.0], [0.0, -1.0]])  # d_i, world x/y
+
+
+@dataclass(frozen=True)
+class KnotLayout:
+    """Sizes of one knot's blocks."""
+
+    n_q: int = 38
+    n_u: int = 8
+    n_lambda: int = 24
+    n_contacts: int = 4
+    n_directions: int = 4
+
+    @property
+    def n_beta(self) -> int:
+        return self.n_contacts * self.n_directions
+
+    @property
+    def n_equalities(self) -> int:  # DEL, loop constraints at q_{k+1}, g1
+        return self.n_q + self.n_lambda + self.n_beta
+
+    @property
+    def n_inequalities(self) -> int:  # phi >= 0, g2 >= 0
+        return 2 * self.n_contacts
+
+    @property
+    def n_complementarities(self) -> int:  # gamma.phi, psi.g2, beta.eta  (each <= s)
+        return 2 * self.n_contacts + self.n_beta
+
+
+def tangential_force(beta) -> ca.SX:
+    """b (8: world x, y per foot) from β (16: 4 directions per foot, foot-major)."""
+    rows = []
+    for j in range(4):
+        bj = beta[4 * j: 4 * j + 4]
+        rows += [bj[0] - bj[2], bj[1] - bj[3]]
+    return ca.vertcat(*rows)
+
+
+def knot_function(model) -> ca.Function:
+    """K(q_prev, q, q_next, u_prev, u, lam, gamma, beta, psi, eta, s, h, mu) -> (eq, ineq, comp).
+
+    Forces (lam, gamma, beta) in mN, voltages in V, h in ms.  eq = 0, ineq >= 0, comp <= 0.
+    """
+    v = model.variational
+    kin = model.kinematics.functions
+    lay = KnotLayout()
+    S = ca.SX.sym
+    q0, q1, q2 = S("q_prev", lay.n_q), S("q", lay.n_q), S("q_next", lay.n_q)
+    u0, u1 = S("u_prev", lay.n_u), S("u", lay.n_u)
+    lam, gam = S("lam", lay.n_lambda), S("gamma", lay.n_contacts)
+    beta, psi, eta = S("beta", lay.n_beta), S("psi", lay.n_contacts), S("eta", lay.n_beta)
+    s, h, mu = S("s"), S("h"), S("mu")
+
+    b = tangential_force(beta)
+    r = v.del_residual_expr(q0, q1, q2, u0, u1, lam / FORCE_SCALE, gam / FORCE_SCALE, b / FORCE_SCALE, h)
+    foot_velocity = kin["D"](q2) @ (q2 - q1) / h  # world x/y per foot (mm/ms)
+    g1, g2 = [], []
+    for j in range(lay.n_contacts):
+        vj = foot_velocity[2 * j: 2 * j + 2]
+        for i in range(lay.n_directions):
+            g1.append(ca.dot(ca.DM(DIRECTIONS[i]), vj) + psi[j] - eta[4 * j + i])
+        g2.append(mu * gam[j] - ca.sum1(beta[4 * j: 4 * j + 4]))
+    g1, g2 = ca.vertcat(*g1), ca.vertcat(*g2)
+    phi = kin["phi"](q2)
+    eq = ca.vertcat(r * (FORCE_SCALE / h), kin["c"](q2), g1)
+    ineq = ca.vertcat(phi, g2)
+    comp = ca.vertcat(gam * phi, psi * g2, beta * eta) - s
+    return ca.Function(
+        "knot", [q0, q1, q2, u0, u1, lam, gam, beta, psi, eta, s, h, mu], [eq, ineq, comp],
+        ["q_prev", "q", "q_next", "u_prev", "u", "lam", "gamma", "beta", "psi", "eta", "s", "h", "mu"],
+        ["eq", "ineq", "comp"],
+    )
+
+
+def friction_guess(model, q, q_next, h: float, gamma: np.ndarray, mu: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Consistent (β, ψ, η) for a step: sliding feet get kinetic friction opposing their velocity
+    (split over the two directions nearest the opposite of v), sticking feet none; ψ = max(-d·v)."""
+    v = (np.asarray(model.kinematics.functions["D"](q_next)) @ (np.asarray(q_next) - np.asarray(q))) / h
+    beta = np.zeros(16)
+    psi = np.zeros(4)
+    eta = np.zeros(16)
+    for j in range(4):
+        vj = v[2 * j: 2 * j + 2]
+        proj = DIRECTIONS @ vj
+        psi[j] = max(0.0, float(-proj.min()))
+        eta[4 * j: 4 * j + 4] = proj + psi[j]
+        speed = np.linalg.norm(vj)
+        if speed > 1e-6 and gamma[j] > 0:
+            beta[4 * j + int(np.argmin(proj))] = mu * gamma[j]
+    return beta, psi, eta

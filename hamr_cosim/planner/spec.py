@@ -1,0 +1,133 @@
+"""Scenario files for planning: the `[surface]` and `[plan]` tables, validated strictly.
+
+    name = "gait-10hz-cardstock"
+    [surface]
+    name = "cardstock"        # optional label
+    mu = 0.51
+    [plan]
+    behaviour = "gait"        # or "jump"
+    frequency_hz = 10
+    knots = 30
+    [plan.weights]
+    Q11 = 20.0
+    c1 = 20.0
+    alpha = 100.0
+
+Other top-level tables (`fmus`, `connections`, `output`, `duration_cycles`, `controller`, …) belong
+to the co-simulation master and are ignored here; the master reuses `PlanSpec` for `[plan]`.
+A bad file raises `ScenarioError` with one message naming the file, the key and the fix.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+# Bounds that keep a plan meaningful: h = 1/(f·knots) between 0.1 ms and 50 ms (the model's fastest
+# modes are ~1 kHz flexure modes, the slowest gait the paper plans is 2 Hz).
+MIN_STEP_MS, MAX_STEP_MS = 0.1, 50.0
+
+
+class ScenarioError(ValueError):
+    """A scenario file is malformed; the message names the file, the key and the fix."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class SurfaceSpec(_Strict):
+    mu: float = Field(gt=0.0, le=5.0, description="Coulomb friction coefficient (Teflon 0.29, card-stock 0.51, sandpaper 1.02)")
+    name: str | None = None
+
+
+class Weights(_Strict):
+    Q11: float = Field(20.0, gt=0.0, description="terminal weight on the chassis x goal (paper: 10..50)")
+    c1: float = Field(20.0, ge=0.0, description="velocity-difference weight (paper: 10..50)")
+    alpha: float = Field(100.0, gt=0.0, description="exact penalty on the complementarity slacks (paper: ~1e2)")
+    apex: float = Field(10.0, gt=0.0, description="jump: terminal weight on the COM height and vertical velocity")
+    swing_input: float = Field(1.0, ge=0.0, description="jump: R, input cost on the swing actuators (normalised drive)")
+
+
+class SolverSpec(_Strict):
+    max_iter: int = Field(1500, ge=1, le=100000)
+    tol: float = Field(1e-8, gt=0.0, lt=1e-2)
+
+
+class PlanSpec(_Strict):
+    behaviour: Literal["gait", "jump"]
+    frequency_hz: float | None = Field(None, gt=0.0, description="gait stride frequency")
+    knots: int = Field(30, ge=4, le=400, description="gait: intervals per cycle; jump: intervals over the horizon")
+    goal_mm: float = Field(10.0, description="gait: chassis advance per cycle of the goal state x_g")
+    apex_mm: float = Field(24.0, gt=0.0, description="jump: COM apex height of the goal state")
+    duration_s: float = Field(0.09, gt=0.0, le=1.0, description="jump: horizon (initial; h is a decision variable)")
+    weights: Weights = Field(default_factory=Weights)
+    solver: SolverSpec = Field(default_factory=SolverSpec)
+
+    @model_validator(mode="after")
+    def _behaviour_fields(self) -> "PlanSpec":
+        if self.behaviour == "gait":
+            if self.frequency_hz is None:
+                raise ValueError("plan.frequency_hz: a gait needs a stride frequency (the paper's are 2, 10, 30 Hz)")
+            step_ms = 1e3 / (self.frequency_hz * self.knots)
+            if not MIN_STEP_MS <= step_ms <= MAX_STEP_MS:
+                raise ValueError(
+                    f"plan.frequency_hz: {self.frequency_hz} Hz with {self.knots} knots gives a time step of "
+                    f"{step_ms:.3g} ms, outside {MIN_STEP_MS}..{MAX_STEP_MS} ms; choose a frequency between "
+                    f"{1e3 / (MAX_STEP_MS * self.knots):.3g} and {1e3 / (MIN_STEP_MS * self.knots):.3g} Hz or change plan.knots"
+                )
+        elif self.frequency_hz is not None:
+            raise ValueError("plan.frequency_hz: a jump has no stride frequency; remove the key (set plan.duration_s instead)")
+        return self
+
+
+class PlanScenario(BaseModel):
+    """The planning part of a scenario file (everything else in the file is the master's)."""
+
+    model_config = ConfigDict(extra="ignore")
+    name: str = Field(pattern=r"^[A-Za-z0-9_.-]+$")
+    surface: SurfaceSpec
+    plan: PlanSpec
+    path: Path | None = None
+
+
+def _describe(err: ValidationError, path: Path) -> str:
+    first = err.errors()[0]
+    key = ".".join(str(p) for p in first["loc"])
+    message = first["msg"]
+    if first["type"] == "extra_forbidden":
+        section = key.rsplit(".", 1)[0] if "." in key else ""
+        model = {"surface": SurfaceSpec, "plan": PlanSpec, "plan.weights": Weights, "plan.solver": SolverSpec}.get(section)
+        known = ", ".join(model.model_fields) if model else ""
+        fix = f"remove it or use one of: {known}" if known else "remove it"
+        return f"{path}: unknown key '{key}'; {fix}"
+    if first["type"] == "missing":
+        return f"{path}: key '{key}' is missing; add it (see scenarios/README.md)"
+    if message.startswith("Value error, "):
+        message = message[len("Value error, "):]
+        return f"{path}: {message}"
+    return f"{path}: key '{key}': {message}; fix the value (see scenarios/README.md)"
+
+
+def parse_scenario(data: dict, path: Path | str = "<scenario>") -> PlanScenario:
+    path = Path(path)
+    try:
+        scenario = PlanScenario.model_validate({k: data[k] for k in ("name", "surface", "plan") if k in data})
+    except ValidationError as err:
+        raise ScenarioError(_describe(err, path)) from None
+    scenario.path = path
+    return scenario
+
+
+def load_scenario(path: Path | str) -> PlanScenario:
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise ScenarioError(f"{path}: file not found; pass a scenario TOML such as scenarios/gait-10hz-cardstock.toml") from None
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(f"{path}: not valid TOML ({err}); fix the syntax at that line") from None
+    return parse_scenario(data, path)
