@@ -1,0 +1,51 @@
+"""Full plans (slow; `./dev test -m slow`): the paper's 9 gaits and the vertical jump, planned from
+scratch into the cache, checked against the issue's figures, and re-simulated."""
+
+import numpy as np
+import pytest
+
+from hamr_cosim.paths import SCENARIO_DIR
+from hamr_cosim.planner import load_scenario, plan_scenario
+from hamr_cosim.planner.checks import residuals
+from hamr_cosim.planner.resimulate import resimulate_plan
+
+GAITS = [f"gait-{f}hz-{s}" for f in (2, 10, 30) for s in ("teflon", "cardstock", "sandpaper")]
+pytestmark = pytest.mark.slow
+
+
+def _check(model, plan):
+    assert plan.solver["success"], plan.solver["status"]
+    res = residuals(model, plan.solution_view())
+    assert res["del_residual"] < 1e-6 and res["loop_constraint_mm"] < 1e-8
+    assert res["complementarity_scaled"] < 1e-4 and res["bound_violation"] <= 0.0
+    return res
+
+
+@pytest.mark.parametrize("name", GAITS)
+def test_gait_converges_and_walks(name, model, tmp_path):
+    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"), model=model, cache_dir=tmp_path)
+    _check(model, plan)
+    velocity = plan.metrics["mean_velocity_mm_per_cycle"]
+    print(f"{name}: {velocity:.2f} mm/cycle, slip {plan.metrics['slip']:.3f}, "
+          f"{plan.solver['iterations']} iterations, {plan.solver['solve_time_s']:.0f} s")
+    if not name.startswith("gait-30hz"):
+        assert velocity == pytest.approx(10.0, rel=0.10)
+    else:
+        assert velocity > 0.0
+
+
+def test_jump_reaches_the_apex(model, tmp_path):
+    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / "jump-cardstock.toml"), model=model, cache_dir=tmp_path)
+    _check(model, plan)
+    standing = model.statics.standing_equilibrium.com[2]
+    assert plan.metrics["apex_com_mm"] >= 1.7 * standing
+
+
+def test_committed_10hz_plan_resimulates_over_three_cycles(model):
+    from hamr_cosim.planner.plan import Plan
+
+    plan = Plan.read(SCENARIO_DIR / "plans" / "gait-10hz-cardstock.plan.json")
+    result = resimulate_plan(model, plan, cycles=3)
+    print("re-simulation error per cycle (mm):", np.round(result["per_cycle_position_error_mm"], 4))
+    assert result["failed_steps"] == 0
+    assert result["per_cycle_position_error_mm"][0] < 0.5
