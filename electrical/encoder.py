@@ -10,7 +10,7 @@ from pathlib import Path
 from hamr_cosim.fmu import FmuSpec, Variable, ports, vector
 from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model import load_model
-from hamr_cosim.model.legtable import leg_table, write_leg_table
+from hamr_cosim.planner.legtable import leg_table, write_leg_table
 from hamr_cosim.paths import REPO_ROOT
 
 LEGS = ["FL", "RL", "FR", "RR"]
@@ -18,7 +18,7 @@ LEGS = ["FL", "RL", "FR", "RR"]
 
 def _table_csv() -> bytes:
     with tempfile.TemporaryDirectory() as tmp:
-        return write_leg_table(leg_table(load_model()), Path(tmp) / "legtable.csv").read_bytes()
+        return write_leg_table(Path(tmp) / "legtable.csv", leg_table(load_model())).read_bytes()
 
 
 def fmu_spec() -> FmuSpec:
