@@ -477,13 +477,15 @@ def piezo_si_fmu(out_dir: Path, model_id="piezo_si") -> Path:
     """A third-party lumped piezo circuit (paper eq. 18) with the piezo_drive ports in plain SI:
     (u_sig - u_act)/Rs = zeta C du_act/dt + u_act/R + i_m, i_m = v/X; i_shunt in A, C in F, R and
     Rs in Ohm. Integrated exactly over each step for the held inputs (the circuit is linear), so
-    its stiffness (Rs zeta C ~ 14 us) needs no substeps."""
+    its stiffness (Rs zeta C ~ 14 us) needs no substeps. Like ours, its outputs describe the end of
+    the last step (the shunt current of the drive that was held), so they have no feedthrough."""
     variables = [
         *vec("u_sig", 8, "input", "V", 112.5),
         *vec("tip_velocity", 8, "input", "m/s", 0.0),
         *vec("u_act", 8, "output", "V", deps=[]),
-        *vec("i_shunt", 8, "output", "A", deps=[f"u_sig[{i}]" for i in range(1, 9)]),
+        *vec("i_shunt", 8, "output", "A", deps=[]),
         *vec("state", 8, "local", "V", 112.5),
+        *vec("held", 8, "local", "V", 112.5),
         Var("C", "parameter", "F", 15e-9),
         Var("R", "parameter", "Ohm", 50e6),
         Var("zeta", "parameter", "1", 0.95),
@@ -493,13 +495,15 @@ def piezo_si_fmu(out_dir: Path, model_id="piezo_si") -> Path:
     ]
     return build_test_fmu(
         out_dir, model_id, variables,
-        init="for (int i = 1; i <= 8; i++) VEC(state, i) = VEC(u_sig, i) * V(R) / (V(R) + V(Rs));",  # DC equilibrium
+        init="for (int i = 1; i <= 8; i++) { VEC(held, i) = VEC(u_sig, i);"
+             " VEC(state, i) = VEC(u_sig, i) * V(R) / (V(R) + V(Rs)); }",  # DC equilibrium
         discrete="double g = 1 / V(Rs) + 1 / V(R), a = g / (V(zeta) * V(C));"
                  " for (int i = 1; i <= 8; i++) { double xg = (i % 2) ? V(X_swing) : V(X_lift);"
                  " double uinf = (VEC(u_sig, i) / V(Rs) - VEC(tip_velocity, i) / xg) / g;"
+                 " VEC(held, i) = VEC(u_sig, i);"
                  " VEC(state, i) = uinf + (VEC(state, i) - uinf) * exp(-a * h); }",
         outputs="for (int i = 1; i <= 8; i++) { VEC(u_act, i) = VEC(state, i);"
-                " VEC(i_shunt, i) = (VEC(u_sig, i) - VEC(state, i)) / V(Rs); }",
+                " VEC(i_shunt, i) = (VEC(held, i) - VEC(state, i)) / V(Rs); }",
     )
 
 

@@ -26,9 +26,17 @@ def need(*fmus):
         pytest.skip("needs hamr_cosim.gaits.heuristic (the planner branch) for the heuristic plan")
 
 
-def variant(tmp_path, name, circuit=None, cycles=None):
+def variant(tmp_path, name, circuit=None, cycles=None, held_drive=False):
     text = BASELINE.read_text()
+    if held_drive:
+        # as a plain third-party circuit sees the drive: held over each step (our circuits ramp it
+        # by default), and the encoder reads the controller's held value, not the circuit's u_drive
+        text = text.replace('fmu = "fmus/build/piezo_lumped.fmu"',
+                            'fmu = "fmus/build/piezo_lumped.fmu"\nparameters = { input_hold = 0 }')
+        text = text.replace('from = "piezo_drive.u_drive"\nto = "encoder.u_sig"',
+                            'from = "controller.u_sig"\nto = "encoder.u_sig"\ndelay = true')
     if circuit is not None:
+        text = text.replace('fmu = "fmus/build/piezo_lumped.fmu"\nparameters = { input_hold = 0 }', f'fmu = "{circuit}"')
         text = text.replace('fmu = "fmus/build/piezo_lumped.fmu"', f'fmu = "{circuit}"')
     if cycles is not None:
         text = text.replace("duration_cycles = 15", f"duration_cycles = {cycles}")
@@ -98,8 +106,8 @@ def test_the_shipped_circuit_scenarios_all_run(tmp_path):
 def test_third_party_si_circuit_in_place_of_piezo_lumped_agrees(tmp_path):
     need("piezo_lumped")
     si = piezo_si_fmu(tmp_path / "fmus")
-    ours = run_scenario(variant(tmp_path, "ours", cycles=SHORT), tmp_path / "ours")
-    theirs = run_scenario(variant(tmp_path, "theirs", circuit=si, cycles=SHORT), tmp_path / "theirs")
+    ours = run_scenario(variant(tmp_path, "ours", cycles=SHORT, held_drive=True), tmp_path / "ours")
+    theirs = run_scenario(variant(tmp_path, "theirs", circuit=si, cycles=SHORT, held_drive=True), tmp_path / "theirs")
     assert ours.status == theirs.status == "ok"
     ro, rt = read_results(tmp_path / "ours" / "results.csv"), read_results(tmp_path / "theirs" / "results.csv")
     # i_shunt is uA in ours and A in theirs: compared in SI through the recorded units. Over the

@@ -107,11 +107,18 @@ def test_feedback_is_stabilising_per_leg(model, built_fmus):
     ("# periodic = 0\n" + HEADER + "\n0,1,2\n", "3 numbers, expected 17"),
     ("# periodic = 1\n# period_s = 0.0\n" + HEADER + "\n0" + ",112.5" * 8 + ",0" * 8 + "\n", "period_s"),
 ])
-def test_bad_plan_file_is_a_clear_error(built_fmus, tmp_path, content, message, capfd):
-    from fmpy.fmi1 import FMICallException
+def test_bad_plan_file_is_a_clear_error(built_fmus, tmp_path, content, message):
+    """The FMU refuses to initialise and logs one message naming the file and the line."""
+    from fmpy import read_model_description
+
+    from hamr_cosim.cosim.fmu import CoSim2
 
     path = tmp_path / "bad.plan.csv"
     path.write_text(content)
-    with pytest.raises(FMICallException):
-        FmuHarness(built_fmus["controller"], {"plan_file": str(path)})
-    assert message in capfd.readouterr().out
+    md = read_model_description(str(built_fmus["controller"]))
+    vr = next(v.valueReference for v in md.modelVariables if v.name == "plan_file")
+    fmu = CoSim2(built_fmus["controller"], md, "controller_under_test", tmp_path)
+    with pytest.raises(Exception):
+        fmu.instantiate(0.0, [(vr, "String", str(path))], [])
+    logged = "\n".join(fmu.log.messages)
+    assert message in logged and str(path) in logged

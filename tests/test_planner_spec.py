@@ -32,7 +32,8 @@ def _write(tmp_path, text):
 
 
 def test_every_committed_planning_scenario_validates():
-    names = {load_scenario(p).name for p in SCENARIO_DIR.glob("*.toml") if "[plan]" in p.read_text()}
+    planned = [p for p in SCENARIO_DIR.glob("*.toml") if 'source = "planned"' in p.read_text()]
+    names = {load_scenario(p).name for p in planned}
     gaits = {f"gait-{f}hz-{s}" for f in (2, 10, 30) for s in ("teflon", "cardstock", "sandpaper")}
     assert gaits | {"jump-cardstock"} <= names
 

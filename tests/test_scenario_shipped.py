@@ -11,6 +11,9 @@ from hamr_cosim.scenario import Scenario
 from hamr_cosim.scenario.loader import ENDPOINT
 
 SHIPPED = sorted(SCENARIO_DIR.glob("*.toml"))
+# the open-loop baselines; the paper's gaits and the jump extend the baseline with a plan (below)
+OPEN_LOOP = [p for p in SHIPPED if "extends" not in tomllib.loads(p.read_text())]
+PLANNED = [p for p in SHIPPED if p not in OPEN_LOOP]
 
 
 def test_the_baseline_and_one_scenario_per_circuit_model_ship():
@@ -18,7 +21,7 @@ def test_the_baseline_and_one_scenario_per_circuit_model_ship():
     assert {"trot_10hz_cardstock_heuristic", "circuit_piezo_lumped", "circuit_piezo_ideal", "circuit_piezo_nonlinear"} <= names
 
 
-@pytest.mark.parametrize("path", SHIPPED, ids=[p.stem for p in SHIPPED])
+@pytest.mark.parametrize("path", OPEN_LOOP, ids=[p.stem for p in OPEN_LOOP])
 def test_shipped_scenarios_pass_the_schema_and_name_declared_roles(path):
     spec = Scenario.model_validate(tomllib.loads(path.read_text()))
     assert spec.name == path.stem
@@ -39,3 +42,19 @@ def test_swapping_the_circuit_model_is_one_line():
         changed = [ln for ln in difflib.unified_diff(a, b, lineterm="", n=0) if ln[:1] in "+-" and ln[:3] not in ("+++", "---")]
         body = [ln for ln in changed if not ln[1:].startswith(("name =", "description ="))]
         assert len(body) == 2 and all("fmu = \"fmus/build/" in ln for ln in body), changed
+
+
+@pytest.mark.parametrize("path", PLANNED, ids=[p.stem for p in PLANNED])
+def test_paper_gaits_extend_the_baseline_with_their_plan_surface_and_gains(path):
+    from hamr_cosim.scenario.loader import read_scenario_document
+
+    spec = Scenario.model_validate(read_scenario_document(path))
+    assert spec.name == path.stem
+    assert set(spec.fmus) == {"controller", "piezo_drive", "mechanics", "mocap", "encoder"}
+    assert spec.plan.source == "planned"
+    assert spec.gains.Kp_swing > 0 and spec.gains.Kd_lift > 0  # closed loop (eq. 22)
+    surface = {"teflon": 0.29, "cardstock": 0.51, "sandpaper": 1.02}[path.stem.split("-")[-1]]
+    assert spec.surface.mu == pytest.approx(surface)
+    if spec.plan.behaviour == "gait":
+        assert spec.plan.frequency_hz == float(path.stem.split("-")[1].removesuffix("hz"))
+        assert spec.duration_cycles == 15

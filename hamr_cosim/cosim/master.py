@@ -89,6 +89,8 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
     plan = sc.spec.plan
     if plan.source == "file":
         return sc.plan_file
+    if plan.source == "planned":
+        return _planned(sc, out)
     if plan.source != "heuristic":
         return None
     import importlib
@@ -113,6 +115,21 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
         raise ScenarioError(sc.file, "plan", f"the heuristic gait could not be written as a plan ({err}).",
                             "check [plan] frequency_hz and options against heuristic_trot's arguments.") from None
     return target.resolve()
+
+
+def _planned(sc: LoadedScenario, out: Path) -> Path:
+    """The scenario's own plan from the planner (its cache, or planned now), copied into the run folder."""
+    from hamr_cosim.planner import plan_scenario
+    from hamr_cosim.planner.spec import ScenarioError as PlanError
+
+    try:
+        plan, _ = plan_scenario(sc.file, out=out / "plan.plan.json")
+    except PlanError as err:
+        raise ScenarioError(sc.file, "plan", str(err), "fix the [plan] table (see scenarios/README.md).") from None
+    if not plan.solver["success"]:
+        raise ScenarioError(sc.file, "plan", f"the planner did not converge ({plan.solver['status']}).",
+                            "change the plan's knots or weights, or play a plan file with source = \"file\".")
+    return (out / "plan.plan.csv").resolve()
 
 
 class _Slot:

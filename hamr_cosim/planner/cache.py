@@ -23,10 +23,21 @@ def _hash_files(paths) -> str:
     return digest.hexdigest()
 
 
+# The sidecar sections a plan depends on: the mechanics (not the circuit, encoder or sensor
+# figures, nor the simulation's compliant-contact parameters).
+_MECHANICS_SECTIONS = ("model", "legs", "loop_joint", "flexure", "actuator")
+_PLANNED_CONTACT_KEYS = ("friction_directions", "mu")
+
+
 def model_hash(model) -> str:
-    """Hash of the robot description (URDF + sidecar): the model and parameter set a plan was made for."""
+    """Hash of the robot mechanics a plan was made for: the URDF and the sidecar's mechanics."""
     d = model.description
-    return _hash_files([Path(d.urdf_path).resolve(), Path(d.sidecar_path).resolve()])
+    raw = d.raw_sidecar
+    mechanics = {key: raw[key] for key in _MECHANICS_SECTIONS}
+    mechanics["contact"] = {key: raw["contact"][key] for key in _PLANNED_CONTACT_KEYS}
+    digest = hashlib.sha256(Path(d.urdf_path).read_bytes())
+    digest.update(json.dumps(mechanics, sort_keys=True).encode())
+    return digest.hexdigest()
 
 
 def code_hash() -> str:

@@ -20,7 +20,6 @@ A bad file raises `ScenarioError` with one message naming the file, the key and 
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
@@ -112,10 +111,20 @@ def _describe(err: ValidationError, path: Path) -> str:
     return f"{path}: key '{key}': {message}; fix the value (see scenarios/README.md)"
 
 
+# [plan] keys of the co-simulation master (how the controller gets its plan), not the planner's
+MASTER_PLAN_KEYS = ("source", "file", "options", "role", "parameter")
+MASTER_SURFACE_KEYS = ("role", "parameter")  # which FMU parameter the master sets from mu
+
+
 def parse_scenario(data: dict, path: Path | str = "<scenario>") -> PlanScenario:
     path = Path(path)
+    tables = {k: data[k] for k in ("name", "surface", "plan") if k in data}
+    if isinstance(tables.get("plan"), dict):
+        tables["plan"] = {k: v for k, v in tables["plan"].items() if k not in MASTER_PLAN_KEYS}
+    if isinstance(tables.get("surface"), dict):
+        tables["surface"] = {k: v for k, v in tables["surface"].items() if k not in MASTER_SURFACE_KEYS}
     try:
-        scenario = PlanScenario.model_validate({k: data[k] for k in ("name", "surface", "plan") if k in data})
+        scenario = PlanScenario.model_validate(tables)
     except ValidationError as err:
         raise ScenarioError(_describe(err, path)) from None
     scenario.path = path
@@ -123,11 +132,12 @@ def parse_scenario(data: dict, path: Path | str = "<scenario>") -> PlanScenario:
 
 
 def load_scenario(path: Path | str) -> PlanScenario:
+    from hamr_cosim.scenario import ScenarioError as CosimScenarioError
+    from hamr_cosim.scenario.loader import read_scenario_document
+
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"{path}: file not found; pass a scenario TOML such as scenarios/gait-10hz-cardstock.toml") from None
-    except tomllib.TOMLDecodeError as err:
-        raise ScenarioError(f"{path}: not valid TOML ({err}); fix the syntax at that line") from None
+        data = read_scenario_document(path)  # the same reading as the master's, `extends` included
+    except CosimScenarioError as err:
+        raise ScenarioError(str(err)) from None
     return parse_scenario(data, path)

@@ -50,17 +50,56 @@ class LoadedScenario:
         return 1.0 / f if f else None
 
 
-def load_scenario(path: str | Path) -> LoadedScenario:
-    path = Path(path)
+def _read_toml(path: Path) -> dict:
     if not path.is_file():
         raise ScenarioError(path, "(file)", "the scenario file does not exist.", "give the path of an existing .toml file.")
     try:
-        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+        return tomllib.loads(path.read_bytes().decode("utf-8"))
     except UnicodeDecodeError as err:
         raise ScenarioError(path, "(file)", f"the file is not UTF-8 text ({err.reason}).", "save it as UTF-8 TOML.") from None
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(path, "(syntax)", f"invalid TOML: {err}.", "correct the TOML syntax at that line.") from None
-    return load_scenario_data(data, path)
+
+
+REPLACED_WHOLE = ("plan", "gains")  # a child's plan or gains are whole: nothing of the base's leaks in
+DURATION_KEYS = ("duration_s", "duration_cycles")
+
+
+def _merged(base: dict, child: dict, top: bool = True) -> dict:
+    """The child's keys over the base's: tables merge key by key, except [plan] and [gains] and the
+    duration (either key), which the child replaces whole."""
+    out = dict(base)
+    if top and any(k in child for k in DURATION_KEYS):
+        for k in DURATION_KEYS:
+            out.pop(k, None)
+    for key, value in child.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and not (top and key in REPLACED_WHOLE):
+            out[key] = _merged(out[key], value, top=False)
+        else:
+            out[key] = value
+    return out
+
+
+def read_scenario_document(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
+    """The scenario document with `extends = "base.toml"` resolved (see `_merged`), so the paper's
+    gaits share one closed-loop set-up."""
+    path = Path(path)
+    data = _read_toml(path)
+    base = data.pop("extends", None) if isinstance(data, dict) else None
+    if base is None:
+        return data
+    if not isinstance(base, str):
+        raise ScenarioError(path, "extends", f"must be a file name, not {type(base).__name__}.",
+                            'write extends = "other_scenario.toml".')
+    base_path = _existing(base, path, "extends", "the base scenario")
+    if base_path in _seen or base_path == path.resolve():
+        raise ScenarioError(path, "extends", f"'{base}' extends this file again (a cycle).", "remove one of the extends.")
+    return _merged(read_scenario_document(base_path, (*_seen, path.resolve())), data)
+
+
+def load_scenario(path: str | Path) -> LoadedScenario:
+    path = Path(path)
+    return load_scenario_data(read_scenario_document(path), path)
 
 
 def load_scenario_data(data: Any, file: str | Path) -> LoadedScenario:

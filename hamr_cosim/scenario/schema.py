@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 ParameterValue = bool | int | float | str | list[float]
 
@@ -66,7 +66,7 @@ class Surface(_Strict):
 
 
 class Plan(_Strict):
-    source: Literal["heuristic", "file", "none"] = "none"
+    source: Literal["heuristic", "file", "planned", "none"] = "none"
     file: str | None = Field(None, description="Plan CSV (source = 'file').")
     frequency_hz: float | None = Field(None, gt=0, le=1000, description="Gait frequency; also defines a cycle.")
     options: dict[str, bool | int | float | str] = Field(
@@ -74,6 +74,41 @@ class Plan(_Strict):
     )
     role: str = "controller"
     parameter: str = "plan_file"
+    # source = "planned": the planner's problem (hamr_cosim.planner.spec.PlanSpec), planned at run
+    # time or taken from the plan cache
+    behaviour: Literal["gait", "jump"] | None = None
+    knots: int | None = None
+    goal_mm: float | None = None
+    apex_mm: float | None = None
+    duration_s: float | None = None
+    weights: dict[str, float] | None = None
+    solver: dict[str, float | int] | None = None
+
+    @model_validator(mode="after")
+    def _planner_problem(self) -> "Plan":
+        planner_keys = {k: getattr(self, k) for k in PLANNER_KEYS if getattr(self, k) is not None}
+        if self.source == "planned":
+            from hamr_cosim.planner.spec import PlanSpec
+
+            try:
+                PlanSpec.model_validate({**planner_keys, "frequency_hz": self.frequency_hz})
+            except ValidationError as err:
+                first = err.errors()[0]
+                where = ".".join(str(x) for x in first["loc"])
+                raise ValueError(f"planned plan: {where}: {first['msg'].removeprefix('Value error, ')}") from None
+        elif planner_keys:
+            raise ValueError(f"{', '.join(planner_keys)} describe a plan to optimise: set source = \"planned\"")
+        return self
+
+    def planner_table(self) -> dict:
+        """The [plan] table as the planner reads it."""
+        table = {k: getattr(self, k) for k in PLANNER_KEYS if getattr(self, k) is not None}
+        if self.frequency_hz is not None:
+            table["frequency_hz"] = self.frequency_hz
+        return table
+
+
+PLANNER_KEYS = ("behaviour", "knots", "goal_mm", "apex_mm", "duration_s", "weights", "solver")
 
 
 class Gains(_Strict):
