@@ -5,6 +5,9 @@
      hamr_vi.toml. The chassis is a floating base (no joint to the world). -->
 <robot name="hamr_vi">
   <material name="carbon"><color rgba="0.15 0.15 0.15 1"/></material>
+  <material name="swing"><color rgba="0.2 0.45 0.85 1"/></material>
+  <material name="lift"><color rgba="0.95 0.55 0.1 1"/></material>
+  <material name="leg"><color rgba="0.3 0.3 0.3 1"/></material>
   <link name="chassis">
     <!-- [U] chassis link -->
     <inertial>
@@ -26,6 +29,11 @@
       <mass value="0.0008985"/>
       <inertia ixx="0.000405" iyy="0.000186" izz="0.000228" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 0.3856 0.06325" rpy="0 1.408214066 1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.7815060396"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="FL_S2">
     <!-- [U] FLS2 -->
@@ -34,6 +42,11 @@
       <mass value="0.007265"/>
       <inertia ixx="0.0389" iyy="0.0089" izz="0.0301" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 3.72105 1.0309" rpy="0 1.300529466 1.570796327"/>
+      <geometry><cylinder radius="0.3" length="7.722426539"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="FL_S3">
     <!-- [U] FLS3 -->
@@ -42,6 +55,16 @@
       <mass value="0.003889"/>
       <inertia ixx="0.00262" iyy="0.00478" izz="0.00319" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0.7612 0.06 -0.625" rpy="0 2.256736244 0.07866027345"/>
+      <geometry><cylinder radius="0.25" length="1.97347454"/></geometry>
+      <material name="swing"/>
+    </visual>
+    <visual>
+      <origin xyz="-0.265 0.06 0" rpy="0 1.570796327 2.918931713"/>
+      <geometry><cylinder radius="0.25" length="0.5434151268"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="FL_S4">
     <!-- [U] FLS4 -->
@@ -50,6 +73,11 @@
       <mass value="0.014269"/>
       <inertia ixx="0.121" iyy="0.084" izz="0.099" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-1.0262 2.9904 2.775557562e-17" rpy="0 1.570796327 1.901368946"/>
+      <geometry><cylinder radius="0.35" length="6.323156996"/></geometry>
+      <material name="leg"/>
+    </visual>
   </link>
   <link name="FL_L1">
     <!-- [U] FLL1 mass and COM; inertia estimate: slender rod along y of the 4.57 mm link length -->
@@ -58,6 +86,11 @@
       <mass value="0.004517"/>
       <inertia ixx="0.007861424442" iyy="7.861424442e-05" izz="0.007861424442" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 2.2866 0.19085" rpy="0 1.487524802 1.570796327"/>
+      <geometry><cylinder radius="0.3" length="4.58910156"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="FL_L2">
     <!-- [U] FLL2 mass and COM; inertia estimate: slender rod along y of the 1.945 mm link length -->
@@ -66,6 +99,11 @@
       <mass value="0.001621"/>
       <inertia ixx="0.0005110236271" iyy="5.110236271e-06" izz="0.0005110236271" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 0.9725 0" rpy="0 1.570796327 1.570796327"/>
+      <geometry><cylinder radius="0.25" length="1.945"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="FL_L3">
     <!-- [U] FLL3 mass and COM; inertia estimate: slender rod along z of about 2.3 mm -->
@@ -74,6 +112,16 @@
       <mass value="0.004231"/>
       <inertia ixx="0.001865165833" iyy="0.001865165833" izz="1.865165833e-05" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="1.125 0.06 -0.535" rpy="0 2.014147279 0.05328285156"/>
+      <geometry><cylinder radius="0.25" length="2.494353624"/></geometry>
+      <material name="lift"/>
+    </visual>
+    <visual>
+      <origin xyz="0 0.06 0.29" rpy="0 0.2040179796 1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.5922837158"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="FL_L4">
     <!-- [U] FLL4 (leg link) -->
@@ -82,6 +130,16 @@
       <mass value="0.030948"/>
       <inertia ixx="0.454" iyy="0.326" izz="0.343" ixy="0.072" ixz="-0.039" iyz="-0.145"/>
     </inertial>
+    <visual>
+      <origin xyz="0 2.9904 0.825" rpy="0 1.301609546 1.570796327"/>
+      <geometry><cylinder radius="0.35" length="6.204229899"/></geometry>
+      <material name="leg"/>
+    </visual>
+    <visual>
+      <origin xyz="0 3.79 -5.675" rpy="0 2.552777207 1.570796327"/>
+      <geometry><cylinder radius="0.35" length="13.64840284"/></geometry>
+      <material name="leg"/>
+    </visual>
     <visual>
       <origin xyz="0 7.58 -11.35" rpy="0 0 0"/>
       <geometry><sphere radius="0.4"/></geometry>
@@ -160,6 +218,11 @@
       <mass value="0.0008985"/>
       <inertia ixx="0.000405" iyy="0.000186" izz="0.000228" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 0.3856 0.06325" rpy="0 1.408214066 1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.7815060396"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="RL_S2">
     <!-- [U] FLS2 -->
@@ -168,6 +231,11 @@
       <mass value="0.007265"/>
       <inertia ixx="0.0389" iyy="0.0089" izz="0.0301" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 3.72105 1.0309" rpy="0 1.300529466 1.570796327"/>
+      <geometry><cylinder radius="0.3" length="7.722426539"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="RL_S3">
     <!-- [U] FLS3 -->
@@ -176,6 +244,16 @@
       <mass value="0.003889"/>
       <inertia ixx="0.00262" iyy="0.00478" izz="0.00319" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.7612 0.06 -0.625" rpy="0 2.256736244 3.06293238"/>
+      <geometry><cylinder radius="0.25" length="1.97347454"/></geometry>
+      <material name="swing"/>
+    </visual>
+    <visual>
+      <origin xyz="0.265 0.06 0" rpy="0 1.570796327 0.2226609406"/>
+      <geometry><cylinder radius="0.25" length="0.5434151268"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="RL_S4">
     <!-- [U] FLS4 -->
@@ -184,6 +262,11 @@
       <mass value="0.014269"/>
       <inertia ixx="0.121" iyy="0.084" izz="0.099" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="1.0262 2.9904 2.775557562e-17" rpy="0 1.570796327 1.240223707"/>
+      <geometry><cylinder radius="0.35" length="6.323156996"/></geometry>
+      <material name="leg"/>
+    </visual>
   </link>
   <link name="RL_L1">
     <!-- [U] RLL1 mass and COM; inertia estimate: slender rod along y of the 2.93 mm link length -->
@@ -192,6 +275,11 @@
       <mass value="0.003436"/>
       <inertia ixx="0.002458143033" iyy="2.458143033e-05" izz="0.002458143033" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 1.4666 0.19085" rpy="0 1.441392586 1.570796327"/>
+      <geometry><cylinder radius="0.3" length="2.957931225"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="RL_L2">
     <!-- [U] FLL2 mass and COM; inertia estimate: slender rod along y of the 1.945 mm link length -->
@@ -200,6 +288,11 @@
       <mass value="0.001621"/>
       <inertia ixx="0.0005110236271" iyy="5.110236271e-06" izz="0.0005110236271" ixy="-0" ixz="-0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 0.9725 0" rpy="0 1.570796327 1.570796327"/>
+      <geometry><cylinder radius="0.25" length="1.945"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="RL_L3">
     <!-- [U] FLL3 mass and COM; inertia estimate: slender rod along z of about 2.3 mm -->
@@ -208,6 +301,16 @@
       <mass value="0.004231"/>
       <inertia ixx="0.001865165833" iyy="0.001865165833" izz="1.865165833e-05" ixy="-0" ixz="-0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-1.125 0.06 -0.535" rpy="0 2.014147279 3.088309802"/>
+      <geometry><cylinder radius="0.25" length="2.494353624"/></geometry>
+      <material name="lift"/>
+    </visual>
+    <visual>
+      <origin xyz="-0 0.06 0.29" rpy="0 0.2040179796 1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.5922837158"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="RL_L4">
     <!-- [U] FLL4 (leg link) -->
@@ -216,6 +319,16 @@
       <mass value="0.030948"/>
       <inertia ixx="0.454" iyy="0.326" izz="0.343" ixy="-0.072" ixz="0.039" iyz="-0.145"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 2.9904 0.825" rpy="0 1.301609546 1.570796327"/>
+      <geometry><cylinder radius="0.35" length="6.204229899"/></geometry>
+      <material name="leg"/>
+    </visual>
+    <visual>
+      <origin xyz="-0 3.79 -5.675" rpy="0 2.552777207 1.570796327"/>
+      <geometry><cylinder radius="0.35" length="13.64840284"/></geometry>
+      <material name="leg"/>
+    </visual>
     <visual>
       <origin xyz="-0 7.58 -11.35" rpy="0 0 0"/>
       <geometry><sphere radius="0.4"/></geometry>
@@ -294,6 +407,11 @@
       <mass value="0.0008985"/>
       <inertia ixx="0.000405" iyy="0.000186" izz="0.000228" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 -0.3856 0.06325" rpy="0 1.408214066 -1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.7815060396"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="FR_S2">
     <!-- [U] FLS2 -->
@@ -302,6 +420,11 @@
       <mass value="0.007265"/>
       <inertia ixx="0.0389" iyy="0.0089" izz="0.0301" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 -3.72105 1.0309" rpy="0 1.300529466 -1.570796327"/>
+      <geometry><cylinder radius="0.3" length="7.722426539"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="FR_S3">
     <!-- [U] FLS3 -->
@@ -310,6 +433,16 @@
       <mass value="0.003889"/>
       <inertia ixx="0.00262" iyy="0.00478" izz="0.00319" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="0.7612 -0.06 -0.625" rpy="0 2.256736244 -0.07866027345"/>
+      <geometry><cylinder radius="0.25" length="1.97347454"/></geometry>
+      <material name="swing"/>
+    </visual>
+    <visual>
+      <origin xyz="-0.265 -0.06 0" rpy="0 1.570796327 -2.918931713"/>
+      <geometry><cylinder radius="0.25" length="0.5434151268"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="FR_S4">
     <!-- [U] FLS4 -->
@@ -318,6 +451,11 @@
       <mass value="0.014269"/>
       <inertia ixx="0.121" iyy="0.084" izz="0.099" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-1.0262 -2.9904 2.775557562e-17" rpy="0 1.570796327 -1.901368946"/>
+      <geometry><cylinder radius="0.35" length="6.323156996"/></geometry>
+      <material name="leg"/>
+    </visual>
   </link>
   <link name="FR_L1">
     <!-- [U] FLL1 mass and COM; inertia estimate: slender rod along y of the 4.57 mm link length -->
@@ -326,6 +464,11 @@
       <mass value="0.004517"/>
       <inertia ixx="0.007861424442" iyy="7.861424442e-05" izz="0.007861424442" ixy="-0" ixz="0" iyz="-0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 -2.2866 0.19085" rpy="0 1.487524802 -1.570796327"/>
+      <geometry><cylinder radius="0.3" length="4.58910156"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="FR_L2">
     <!-- [U] FLL2 mass and COM; inertia estimate: slender rod along y of the 1.945 mm link length -->
@@ -334,6 +477,11 @@
       <mass value="0.001621"/>
       <inertia ixx="0.0005110236271" iyy="5.110236271e-06" izz="0.0005110236271" ixy="-0" ixz="0" iyz="-0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 -0.9725 0" rpy="0 1.570796327 -1.570796327"/>
+      <geometry><cylinder radius="0.25" length="1.945"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="FR_L3">
     <!-- [U] FLL3 mass and COM; inertia estimate: slender rod along z of about 2.3 mm -->
@@ -342,6 +490,16 @@
       <mass value="0.004231"/>
       <inertia ixx="0.001865165833" iyy="0.001865165833" izz="1.865165833e-05" ixy="-0" ixz="0" iyz="-0"/>
     </inertial>
+    <visual>
+      <origin xyz="1.125 -0.06 -0.535" rpy="0 2.014147279 -0.05328285156"/>
+      <geometry><cylinder radius="0.25" length="2.494353624"/></geometry>
+      <material name="lift"/>
+    </visual>
+    <visual>
+      <origin xyz="0 -0.06 0.29" rpy="0 0.2040179796 -1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.5922837158"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="FR_L4">
     <!-- [U] FLL4 (leg link) -->
@@ -350,6 +508,16 @@
       <mass value="0.030948"/>
       <inertia ixx="0.454" iyy="0.326" izz="0.343" ixy="-0.072" ixz="-0.039" iyz="0.145"/>
     </inertial>
+    <visual>
+      <origin xyz="0 -2.9904 0.825" rpy="0 1.301609546 -1.570796327"/>
+      <geometry><cylinder radius="0.35" length="6.204229899"/></geometry>
+      <material name="leg"/>
+    </visual>
+    <visual>
+      <origin xyz="0 -3.79 -5.675" rpy="0 2.552777207 -1.570796327"/>
+      <geometry><cylinder radius="0.35" length="13.64840284"/></geometry>
+      <material name="leg"/>
+    </visual>
     <visual>
       <origin xyz="0 -7.58 -11.35" rpy="0 0 0"/>
       <geometry><sphere radius="0.4"/></geometry>
@@ -428,6 +596,11 @@
       <mass value="0.0008985"/>
       <inertia ixx="0.000405" iyy="0.000186" izz="0.000228" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 -0.3856 0.06325" rpy="0 1.408214066 -1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.7815060396"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="RR_S2">
     <!-- [U] FLS2 -->
@@ -436,6 +609,11 @@
       <mass value="0.007265"/>
       <inertia ixx="0.0389" iyy="0.0089" izz="0.0301" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 -3.72105 1.0309" rpy="0 1.300529466 -1.570796327"/>
+      <geometry><cylinder radius="0.3" length="7.722426539"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="RR_S3">
     <!-- [U] FLS3 -->
@@ -444,6 +622,16 @@
       <mass value="0.003889"/>
       <inertia ixx="0.00262" iyy="0.00478" izz="0.00319" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0.7612 -0.06 -0.625" rpy="0 2.256736244 -3.06293238"/>
+      <geometry><cylinder radius="0.25" length="1.97347454"/></geometry>
+      <material name="swing"/>
+    </visual>
+    <visual>
+      <origin xyz="0.265 -0.06 0" rpy="0 1.570796327 -0.2226609406"/>
+      <geometry><cylinder radius="0.25" length="0.5434151268"/></geometry>
+      <material name="swing"/>
+    </visual>
   </link>
   <link name="RR_S4">
     <!-- [U] FLS4 -->
@@ -452,6 +640,11 @@
       <mass value="0.014269"/>
       <inertia ixx="0.121" iyy="0.084" izz="0.099" ixy="0" ixz="0" iyz="0"/>
     </inertial>
+    <visual>
+      <origin xyz="1.0262 -2.9904 2.775557562e-17" rpy="0 1.570796327 -1.240223707"/>
+      <geometry><cylinder radius="0.35" length="6.323156996"/></geometry>
+      <material name="leg"/>
+    </visual>
   </link>
   <link name="RR_L1">
     <!-- [U] RLL1 mass and COM; inertia estimate: slender rod along y of the 2.93 mm link length -->
@@ -460,6 +653,11 @@
       <mass value="0.003436"/>
       <inertia ixx="0.002458143033" iyy="2.458143033e-05" izz="0.002458143033" ixy="-0" ixz="0" iyz="-0"/>
     </inertial>
+    <visual>
+      <origin xyz="0 -1.4666 0.19085" rpy="0 1.441392586 -1.570796327"/>
+      <geometry><cylinder radius="0.3" length="2.957931225"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="RR_L2">
     <!-- [U] FLL2 mass and COM; inertia estimate: slender rod along y of the 1.945 mm link length -->
@@ -468,6 +666,11 @@
       <mass value="0.001621"/>
       <inertia ixx="0.0005110236271" iyy="5.110236271e-06" izz="0.0005110236271" ixy="0" ixz="-0" iyz="-0"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 -0.9725 0" rpy="0 1.570796327 -1.570796327"/>
+      <geometry><cylinder radius="0.25" length="1.945"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="RR_L3">
     <!-- [U] FLL3 mass and COM; inertia estimate: slender rod along z of about 2.3 mm -->
@@ -476,6 +679,16 @@
       <mass value="0.004231"/>
       <inertia ixx="0.001865165833" iyy="0.001865165833" izz="1.865165833e-05" ixy="0" ixz="-0" iyz="-0"/>
     </inertial>
+    <visual>
+      <origin xyz="-1.125 -0.06 -0.535" rpy="0 2.014147279 -3.088309802"/>
+      <geometry><cylinder radius="0.25" length="2.494353624"/></geometry>
+      <material name="lift"/>
+    </visual>
+    <visual>
+      <origin xyz="-0 -0.06 0.29" rpy="0 0.2040179796 -1.570796327"/>
+      <geometry><cylinder radius="0.25" length="0.5922837158"/></geometry>
+      <material name="lift"/>
+    </visual>
   </link>
   <link name="RR_L4">
     <!-- [U] FLL4 (leg link) -->
@@ -484,6 +697,16 @@
       <mass value="0.030948"/>
       <inertia ixx="0.454" iyy="0.326" izz="0.343" ixy="0.072" ixz="0.039" iyz="0.145"/>
     </inertial>
+    <visual>
+      <origin xyz="-0 -2.9904 0.825" rpy="0 1.301609546 -1.570796327"/>
+      <geometry><cylinder radius="0.35" length="6.204229899"/></geometry>
+      <material name="leg"/>
+    </visual>
+    <visual>
+      <origin xyz="-0 -3.79 -5.675" rpy="0 2.552777207 -1.570796327"/>
+      <geometry><cylinder radius="0.35" length="13.64840284"/></geometry>
+      <material name="leg"/>
+    </visual>
     <visual>
       <origin xyz="-0 -7.58 -11.35" rpy="0 0 0"/>
       <geometry><sphere radius="0.4"/></geometry>

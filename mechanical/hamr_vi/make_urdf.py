@@ -138,6 +138,54 @@ def _inertial_xml(link: dict) -> list[str]:
     ]
 
 
+# Visual geometry (the 3-D view only; no mass or collision meaning): every leg link is drawn as a thin
+# rod from its frame origin to each point it connects to (its child joints' origins, its loop points,
+# the foot). Colours: swing chain blue, lift chain orange, the leg link (S4/L4) dark grey.
+ROD_RADIUS = {"S1": 0.25, "S2": 0.3, "S3": 0.25, "S4": 0.35, "L1": 0.3, "L2": 0.25, "L3": 0.25, "L4": 0.35}
+LINK_MATERIAL = {"S1": "swing", "S2": "swing", "S3": "swing", "S4": "leg", "L1": "lift", "L2": "lift", "L3": "lift", "L4": "leg"}
+
+
+def rod_targets(sidecar: dict, joints: dict) -> dict[str, list[tuple[float, float, float]]]:
+    """Per front-left link (suffix), the points its rods reach, in the link frame. Link frames are
+    not rotated at q = 0 (every joint origin has rpy 0), so a link's frame origin in the chassis
+    frame is the sum of the joint origins along its chain."""
+    origin = {"chassis": np.zeros(3)}
+    pending = dict(joints)
+    while pending:
+        for name, (parent, child, _kind, joint_origin, _axis, _src) in list(pending.items()):
+            if parent in origin:
+                origin[child] = origin[parent] + np.asarray(joint_origin, float)
+                del pending[name]
+    targets: dict[str, list] = {child: [] for _, child, *_ in joints.values()}
+    for parent, child, _kind, joint_origin, _axis, _src in joints.values():
+        if parent != "chassis":
+            targets[parent].append(tuple(joint_origin))
+    for loop in sidecar["loop_joint"]:
+        point = np.asarray(loop["point"]["value"], float)
+        for link in (loop["link_a"], loop["link_b"]):
+            if link != "chassis":
+                targets[link].append(tuple(point - origin[link]))
+    targets[sidecar["legs"]["foot_link"]].append(tuple(sidecar["legs"]["foot_point"]["value"]))
+    return targets
+
+
+def _rod_xml(target, radius: float, material: str) -> list[str]:
+    """A cylinder from the link origin to `target` (URDF cylinders lie along their z axis)."""
+    d = np.asarray(target, float)
+    length = float(np.linalg.norm(d))
+    if length < 1e-9:
+        return []
+    pitch = math.atan2(math.hypot(d[0], d[1]), d[2])
+    yaw = math.atan2(d[1], d[0])
+    return [
+        "    <visual>",
+        f'      <origin xyz="{_fmt(d / 2)}" rpy="0 {pitch:.10g} {yaw:.10g}"/>',
+        f'      <geometry><cylinder radius="{radius:.10g}" length="{length:.10g}"/></geometry>',
+        f'      <material name="{material}"/>',
+        "    </visual>",
+    ]
+
+
 def build_urdf(sidecar: dict) -> str:
     legs = sidecar["legs"]
     lines = [
@@ -148,6 +196,9 @@ def build_urdf(sidecar: dict) -> str:
         "     hamr_vi.toml. The chassis is a floating base (no joint to the world). -->",
         '<robot name="hamr_vi">',
         '  <material name="carbon"><color rgba="0.15 0.15 0.15 1"/></material>',
+        '  <material name="swing"><color rgba="0.2 0.45 0.85 1"/></material>',
+        '  <material name="lift"><color rgba="0.95 0.55 0.1 1"/></material>',
+        '  <material name="leg"><color rgba="0.3 0.3 0.3 1"/></material>',
         '  <link name="chassis">',
         *_inertial_xml(CHASSIS),
         "    <visual>",
@@ -172,10 +223,13 @@ def build_urdf(sidecar: dict) -> str:
                 parent, child, kind, _, axis, _ = joints[name]
                 joints[name] = (parent, child, kind, mirror_polar(origin, to_front), axis, src)
         lines.append(f"  <!-- ===== leg {leg}: front-left figures mirrored by {mirror} ===== -->")
+        targets = rod_targets(sidecar, {k: v for k, v in joints.items()})
         for name, link in links.items():
             mirrored = {**link, "com": mirror_polar(link["com"], mirror), "inertia": mirror_inertia(link["inertia"], mirror)}
             lines.append(f'  <link name="{leg}_{name}">')
             lines.extend(_inertial_xml(mirrored))
+            for target in targets[name]:
+                lines.extend(_rod_xml(mirror_polar(target, mirror), ROD_RADIUS[name], LINK_MATERIAL[name]))
             if name == sidecar["legs"]["foot_link"]:
                 foot = mirror_polar(sidecar["legs"]["foot_point"]["value"], mirror)
                 lines += [
