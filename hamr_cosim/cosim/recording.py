@@ -1,55 +1,31 @@
-"""The trial's Rerun recording (`trial.rrd`): every recorded signal as a scalar time series on
-the `sim_time` timeline, entity `signals/<role>/<variable>` (a vector variable is one entity with
-one series per element). The visualisation issue adds the 3-D robot and a blueprint."""
+"""The trial's Rerun recording (`trial.rrd`, and a live viewer with `--live`). Every recorded
+signal is a scalar time series on the `sim_time` timeline, entity `signals/<role>/<variable>` (a
+vector variable is one entity with one series per element); `hamr_cosim.viz` adds the grouped plots,
+the 3-D robot, the metrics, the scenario and the blueprint (see hamr_cosim/viz/recorder.py)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
 import numpy as np
-import rerun as rr
-
-from hamr_cosim.cosim.system import ELEMENT
 
 
 class TrialRecording:
-    def __init__(self, path: Path, name: str, columns: list[tuple[str, str]], live: bool = False):
-        # A fixed recording id: repeated runs of a scenario are the same recording in the viewer.
-        self.rec = rr.RecordingStream("hamr-cosim", recording_id=name)
-        self.live_error = None
-        if live:
-            try:  # a viewer next to the file: the trial is recorded either way
-                self.rec.spawn(connect=False)
-                self.rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink())
-            except Exception as err:  # noqa: BLE001 - no viewer (headless machine): keep the file
-                self.live_error = str(err)
-                self.rec.save(str(path))
-        else:
-            self.rec.save(str(path))
-        groups: dict[str, list[int]] = {}
-        for j, (role, var) in enumerate(columns):
-            m = ELEMENT.match(var)
-            base = m.group(1) if m else var
-            groups.setdefault(f"signals/{role}/{base}", []).append(j)
-        self.groups = groups
+    def __init__(self, path: Path, name: str, columns: list[tuple[str, str]], live: bool | str = False):
+        # live: False (file only), True (spawn a local viewer too) or a viewer's gRPC URL
+        from hamr_cosim.viz.recorder import TrialRecorder
+
+        self._viz = TrialRecorder(path, name, columns, live=live)
+        self.rec = self._viz.rec
+        self.live_error = self._viz.live_error
+        self.groups = self._viz.raw
 
     def send(self, t: np.ndarray, values: np.ndarray) -> None:
         """A block of rows (times t, values[rows, columns])."""
-        if len(t) == 0:
-            return
-        index = [rr.TimeColumn("sim_time", duration=t)]
-        for entity, cols in self.groups.items():
-            block = values[:, cols]
-            # a 2-D block is one batch of len(cols) scalars per row: one series per element
-            data = rr.Scalars.columns(scalars=block if len(cols) > 1 else block[:, 0])
-            self.rec.send_columns(entity, indexes=index, columns=data)
-        self.rec.flush()
+        self._viz.send(t, values)
 
     def status(self, t: float, text: str, error: bool) -> None:
-        self.rec.set_time("sim_time", duration=t)
-        self.rec.log("run/status", rr.TextLog(text, level=rr.TextLogLevel.ERROR if error else rr.TextLogLevel.INFO))
-        self.rec.flush()
+        self._viz.status(t, text, error)
 
     def close(self) -> None:
-        self.rec.flush()
-        self.rec.disconnect()
+        self._viz.close()

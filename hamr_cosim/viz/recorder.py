@@ -1,0 +1,420 @@
+"""The trial recorder: everything an engineer opens to understand a trial, in one Rerun recording
+(`trial.rrd`, and a live viewer when asked), on the timeline `sim_time` (a duration, seconds).
+
+It is fed by the master through `hamr_cosim.cosim.recording.TrialRecording` in blocks of rows
+(one block per `output.flush_s` of simulated time), or from a results table after the fact
+(`record_results`). Per block it sends, in columnar batches (`send_columns`):
+
+- `signals/<role>/<variable>`: every recorded column as the master records it (one entity per
+  variable, one series per vector element);
+- the grouped plots of `hamr_cosim.viz.signals` (`legs/<leg>/...`, `actuators/<act>/...`,
+  `chassis/...`), every row;
+- the 3-D scene of `hamr_cosim.viz.robot3d` (`world/...`), decimated to `pose_rate_hz`
+  (default 200 Hz, env HAMR_COSIM_VIZ_POSE_HZ; 0 turns the 3-D animation off).
+
+At the start: the scenario text, the static geometry (robot, ghost, ground) and the blueprint; at
+the end: the metrics (text and scalars) and per-cycle markers (`hamr_cosim.viz.annotations`).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from hamr_cosim.model.description import DEFAULT_SIDECAR
+from hamr_cosim.viz import annotations
+from hamr_cosim.viz.blueprint import trial_blueprint
+from hamr_cosim.viz.signals import ColumnIndex, group_specs, raw_groups, resolve_groups, series_colours
+
+CHASSIS_POSE = ("chassis_x", "chassis_y", "chassis_z", "chassis_roll", "chassis_pitch", "chassis_yaw")
+POSE_UNITS = (1e-3, 1e-3, 1e-3, 1.0, 1.0, 1.0)  # SI factor of mm and rad
+CONTACT_OK = (40, 170, 60)
+CONTACT_SLIDING = (220, 40, 40)
+CONE_COLOUR = (230, 180, 30, 160)
+GROUND_COLOUR = (200, 200, 190, 255)
+
+
+@dataclass
+class VizOptions:
+    pose_rate_hz: float = 200.0  # 3-D frames per simulated second; 0: no animation
+    force_scale_mm_per_mN: float = 1.0  # contact arrows: 1 mN is this many mm long
+    grouped: bool = True  # the per-leg / per-actuator plots
+    plan_json: Path | None = None  # the plan for the full-body ghost (else found beside the plan CSV)
+    sidecar: Path = DEFAULT_SIDECAR
+
+    @classmethod
+    def from_env(cls) -> "VizOptions":
+        opts = cls()
+        if os.environ.get("HAMR_COSIM_VIZ_POSE_HZ"):
+            opts.pose_rate_hz = float(os.environ["HAMR_COSIM_VIZ_POSE_HZ"])
+        if os.environ.get("HAMR_COSIM_VIZ_PLAN"):
+            opts.plan_json = Path(os.environ["HAMR_COSIM_VIZ_PLAN"])
+        return opts
+
+
+@dataclass
+class TrialContext:
+    """What the recorder knows about the trial besides its rows (all optional)."""
+
+    scenario_file: Path | None = None
+    scenario: object | None = None  # LoadedScenario
+    units: dict | None = None  # results.columns.json
+    results_file: Path | None = None
+    plan_file: Path | None = None
+    mu: float | None = None
+    frequency_hz: float | None = None
+    x_gains: tuple[float, float] = (140.0, 120.0)
+    notes: list[str] = field(default_factory=list)
+
+    @classmethod
+    def for_scenario(cls, scenario_file: Path | str | None, results_file: Path | str | None = None,
+                     sidecar: Path = DEFAULT_SIDECAR) -> "TrialContext":
+        ctx = cls()
+        try:
+            enc = tomllib.loads(Path(sidecar).read_text()).get("encoder", {})
+            ctx.x_gains = (float(enc["swing_gain"]["value"]), float(enc["lift_gain"]["value"]))
+        except (OSError, KeyError, ValueError, tomllib.TOMLDecodeError):
+            ctx.notes.append("encoder X gains not found in the sidecar; i_m true uses X = 140 / 120")
+        if scenario_file is not None:
+            from hamr_cosim.scenario import load_scenario
+
+            ctx.scenario_file = Path(scenario_file)
+            try:
+                sc = load_scenario(ctx.scenario_file)
+                ctx.scenario = sc
+                ctx.frequency_hz = sc.spec.plan.frequency_hz
+                ctx.mu = sc.spec.surface.mu if sc.spec.surface is not None else None
+                ctx.plan_file = sc.plan_file
+            except Exception as err:  # noqa: BLE001 - a recording without scenario facts is still useful
+                ctx.notes.append(f"scenario {scenario_file} not loaded: {err}")
+        if results_file is not None:
+            ctx.results_file = Path(results_file)
+            cols = ctx.results_file.with_suffix(".columns.json")
+            if cols.is_file():
+                ctx.units = json.loads(cols.read_text())
+        return ctx
+
+    @classmethod
+    def discover(cls, rrd_path: Path, name: str, sidecar: Path = DEFAULT_SIDECAR) -> "TrialContext":
+        """The master writes metrics.json ("running", with the scenario file) and the results'
+        columns.json into the run folder before the recording starts: read them from there."""
+        run = Path(rrd_path).parent
+        scenario_file, results = None, None
+        try:
+            doc = json.loads((run / "metrics.json").read_text())
+            if doc.get("scenario") == name and doc.get("file"):
+                scenario_file = Path(doc["file"])
+        except (OSError, ValueError):
+            pass
+        ctx = cls.for_scenario(scenario_file, None, sidecar)
+        if ctx.scenario is not None:
+            results = run / ctx.scenario.spec.output.results
+            ctx.results_file = results
+            cols = results.with_suffix(".columns.json")
+            if cols.is_file():
+                ctx.units = json.loads(cols.read_text())
+            if ctx.plan_file is None and (run / "plan.plan.csv").is_file():
+                ctx.plan_file = run / "plan.plan.csv"
+        return ctx
+
+
+def open_stream(path: Path, name: str, live: bool | str) -> tuple[rr.RecordingStream, str | None]:
+    """A recording stream saving to `path`; live=True also spawns a local viewer, live="URL" also
+    streams to the viewer at that gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)."""
+    # A fixed recording id: repeated runs of a scenario are the same recording in the viewer.
+    rec = rr.RecordingStream("hamr-cosim", recording_id=name)
+    live_error = None
+    if live:
+        try:  # a viewer next to the file: the trial is recorded either way
+            if isinstance(live, str):
+                rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live))
+            else:
+                rec.spawn(connect=False)
+                rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink())
+        except Exception as err:  # noqa: BLE001 - no viewer (headless machine): keep the file
+            live_error = str(err)
+            rec.save(str(path))
+    else:
+        rec.save(str(path))
+    return rec, live_error
+
+
+class TrialRecorder:
+    def __init__(self, path: Path | str, name: str, columns: list[tuple[str, str]], live: bool | str = False, *,
+                 context: TrialContext | None = None, options: VizOptions | None = None):
+        self.path, self.name, self.columns = Path(path), name, list(columns)
+        self.options = opts = options or VizOptions.from_env()
+        self.rec, self.live_error = open_stream(self.path, name, live)
+        self.ctx = ctx = context if context is not None else TrialContext.discover(self.path, name, opts.sidecar)
+        self.index = index = ColumnIndex.build(self.columns, ctx.units)
+        self.raw = raw_groups(self.columns)
+        self.groups = resolve_groups(group_specs(ctx.x_gains), index) if opts.grouped else []
+        self.t_first: float | None = None
+        self.t_last: float | None = None
+        self.status_text: str | None = None
+        self.status_error = False
+        self.pose_frames = 0
+        self._last_cell = -np.inf
+        self._closed = False
+        rec = self.rec
+        # series names and colours (static): the grouped plots' legends (the raw signals/ entities
+        # stay as the master records them: data on sim_time only)
+        for g in self.groups:
+            rec.log(g.entity, rr.SeriesLines(names=g.labels, colors=series_colours(g.labels)), static=True)
+        if ctx.scenario_file is not None and ctx.scenario_file.is_file():
+            rec.log("trial/scenario", annotations.scenario_document(name, ctx.scenario_file.read_text(), str(ctx.scenario_file)),
+                    static=True)
+        for note in ctx.notes:
+            rec.log("trial/notes", rr.TextLog(note, level=rr.TextLogLevel.WARN), static=True)
+        self._setup_scene()
+        rec.send_blueprint(trial_blueprint({g.entity for g in self.groups}, {g.entity: g.title for g in self.groups}))
+        rec.flush()
+
+    # -- 3-D scene ------------------------------------------------------------------------
+    def _cols(self, names, element=-1):
+        cols = [self.index.column(n, element) for n in names]
+        return None if any(c is None for c in cols) else np.array(cols, dtype=int)
+
+    def _vec_cols(self, base, n):
+        cols = [self.index.column(base, i) for i in range(n)]
+        return None if any(c is None for c in cols) else np.array(cols, dtype=int)
+
+    def _scaled(self, block, cols, si_to):
+        factors = np.array([self.index.si[c] for c in cols]) / np.asarray(si_to)
+        return block[:, cols] * factors
+
+    def _setup_scene(self) -> None:
+        self.kin = None
+        self.plan = None
+        if self.options.pose_rate_hz <= 0:
+            return
+        from hamr_cosim.viz import robot3d
+
+        rec = self.rec
+        self.kin = kin = robot3d.RobotKinematics(self.options.sidecar)
+        self.visuals = robot3d.urdf_visuals(kin.urdf_path)
+        self.pose_cols = self._cols(CHASSIS_POSE)
+        self.deflection_cols = self._vec_cols("tip_deflection", 8)
+        self.fn_cols = self._vec_cols("contact_fn", 4)
+        self.fx_cols = self._vec_cols("contact_fx", 4)
+        self.fy_cols = self._vec_cols("contact_fy", 4)
+        self.foot_cols = [self._vec_cols(f"foot_{a}", 4) for a in ("x", "y", "z")]
+        self.des_cols = (self._vec_cols("leg_des_x", 4), self._vec_cols("leg_des_z", 4))
+        rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        # the ground: a thin slab with a 5 mm grid, top face at z = 0
+        rec.log("world/ground", rr.Boxes3D(half_sizes=[[80, 50, 0.05]], centers=[[0, 0, -0.05]], colors=[GROUND_COLOUR],
+                                           fill_mode="solid"), static=True)
+        ticks = np.arange(-80, 80.1, 5.0)
+        lines = [[[x, -50, 0.01], [x, 50, 0.01]] for x in ticks] + [[[-80, y, 0.01], [80, y, 0.01]] for y in np.arange(-50, 50.1, 5.0)]
+        rec.log("world/ground/grid", rr.LineStrips3D(lines, colors=[(150, 150, 140)], radii=0.03), static=True)
+        robot3d.log_link_geometry(rec, "world/robot", self.visuals)
+        notes = []
+        if self.pose_cols is None:
+            notes.append("3-D: the chassis pose (mechanics.chassis_x..yaw) is not recorded; the chassis stands at the origin")
+        if self.deflection_cols is None:
+            notes.append("3-D: mechanics.tip_deflection is not recorded; the legs are drawn at their zero configuration")
+        plan_json = self.options.plan_json or robot3d.find_plan_json(self.ctx.plan_file)
+        if plan_json is not None:
+            try:
+                self.plan = robot3d.PlanConfigurations(plan_json)
+                robot3d.log_link_geometry(rec, "world/plan", self.visuals, colour=(*robot3d.GHOST_COLOUR, robot3d.GHOST_ALPHA))
+                rec.log("trial/plan", rr.TextDocument(f"Planned pose (ghost) from `{plan_json}`"), static=True)
+            except (OSError, ValueError, KeyError) as err:
+                notes.append(f"3-D: plan {plan_json} not read ({err}); no full-body ghost")
+        elif self.des_cols[0] is not None:
+            notes.append("3-D: no plan JSON; the ghost shows the planned feet only (controller leg_des_x/z)")
+        for note in notes:
+            rec.log("trial/notes", rr.TextLog(note, level=rr.TextLogLevel.WARN), static=True)
+
+    def _pose_rows(self, t: np.ndarray) -> np.ndarray:
+        """Rows of the block that start a new cell of the 1 / pose_rate_hz grid from the first time."""
+        dt = 1.0 / self.options.pose_rate_hz
+        t0 = self.t_first
+        cells = np.floor((t - t0) / dt + 1e-9)
+        sel = np.flatnonzero(cells > self._last_cell)
+        if len(sel):
+            keep = np.concatenate([[True], cells[sel][1:] != cells[sel][:-1]])
+            sel = sel[keep]
+            self._last_cell = cells[sel[-1]]
+        return sel
+
+    def _send_scene(self, t: np.ndarray, values: np.ndarray) -> None:
+        sel = self._pose_rows(t)
+        if len(sel) == 0:
+            return
+        rec, kin = self.rec, self.kin
+        from hamr_cosim.viz.robot3d import quaternions_xyzw, rpy_matrix
+
+        ts, block = t[sel], values[sel]
+        n = len(ts)
+        index = [rr.TimeColumn("sim_time", duration=ts)]
+        if self.pose_cols is not None:
+            pose = self._scaled(block, self.pose_cols, POSE_UNITS)
+        else:
+            pose = np.zeros((n, 6))
+            pose[:, 2] = kin.touchdown_z
+        defl = self._scaled(block, self.deflection_cols, 1e-3) if self.deflection_cols is not None else None
+        Q = np.stack([kin.configuration(None if defl is None else defl[i], pose[i]) for i in range(n)])
+        R, P = kin.poses(Q)
+        quat = quaternions_xyzw(R)
+        for k, link in enumerate(kin.links):
+            rec.send_columns(f"world/robot/{link}", indexes=index,
+                             columns=rr.Transform3D.columns(translation=P[:, k], quaternion=quat[:, k]))
+        self.pose_frames += n
+        # feet: from the model (consistent with the drawing) when the legs are animated, else the FMU's
+        have_fmu_feet = all(c is not None for c in self.foot_cols)
+        if defl is not None or not have_fmu_feet:
+            feet = kin.feet(Q)
+        else:
+            feet = np.stack([self._scaled(block, c, 1e-3) for c in self.foot_cols], axis=-1)
+        self._send_contacts(index, block, feet)
+        # the ghost
+        if self.plan is not None:
+            Rg, Pg = kin.poses(self.plan.at(ts))
+            qg = quaternions_xyzw(Rg)
+            for k, link in enumerate(kin.links):
+                rec.send_columns(f"world/plan/{link}", indexes=index,
+                                 columns=rr.Transform3D.columns(translation=Pg[:, k], quaternion=qg[:, k]))
+        elif self.des_cols[0] is not None and self.des_cols[1] is not None:
+            dx, dz = self._scaled(block, self.des_cols[0], 1e-3), self._scaled(block, self.des_cols[1], 1e-3)
+            local = kin.neutral_feet.T[None, :, :] + np.stack([dx, np.zeros_like(dx), dz], axis=-1)  # (n, 4, 3)
+            Rb = rpy_matrix(pose[:, 3], pose[:, 4], pose[:, 5])
+            world = np.einsum("nij,nlj->nli", Rb, local) + pose[:, None, :3]
+            rec.send_columns("world/plan/feet", indexes=index, columns=rr.Points3D.columns(
+                positions=world.reshape(-1, 3), radii=np.full(4 * n, 0.6),
+                colors=np.tile([*robot3d_ghost()], (4 * n, 1))).partition([4] * n))
+
+    def _send_contacts(self, index, block, feet) -> None:
+        if self.fn_cols is None:
+            return
+        n = len(block)
+        fn = self._scaled(block, self.fn_cols, 1e-3)  # mN
+        fx = self._scaled(block, self.fx_cols, 1e-3) if self.fx_cols is not None else np.zeros_like(fn)
+        fy = self._scaled(block, self.fy_cols, 1e-3) if self.fy_cols is not None else np.zeros_like(fn)
+        s = self.options.force_scale_mm_per_mN
+        mu = self.ctx.mu
+        touching = fn > 1e-3
+        lengths = touching.sum(axis=1)
+        origins = feet[touching]
+        vectors = np.stack([fx, fy, fn], axis=-1)[touching] * s
+        ft = np.hypot(fx, fy)[touching]
+        sliding = ft >= 0.98 * (mu if mu is not None else np.inf) * fn[touching]
+        colours = np.where(sliding[:, None], CONTACT_SLIDING, CONTACT_OK)
+        self.rec.send_columns("world/contact/forces", indexes=index, columns=rr.Arrows3D.columns(
+            origins=origins, vectors=vectors, colors=colours, radii=np.full(len(origins), 0.15)).partition(lengths.tolist()))
+        if mu is None:
+            return
+        # friction cone hint: the cone mu * fn around the normal, drawn at the normal arrow's tip
+        ang = np.linspace(0, 2 * np.pi, 17)
+        strips, strip_counts = [], []
+        for i in range(n):
+            count = 0
+            for leg in np.flatnonzero(touching[i]):
+                o, h = feet[i, leg], fn[i, leg] * s
+                r = mu * h
+                ring = np.stack([o[0] + r * np.cos(ang), o[1] + r * np.sin(ang), np.full_like(ang, o[2] + h)], -1)
+                strips.append(ring)
+                for a in (0, 4, 8, 12):
+                    strips.append(np.array([o, ring[a]]))
+                count += 5
+            strip_counts.append(count)
+        if strips:
+            self.rec.send_columns("world/contact/friction_cones", indexes=index, columns=rr.LineStrips3D.columns(
+                strips=strips, colors=np.tile(CONE_COLOUR, (len(strips), 1)), radii=np.full(len(strips), 0.05)).partition(strip_counts))
+
+    # -- the master's interface -------------------------------------------------------------
+    def send(self, t: np.ndarray, values: np.ndarray) -> None:
+        """A block of rows (times t, values[rows, columns])."""
+        if len(t) == 0:
+            return
+        t = np.asarray(t, float)
+        values = np.asarray(values, float)
+        if self.t_first is None:
+            self.t_first = float(t[0])
+        self.t_last = float(t[-1])
+        index = [rr.TimeColumn("sim_time", duration=t)]
+        rec = self.rec
+        for entity, cols in self.raw.items():
+            block = values[:, cols]
+            # a 2-D block is one batch of len(cols) scalars per row: one series per element
+            rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=block if len(cols) > 1 else block[:, 0]))
+        for g in self.groups:
+            v = g.values(values)
+            rec.send_columns(g.entity, indexes=index, columns=rr.Scalars.columns(scalars=v if v.shape[1] > 1 else v[:, 0]))
+        if self.kin is not None:
+            self._send_scene(t, values)
+        rec.flush()
+
+    def status(self, t: float, text: str, error: bool) -> None:
+        self.status_text, self.status_error = text, error
+        self.rec.set_time("sim_time", duration=t)
+        self.rec.log("run/status", rr.TextLog(text, level=rr.TextLogLevel.ERROR if error else rr.TextLogLevel.INFO))
+        self.rec.flush()
+
+    def close(self, metrics: dict | None = None) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self._finish(metrics)
+        finally:
+            self.rec.flush()
+            self.rec.disconnect()
+
+    def _finish(self, metrics: dict | None) -> None:
+        if self.t_first is None:
+            return
+        ctx = self.ctx
+        if metrics is None and ctx.scenario is not None and ctx.results_file is not None and ctx.results_file.is_file():
+            from hamr_cosim.cosim.results import read_results
+            from hamr_cosim.cosim.trial_metrics import trial_metrics
+
+            try:
+                metrics = trial_metrics(read_results(ctx.results_file), ctx.scenario)
+            except Exception as err:  # noqa: BLE001
+                metrics = {"error": f"metrics could not be computed: {err}"}
+        status = None
+        if self.status_text is not None:
+            status = ("failed: " if self.status_error else "") + self.status_text
+        if metrics is not None:
+            annotations.log_metrics(self.rec, metrics, self.t_last, status)
+        annotations.log_cycle_markers(self.rec, self.t_first, self.t_last, ctx.frequency_hz,
+                                      (metrics or {}).get("per_cycle_mm"))
+
+
+def robot3d_ghost() -> tuple[int, int, int, int]:
+    from hamr_cosim.viz.robot3d import GHOST_ALPHA, GHOST_COLOUR
+
+    return (*GHOST_COLOUR, GHOST_ALPHA)
+
+
+def record_results(results, rrd_path: Path | str, *, name: str = "trial", scenario_file: Path | str | None = None,
+                   context: TrialContext | None = None, options: VizOptions | None = None, live: bool | str = False,
+                   metrics: dict | None = None, block_rows: int = 2500) -> TrialRecorder:
+    """Record a results table (`hamr_cosim.cosim.results.Results`, or a results.csv path) as a trial
+    recording, in blocks of `block_rows` rows as the master would stream it."""
+    from hamr_cosim.cosim.results import Results, read_results
+
+    results_file = None
+    if not isinstance(results, Results):
+        results_file = Path(results)
+        results = read_results(results_file)
+    if context is None:
+        context = TrialContext.for_scenario(scenario_file, results_file)
+        if context.units is None:
+            context.units = results.units or None
+    names = list(results.columns)
+    columns = [tuple(c.split(".", 1)) for c in names]
+    values = np.column_stack([results.columns[c] for c in names]) if names else np.zeros((len(results.time), 0))
+    rec = TrialRecorder(rrd_path, name, columns, live, context=context, options=options)
+    for start in range(0, len(results.time), block_rows):
+        rec.send(results.time[start:start + block_rows], values[start:start + block_rows])
+    rec.status(float(results.time[-1]) if len(results.time) else 0.0, "recorded from results", False)
+    rec.close(metrics)
+    return rec
