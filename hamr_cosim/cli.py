@@ -66,6 +66,8 @@ def run_command(
     scenario: Path = typer.Argument(..., help="Scenario TOML file."),
     out: Path = typer.Option(None, "--out", help="Run folder (default runs/<scenario name>)."),
     headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
+    connect: str = typer.Option(None, "--connect", metavar="URL",
+                                help="With --live: stream to the viewer at this gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy) instead of spawning one."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
@@ -86,7 +88,8 @@ def run_command(
         bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
 
     try:
-        result = run_scenario(scenario, out, live=not headless, progress=progress)
+        live = (connect or True) if (not headless or connect) else False
+        result = run_scenario(scenario, out, live=live, progress=progress)
     except ScenarioError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
@@ -126,3 +129,28 @@ def compare_command(
     typer.echo(f"a: {result['a']['scenario']} ({result['a']['status']})   b: {result['b']['scenario']} ({result['b']['status']})")
     for k, row in result["metrics"].items():
         typer.echo(f"  {k:34s} {row['a']:12.5g} {row['b']:12.5g} {row['difference']:+12.4g}")
+
+
+@app.command("view")
+def view_command(
+    paths: list[Path] = typer.Argument(..., help="Run folders or .rrd files (several: compared in one viewer)."),
+    web: bool = typer.Option(False, "--web", help="Open Rerun's web viewer in the browser instead of the native one."),
+    summary: bool = typer.Option(False, "--summary", help="Print each recording's entities and sample counts; open nothing."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the viewer command; open nothing."),
+) -> None:
+    """Open one or more trials in one Rerun viewer (the layout each trial was saved with)."""
+    from hamr_cosim.viz.viewer import ViewError, open_viewer, resolve_recordings
+
+    try:
+        if summary:
+            from hamr_cosim.viz.readback import summary as rrd_summary
+
+            for f in resolve_recordings(paths):
+                typer.echo(rrd_summary(f))
+            return
+        cmd = open_viewer(paths, web=web, dry_run=dry_run)
+    except ViewError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    if dry_run:
+        typer.echo(" ".join(cmd))
