@@ -1,0 +1,121 @@
+"""Cost of the trial recording: real-time factor of a trial with logging off, with the master's
+scalar-only recording, and with the full visualisation (grouped plots + 3-D robot at
+--pose-hz), and the recorder's one-off set-up time.
+
+    .venv/bin/python benchmarks/bench_viz.py [--repeats N] [--scenario PATH] [--pose-hz HZ]
+
+Default scenario: scenarios/trot_10hz_cardstock_heuristic.toml when our FMUs are built
+(fmus/build/), else the test suite's toy loop (hand-written C FMUs, 15 cycles at 2.5 kHz) with
+mechanics.tip_deflection recorded, so that every 3-D frame solves the loop closure of all four legs
+as it will for the real mechanics FMU. The toy FMUs are far faster than the real ones, so the
+ratio measured here is an upper bound of the logging's share.
+
+Modes:
+  off      no recording at all (TrialRecording replaced by a no-op)
+  scalars  signals/<role>/<variable> only (what the master recorded before hamr_cosim.viz)
+  full     everything hamr_cosim.viz records (the default of `hamr-cosim run`)
+Prints medians over N repeats. RTF = simulated s / wall s of the master loop (as metrics.json
+reports it); "total" adds the recorder's set-up (model, URDF, blueprint) before the loop.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _toy_scenario(tmp: Path) -> Path:
+    sys.path.insert(0, str(ROOT / "tests"))
+    import cosim_testfmus as t
+
+    fmus = {"controller": t.controller_fmu(tmp), "circuit": t.circuit_fmu(tmp), "mechanics": t.mechanics_fmu(tmp),
+            "mocap": t.mocap_fmu(tmp)}
+    extra = '[output]\nrecord = ["mechanics.tip_deflection", "mechanics.com_z"]\n'
+    return t.write(tmp / "toy.toml", t.toy_loop_toml(fmus, cycles=15, name="toy_bench", extra=extra))
+
+
+class _Off:
+    def __init__(self, *a, **k):
+        self.live_error = None
+
+    def send(self, t, values):
+        pass
+
+    def status(self, t, text, error):
+        pass
+
+    def close(self):
+        pass
+
+
+def _factory(mode: str, pose_hz: float):
+    from hamr_cosim.viz.recorder import TrialRecorder, VizOptions
+
+    if mode == "off":
+        return _Off
+
+    def make(path, name, columns, live=False):
+        opts = VizOptions(pose_rate_hz=pose_hz) if mode == "full" else VizOptions(pose_rate_hz=0, grouped=False)
+        return TrialRecorder(path, name, columns, live, options=opts)
+
+    return make
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--scenario", type=Path, default=None)
+    parser.add_argument("--pose-hz", type=float, default=200.0)
+    args = parser.parse_args()
+
+    import hamr_cosim.cosim.master as master
+    from hamr_cosim.cosim import run_scenario
+
+    original = master.TrialRecording
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        scenario = args.scenario
+        if scenario is None:
+            real = ROOT / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
+            built = all((ROOT / "fmus" / "build" / f"{n}.fmu").exists()
+                        for n in ("controller", "piezo_lumped", "sfb_mechanics", "mocap", "encoder"))
+            scenario = real if built else _toy_scenario(tmp)
+        # warm-up: imports, model build, FMU unpacking caches
+        master.TrialRecording = _factory("full", args.pose_hz)
+        run_scenario(scenario, tmp / "warm")
+        rows = {}
+        try:
+            for i in range(args.repeats):
+                for mode in ("off", "scalars", "full"):  # interleaved: the machine is shared
+                    master.TrialRecording = _factory(mode, args.pose_hz)
+                    t0 = time.perf_counter()
+                    r = run_scenario(scenario, tmp / f"{mode}{i}")
+                    total = time.perf_counter() - t0
+                    if r.status != "ok":
+                        raise SystemExit(f"run failed: {r.failure}")
+                    rows.setdefault(mode, []).append((r.sim_time / r.wall_time, r.wall_time, total))
+                    rrd = tmp / f"{mode}{i}" / "trial.rrd"
+                    rows[mode][-1] += (rrd.stat().st_size if rrd.exists() else 0,)
+        finally:
+            master.TrialRecording = original
+        print(f"scenario: {scenario}")
+        print(f"3-D pose rate: {args.pose_hz:g} Hz; medians of {args.repeats} repeats")
+        print(f"{'mode':8s} {'RTF':>8s} {'loop wall s':>12s} {'total wall s':>13s} {'trial.rrd MB':>13s}")
+        med = {}
+        for mode, rs in rows.items():
+            med[mode] = [statistics.median(x[k] for x in rs) for k in range(4)]
+            rtf, wall, total, size = med[mode]
+            print(f"{mode:8s} {rtf:8.3f} {wall:12.3f} {total:13.3f} {size / 1e6:13.2f}")
+        off, full = med["off"], med["full"]
+        print(f"RTF logging off / full: {off[0] / full[0]:.2f}x   (loop wall full / off; must stay <= 1.5x)")
+        print(f"total wall full / off (with the recorder's set-up): {full[2] / off[2]:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
