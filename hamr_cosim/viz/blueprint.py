@@ -47,7 +47,11 @@ def trial_blueprint(entities: set[str], titles: dict[str, str] | None = None) ->
     tabs = [t for t in tabs if t is not None]
     tabs.append(rrb.TimeSeriesView(origin="/signals", name="Raw signals"))
     plots = rrb.Tabs(*tabs, name="Signals", active_tab=0)
-    scene = rrb.Spatial3DView(origin="/world", name="HAMR-VI (mm)", line_grid=rrb.LineGrid3D(visible=False))
+    # the camera follows the chassis, looking at the robot from the front left, above the ground
+    eye = rrb.EyeControls3D(position=(50.0, 75.0, 20.0), look_target=(0.0, 0.0, 3.0), eye_up=(0.0, 0.0, 1.0),
+                            tracking_entity="/world/robot/chassis")
+    scene = rrb.Spatial3DView(origin="/world", name="HAMR-VI (mm)", line_grid=rrb.LineGrid3D(visible=False),
+                              eye_controls=eye)
     text = rrb.Tabs(
         rrb.TextDocumentView(origin="/trial/metrics", name="Metrics"),
         rrb.TextDocumentView(origin="/trial/scenario", name="Scenario"),
@@ -56,7 +60,7 @@ def trial_blueprint(entities: set[str], titles: dict[str, str] | None = None) ->
     )
     return rrb.Blueprint(
         rrb.Horizontal(rrb.Vertical(scene, text, row_shares=[3, 1]), plots, column_shares=[2, 3]),
-        rrb.TimePanel(timeline="sim_time", state="expanded"),
+        rrb.TimePanel(timeline="sim_time", state="collapsed"),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
         collapse_panels=False,

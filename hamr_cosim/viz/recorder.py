@@ -208,10 +208,11 @@ class TrialRecorder:
         self.des_cols = (self._vec_cols("leg_des_x", 4), self._vec_cols("leg_des_z", 4))
         rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
         # the ground: a thin slab with a 5 mm grid, top face at z = 0
-        rec.log("world/ground", rr.Boxes3D(half_sizes=[[80, 50, 0.05]], centers=[[0, 0, -0.05]], colors=[GROUND_COLOUR],
-                                           fill_mode="solid"), static=True)
-        ticks = np.arange(-80, 80.1, 5.0)
-        lines = [[[x, -50, 0.01], [x, 50, 0.01]] for x in ticks] + [[[-80, y, 0.01], [80, y, 0.01]] for y in np.arange(-50, 50.1, 5.0)]
+        x0, x1, y0 = -60.0, 240.0, 40.0  # mm: room for a long trial forward
+        rec.log("world/ground", rr.Boxes3D(half_sizes=[[(x1 - x0) / 2, y0, 0.05]], centers=[[(x0 + x1) / 2, 0, -0.05]],
+                                           colors=[GROUND_COLOUR], fill_mode="solid"), static=True)
+        lines = [[[x, -y0, 0.01], [x, y0, 0.01]] for x in np.arange(x0, x1 + 0.1, 5.0)]
+        lines += [[[x0, y, 0.01], [x1, y, 0.01]] for y in np.arange(-y0, y0 + 0.1, 5.0)]
         rec.log("world/ground/grid", rr.LineStrips3D(lines, colors=[(150, 150, 140)], radii=0.03), static=True)
         robot3d.log_link_geometry(rec, "world/robot", self.visuals)
         notes = []
