@@ -264,3 +264,27 @@ def test_master_run_records_scenario_metrics_and_blueprint(test_fmus, tmp_path):
     assert any("chassis pose" in n for n in notes)
     assert len(rrd["/world/robot/chassis"].timed("Transform3D:translation")[0]) == round(0.2 * 200) + 1
     assert any(v["origin"] == "/world" for v in blueprint_views(tmp_path / "out" / "trial.rrd"))
+
+
+def test_legs_posed_from_leg_positions_when_deflections_are_not_recorded(trial, tmp_path):
+    """The shipped scenarios record leg_x/z (connected to mocap) but not tip_deflection: the 3-D
+    legs then come from the inverse leg map and must still put the feet where the model has them."""
+    from hamr_cosim.cosim.results import Results
+
+    res = trial["res"]
+    keep = {k: v for k, v in res.columns.items() if not k.startswith("mechanics.tip_deflection")}
+    ctx = TrialContext.for_scenario(None, trial["out"] / "results.csv")
+    record_results(Results(res.time, keep, res.units), tmp_path / "legs.rrd", context=ctx, options=VizOptions(pose_rate_hz=50))
+    rrd = read_recording(tmp_path / "legs.rrd")
+    notes = [n for row in rrd["/trial/notes"].column("TextLog:text") for n in row]
+    assert any("inverse leg map" in n for n in notes)
+    t, tr = rrd["/world/robot/RR_L4"].timed("Transform3D:translation")
+    _, qu = rrd["/world/robot/RR_L4"].timed("Transform3D:quaternion")
+    rows = np.rint(t / H).astype(int)
+    foot_local = RobotKinematics().model.kinematics._foot_local("RR")
+    for k in range(len(t)):
+        x, y, z, w = np.array(qu[k][0], float)
+        R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                      [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                      [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+        np.testing.assert_allclose(R @ foot_local + np.array(tr[k][0]), trial["truth"]["feet"][rows[k], 3], atol=2e-3)

@@ -192,6 +192,7 @@ class TrialRecorder:
     def _setup_scene(self) -> None:
         self.kin = None
         self.plan = None
+        self.legs_from_positions = False
         if self.options.pose_rate_hz <= 0:
             return
         from hamr_cosim.viz import robot3d
@@ -201,6 +202,8 @@ class TrialRecorder:
         self.visuals = robot3d.urdf_visuals(kin.urdf_path)
         self.pose_cols = self._cols(CHASSIS_POSE)
         self.deflection_cols = self._vec_cols("tip_deflection", 8)
+        self.leg_cols = (self._vec_cols("leg_x", 4), self._vec_cols("leg_z", 4))
+        legs_known = self.leg_cols[0] is not None and self.leg_cols[1] is not None
         self.fn_cols = self._vec_cols("contact_fn", 4)
         self.fx_cols = self._vec_cols("contact_fx", 4)
         self.fy_cols = self._vec_cols("contact_fy", 4)
@@ -218,8 +221,12 @@ class TrialRecorder:
         notes = []
         if self.pose_cols is None:
             notes.append("3-D: the chassis pose (mechanics.chassis_x..yaw) is not recorded; the chassis stands at the origin")
-        if self.deflection_cols is None:
-            notes.append("3-D: mechanics.tip_deflection is not recorded; the legs are drawn at their zero configuration")
+        if self.deflection_cols is None and legs_known:
+            self.legs_from_positions = True
+            notes.append("3-D: mechanics.tip_deflection is not recorded; the legs are posed from mechanics.leg_x/z "
+                         "(inverse leg map, loop closure)")
+        elif self.deflection_cols is None:
+            notes.append("3-D: neither mechanics.tip_deflection nor leg_x/z are recorded; the legs are drawn at their zero configuration")
         plan_json = self.options.plan_json or robot3d.find_plan_json(self.ctx.plan_file)
         if plan_json is not None:
             try:
@@ -261,7 +268,11 @@ class TrialRecorder:
             pose = np.zeros((n, 6))
             pose[:, 2] = kin.touchdown_z
         defl = self._scaled(block, self.deflection_cols, 1e-3) if self.deflection_cols is not None else None
-        Q = np.stack([kin.configuration(None if defl is None else defl[i], pose[i]) for i in range(n)])
+        if defl is None and self.legs_from_positions:
+            lx, lz = self._scaled(block, self.leg_cols[0], 1e-3), self._scaled(block, self.leg_cols[1], 1e-3)
+            Q = np.stack([kin.configuration_from_legs(lx[i], lz[i], pose[i]) for i in range(n)])
+        else:
+            Q = np.stack([kin.configuration(None if defl is None else defl[i], pose[i]) for i in range(n)])
         R, P = kin.poses(Q)
         quat = quaternions_xyzw(R)
         for k, link in enumerate(kin.links):
@@ -270,7 +281,7 @@ class TrialRecorder:
         self.pose_frames += n
         # feet: from the model (consistent with the drawing) when the legs are animated, else the FMU's
         have_fmu_feet = all(c is not None for c in self.foot_cols)
-        if defl is not None or not have_fmu_feet:
+        if defl is not None or self.legs_from_positions or not have_fmu_feet:
             feet = kin.feet(Q)
         else:
             feet = np.stack([self._scaled(block, c, 1e-3) for c in self.foot_cols], axis=-1)
