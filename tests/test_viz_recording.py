@@ -288,3 +288,14 @@ def test_legs_posed_from_leg_positions_when_deflections_are_not_recorded(trial, 
                       [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                       [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
         np.testing.assert_allclose(R @ foot_local + np.array(tr[k][0]), trial["truth"]["feet"][rows[k], 3], atol=2e-3)
+
+
+def test_a_broken_3d_scene_never_loses_the_trial(trial, tmp_path):
+    ctx = TrialContext.for_scenario(None, trial["out"] / "results.csv")
+    record_results(trial["out"] / "results.csv", tmp_path / "broken.rrd", context=ctx,
+                   options=VizOptions(sidecar=tmp_path / "missing.toml"))
+    rrd = read_recording(tmp_path / "broken.rrd")
+    notes = [n for row in rrd["/trial/notes"].column("TextLog:text") for n in row]
+    assert any(n.startswith("3-D scene disabled") for n in notes)
+    assert len(rrd["/chassis/height"].scalars()[0]) == N_ROWS
+    assert not any(e.startswith("/world/robot") for e in rrd)

@@ -172,7 +172,12 @@ class TrialRecorder:
                     static=True)
         for note in ctx.notes:
             rec.log("trial/notes", rr.TextLog(note, level=rr.TextLogLevel.WARN), static=True)
-        self._setup_scene()
+        try:
+            self._setup_scene()
+        except Exception as err:  # noqa: BLE001 - the trial is recorded without its 3-D scene, never lost
+            self.kin = None
+            rec.log("trial/notes", rr.TextLog(f"3-D scene disabled: {type(err).__name__}: {err}",
+                                              level=rr.TextLogLevel.ERROR), static=True)
         rec.send_blueprint(trial_blueprint({g.entity for g in self.groups}, {g.entity: g.title for g in self.groups}))
         rec.flush()
 
@@ -360,7 +365,12 @@ class TrialRecorder:
             v = g.values(values)
             rec.send_columns(g.entity, indexes=index, columns=rr.Scalars.columns(scalars=v if v.shape[1] > 1 else v[:, 0]))
         if self.kin is not None:
-            self._send_scene(t, values)
+            try:
+                self._send_scene(t, values)
+            except Exception as err:  # noqa: BLE001 - as above: the signals keep being recorded
+                self.kin = None
+                rec.log("trial/notes", rr.TextLog(f"3-D scene stopped at t = {t[0]:.6g} s: {type(err).__name__}: {err}",
+                                                  level=rr.TextLogLevel.ERROR), static=True)
         rec.flush()
 
     def status(self, t: float, text: str, error: bool) -> None:
