@@ -262,7 +262,7 @@ class TrialRecorder:
         if len(sel) == 0:
             return
         rec, kin = self.rec, self.kin
-        from hamr_cosim.viz.robot3d import quaternions_xyzw, rpy_matrix
+        from hamr_cosim.viz.robot3d import GHOST_ALPHA, GHOST_COLOUR, quaternions_xyzw, rpy_matrix
 
         ts, block = t[sel], values[sel]
         n = len(ts)
@@ -305,7 +305,7 @@ class TrialRecorder:
             world = np.einsum("nij,nlj->nli", Rb, local) + pose[:, None, :3]
             rec.send_columns("world/plan/feet", indexes=index, columns=rr.Points3D.columns(
                 positions=world.reshape(-1, 3), radii=np.full(4 * n, 0.6),
-                colors=np.tile([*robot3d_ghost()], (4 * n, 1))).partition([4] * n))
+                colors=np.tile([*GHOST_COLOUR, GHOST_ALPHA], (4 * n, 1))).partition([4] * n))
 
     def _send_contacts(self, index, block, feet) -> None:
         if self.fn_cols is None:
@@ -408,12 +408,6 @@ class TrialRecorder:
             annotations.log_metrics(self.rec, metrics, self.t_last, status)
         annotations.log_cycle_markers(self.rec, self.t_first, self.t_last, ctx.frequency_hz,
                                       (metrics or {}).get("per_cycle_mm"))
-
-
-def robot3d_ghost() -> tuple[int, int, int, int]:
-    from hamr_cosim.viz.robot3d import GHOST_ALPHA, GHOST_COLOUR
-
-    return (*GHOST_COLOUR, GHOST_ALPHA)
 
 
 def record_results(results, rrd_path: Path | str, *, name: str = "trial", scenario_file: Path | str | None = None,

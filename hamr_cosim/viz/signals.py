@@ -52,7 +52,9 @@ COLOURS = {
 }
 DEFAULT_COLOUR = (120, 120, 120)
 
-Term = tuple[str, int, float]  # (variable base name, element index 0-based or -1 for a scalar, coefficient in display units per PORTS unit)
+# (variable base name, element index 0-based or -1 for a scalar, coefficient on the SI value):
+# a series is sum(coefficient * column * its SI factor) / the display unit's SI factor
+Term = tuple[str, int, float]
 
 
 @dataclass
@@ -124,7 +126,7 @@ def group_specs(x_gains: tuple[float, float] = (140.0, 120.0)) -> list[GroupSpec
             _s(v, "V", (v, a_i, 1.0)) for v in ("u_sig", "u_ff", "u_act", "u_drive")]))
         out.append(GroupSpec(f"actuators/{act}/current", f"{act} current [uA]", "uA", [
             _s("i_shunt", "uA", ("i_shunt", a_i, 1.0)),
-            # true mechanical current i_m = tip velocity / X; coefficient in SI (A per m/s), rescaled below
+            # true mechanical current i_m = tip velocity / X (A per m/s, SI)
             _s("i_m true", "uA", ("tip_velocity", a_i, 1.0 / x_gain)),
             _s("i_m estimated", "uA", ("i_m", a_i, 1.0)),
         ]))
