@@ -277,7 +277,7 @@ class TrialRecorder:
             lx, lz = self._scaled(block, self.leg_cols[0], 1e-3), self._scaled(block, self.leg_cols[1], 1e-3)
             Q = np.stack([kin.configuration_from_legs(lx[i], lz[i], pose[i]) for i in range(n)])
         else:
-            Q = np.stack([kin.configuration(None if defl is None else defl[i], pose[i]) for i in range(n)])
+            Q = kin.configurations(defl, pose)
         R, P = kin.poses(Q)
         quat = quaternions_xyzw(R)
         for k, link in enumerate(kin.links):
@@ -287,7 +287,7 @@ class TrialRecorder:
         # feet: from the model (consistent with the drawing) when the legs are animated, else the FMU's
         have_fmu_feet = all(c is not None for c in self.foot_cols)
         if defl is not None or self.legs_from_positions or not have_fmu_feet:
-            feet = kin.feet(Q)
+            feet = kin.feet_from_poses(R, P)
         else:
             feet = np.stack([self._scaled(block, c, 1e-3) for c in self.foot_cols], axis=-1)
         self._send_contacts(index, block, feet)

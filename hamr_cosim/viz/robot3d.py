@@ -125,6 +125,9 @@ class RobotKinematics:
             cols.append(ca.vertcat(ca.vec(R), p))  # R column-major (9), then p (3)
         self._fk = ca.Function("link_poses", [kin.q], [ca.horzcat(*cols)])
         self._feet = kin.functions["feet"]
+        legs = d.leg_names
+        self._foot_links = np.array([self.links.index(kin._foot_link(leg)) for leg in legs])
+        self._foot_local = np.stack([kin._foot_local(leg) for leg in legs])  # (4, 3)
         self.n_q = kin.n_q
         self.neutral_feet = np.asarray(kin.neutral_feet)  # 3 x 4, chassis frame
         self.touchdown_z = float(self.model.statics.touchdown_configuration()[2])
@@ -180,6 +183,28 @@ class RobotKinematics:
         self._guess = q
         return q
 
+    def configurations(self, deflections: np.ndarray | None, poses: np.ndarray) -> np.ndarray:
+        """Loop-closed q of many frames at once: one mapped Newton solve (in C) from the last closed
+        pose; frames it does not close are solved one by one."""
+        n = len(poses)
+        if deflections is None:
+            Q = np.zeros((n, self.n_q))
+            Q[:, :6] = poses
+            return Q
+        st = self.model.statics
+        guess = np.zeros(self.n_q) if self._guess is None else self._guess
+        P = np.tile(guess, (n, 1))
+        P[:, :6] = poses
+        P[:, st.actuator_index] = deflections
+        X = np.asarray(st._consistent_solver.map(n)(P[:, st.dependent_index].T, P.T)).T
+        Q = P.copy()
+        Q[:, st.dependent_index] = X
+        residual = np.abs(np.asarray(self.model.kinematics.functions["c"].map(n)(Q.T))).max(axis=0)
+        for i in np.flatnonzero(~np.isfinite(residual) | (residual > 1e-10)):
+            Q[i] = self.configuration(deflections[i], poses[i])
+        self._guess = Q[-1].copy()
+        return Q
+
     def poses(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, 38) -> rotations (n, links, 3, 3) and positions (n, links, 3)."""
         n = len(Q)
@@ -187,6 +212,10 @@ class RobotKinematics:
         flat = np.moveaxis(flat, 0, -1)  # (n, links, 12)
         R = flat[..., :9].reshape(n, len(self.links), 3, 3).swapaxes(-1, -2)
         return R, flat[..., 9:]
+
+    def feet_from_poses(self, R: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """World foot points (n, 4, 3) from the link poses of `poses` (no second FK call)."""
+        return np.einsum("nlij,lj->nli", R[:, self._foot_links], self._foot_local) + P[:, self._foot_links]
 
     def feet(self, Q: np.ndarray) -> np.ndarray:
         """(n, 38) -> world foot points (n, 4, 3)."""
