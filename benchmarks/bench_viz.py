@@ -14,13 +14,15 @@ Modes:
   off      no recording at all (TrialRecording replaced by a no-op)
   scalars  signals/<role>/<variable> only (what the master recorded before hamr_cosim.viz)
   full     everything hamr_cosim.viz records (the default of `hamr-cosim run`)
-Prints medians over N repeats. RTF = simulated s / wall s of the master loop (as metrics.json
+Prints medians over N repeats and the process CPU time (user + system, all threads: Rerun
+encodes and writes in background threads, which compete with the master when the cores are busy). RTF = simulated s / wall s of the master loop (as metrics.json
 reports it); "total" adds the recorder's set-up (model, URDF, blueprint) before the loop.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -94,24 +96,26 @@ def main() -> None:
             for i in range(args.repeats):
                 for mode in ("off", "scalars", "full"):  # interleaved: the machine is shared
                     master.TrialRecording = _factory(mode, args.pose_hz)
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), os.times()
                     r = run_scenario(scenario, tmp / f"{mode}{i}")
-                    total = time.perf_counter() - t0
+                    total, c1 = time.perf_counter() - t0, os.times()
+                    cpu = c1.user - c0.user + c1.system - c0.system
                     if r.status != "ok":
                         raise SystemExit(f"run failed: {r.failure}")
                     rows.setdefault(mode, []).append((r.sim_time / r.wall_time, r.wall_time, total))
                     rrd = tmp / f"{mode}{i}" / "trial.rrd"
-                    rows[mode][-1] += (rrd.stat().st_size if rrd.exists() else 0,)
+                    rows[mode][-1] += (rrd.stat().st_size if rrd.exists() else 0, cpu)
         finally:
             master.TrialRecording = original
         print(f"scenario: {scenario}")
         print(f"3-D pose rate: {args.pose_hz:g} Hz; medians of {args.repeats} repeats")
-        print(f"{'mode':8s} {'RTF':>8s} {'loop wall s':>12s} {'total wall s':>13s} {'trial.rrd MB':>13s}")
+        print(f"load average (1 min): {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (the machine is shared)")
+        print(f"{'mode':8s} {'RTF':>8s} {'loop wall s':>12s} {'total wall s':>13s} {'process CPU s':>14s} {'trial.rrd MB':>13s}")
         med = {}
         for mode, rs in rows.items():
-            med[mode] = [statistics.median(x[k] for x in rs) for k in range(4)]
-            rtf, wall, total, size = med[mode]
-            print(f"{mode:8s} {rtf:8.3f} {wall:12.3f} {total:13.3f} {size / 1e6:13.2f}")
+            med[mode] = [statistics.median(x[k] for x in rs) for k in range(5)]
+            rtf, wall, total, size, cpu = med[mode]
+            print(f"{mode:8s} {rtf:8.3f} {wall:12.3f} {total:13.3f} {cpu:14.3f} {size / 1e6:13.2f}")
         off, full = med["off"], med["full"]
         print(f"RTF logging off / full: {off[0] / full[0]:.2f}x   (loop wall full / off; must stay <= 1.5x)")
         print(f"total wall full / off (with the recorder's set-up): {full[2] / off[2]:.2f}x")
