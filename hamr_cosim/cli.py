@@ -68,6 +68,9 @@ def run_command(
     headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
     connect: str = typer.Option(None, "--connect", metavar="URL",
                                 help="With --live: stream to the viewer at this gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy) instead of spawning one."),
+    pose_hz: float = typer.Option(None, "--pose-hz", help="3-D frames per simulated second in trial.rrd (default 200; 0: no 3-D)."),
+    plan_ghost: Path = typer.Option(None, "--plan-ghost", help="NAME.plan.json whose q is drawn as the planned-pose ghost "
+                                    "(default: the one beside the scenario's plan CSV, if any)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
@@ -88,6 +91,12 @@ def run_command(
         bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
 
     try:
+        import os
+
+        if pose_hz is not None:  # read by hamr_cosim.viz.recorder.VizOptions.from_env
+            os.environ["HAMR_COSIM_VIZ_POSE_HZ"] = str(pose_hz)
+        if plan_ghost is not None:
+            os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
         live = (connect or True) if (not headless or connect) else False
         result = run_scenario(scenario, out, live=live, progress=progress)
     except ScenarioError as err:

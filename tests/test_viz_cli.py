@@ -118,3 +118,21 @@ def test_live_run_streams_the_rich_recording_to_a_viewer(test_fmus, tmp_path):
         if saver is not None:
             _stop(saver)
         _stop(server)
+
+
+def test_run_options_set_the_3d_rate_and_the_plan_ghost(test_fmus, tmp_path):
+    import json
+
+    import numpy as np
+
+    sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=2, name="toy_opts"))
+    q = np.zeros((2, 38))
+    q[:, 2] = [12.0, 12.5]
+    (tmp_path / "g.plan.json").write_text(json.dumps({"times_s": [0.0, 0.2], "q": q.tolist(), "periodic": False}))
+    r = _run(["run", str(sc), "--out", str(tmp_path / "o"), "--quiet", "--pose-hz", "50", "--plan-ghost", str(tmp_path / "g.plan.json")])
+    assert r.returncode == 0, r.stderr
+    rrd = read_recording(tmp_path / "o" / "trial.rrd")
+    t, tr = rrd["/world/robot/chassis"].timed("Transform3D:translation")
+    assert len(t) == 11  # 0.2 s at 50 Hz
+    t, tr = rrd["/world/plan/chassis"].timed("Transform3D:translation")
+    assert len(t) == 11 and tr[-1][0][2] == pytest.approx(12.5) and tr[0][0][2] == pytest.approx(12.0)
