@@ -67,7 +67,7 @@ def run_command(
     out: Path = typer.Option(None, "--out", help="Run folder (default runs/<scenario name>)."),
     headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
     connect: str = typer.Option(None, "--connect", metavar="URL",
-                                help="With --live: stream to the viewer at this gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy) instead of spawning one."),
+                                help="Stream to the viewer at this gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy) instead of spawning one (implies --live)."),
     pose_hz: float = typer.Option(None, "--pose-hz", help="3-D frames per simulated second in trial.rrd (default 200; 0: no 3-D)."),
     plan_ghost: Path = typer.Option(None, "--plan-ghost", help="NAME.plan.json whose q is drawn as the planned-pose ghost "
                                     "(default: the one beside the scenario's plan CSV, if any)."),
