@@ -48,7 +48,7 @@ def trial_blueprint(entities: set[str], titles: dict[str, str] | None = None) ->
     tabs.append(rrb.TimeSeriesView(origin="/signals", name="Raw signals"))
     plots = rrb.Tabs(*tabs, name="Signals", active_tab=0)
     # the camera follows the chassis, looking at the robot from the front left, above the ground
-    eye = rrb.EyeControls3D(position=(50.0, 75.0, 20.0), look_target=(0.0, 0.0, 3.0), eye_up=(0.0, 0.0, 1.0),
+    eye = rrb.EyeControls3D(kind="Orbital", position=(70.0, 105.0, 40.0), look_target=(15.0, -15.0, 3.0), eye_up=(0.0, 0.0, 1.0),
                             tracking_entity="/world/robot/chassis")
     scene = rrb.Spatial3DView(origin="/world", name="HAMR-VI (mm)", line_grid=rrb.LineGrid3D(visible=False),
                               eye_controls=eye)
