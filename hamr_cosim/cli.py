@@ -83,6 +83,11 @@ def run_command(
     scenario: Path = typer.Argument(..., help="Scenario TOML file."),
     out: Path = typer.Option(None, "--out", help="Run folder (default runs/<scenario name>)."),
     headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
+    connect: str = typer.Option(None, "--connect", metavar="URL",
+                                help="Stream to the viewer at this gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy) instead of spawning one (implies --live)."),
+    pose_hz: float = typer.Option(None, "--pose-hz", help="3-D frames per simulated second in trial.rrd (default 200; 0: no 3-D)."),
+    plan_ghost: Path = typer.Option(None, "--plan-ghost", help="NAME.plan.json whose q is drawn as the planned-pose ghost "
+                                    "(default: the one beside the scenario's plan CSV, if any)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
@@ -103,7 +108,14 @@ def run_command(
         bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
 
     try:
-        result = run_scenario(scenario, out, live=not headless, progress=progress)
+        import os
+
+        if pose_hz is not None:  # read by hamr_cosim.viz.recorder.VizOptions.from_env
+            os.environ["HAMR_COSIM_VIZ_POSE_HZ"] = str(pose_hz)
+        if plan_ghost is not None:
+            os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
+        live = (connect or True) if (not headless or connect) else False
+        result = run_scenario(scenario, out, live=live, progress=progress)
     except ScenarioError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
@@ -185,3 +197,27 @@ def legtable_command(
     path = write_leg_table(out, table)
     typer.echo(f"leg table: {path} ({table['H'].shape[0]} legs x {len(table['z'])} x {len(table['x'])}, "
                f"IK residual {table['residual']:.1e} mm)")
+
+@app.command("view")
+def view_command(
+    paths: list[Path] = typer.Argument(..., help="Run folders or .rrd files (several: compared in one viewer)."),
+    web: bool = typer.Option(False, "--web", help="Open Rerun's web viewer in the browser instead of the native one."),
+    summary: bool = typer.Option(False, "--summary", help="Print each recording's entities and sample counts; open nothing."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the viewer command; open nothing."),
+) -> None:
+    """Open one or more trials in one Rerun viewer (the layout each trial was saved with)."""
+    from hamr_cosim.viz.viewer import ViewError, open_viewer, resolve_recordings
+
+    try:
+        if summary:
+            from hamr_cosim.viz.readback import summary as rrd_summary
+
+            for f in resolve_recordings(paths):
+                typer.echo(rrd_summary(f))
+            return
+        cmd = open_viewer(paths, web=web, dry_run=dry_run)
+    except ViewError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    if dry_run:
+        typer.echo(" ".join(cmd))
