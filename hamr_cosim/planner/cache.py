@@ -30,14 +30,16 @@ _PLANNED_CONTACT_KEYS = ("friction_directions", "mu")
 
 
 def model_hash(model) -> str:
-    """Hash of the robot mechanics a plan was made for: the URDF and the sidecar's mechanics."""
+    """Hash of the robot mechanics a plan was made for: the URDF's inertias and joints (not its
+    visuals) and the sidecar's mechanics."""
     d = model.description
     raw = d.raw_sidecar
     mechanics = {key: raw[key] for key in _MECHANICS_SECTIONS}
     mechanics["contact"] = {key: raw["contact"][key] for key in _PLANNED_CONTACT_KEYS}
-    digest = hashlib.sha256(Path(d.urdf_path).read_bytes())
-    digest.update(json.dumps(mechanics, sort_keys=True).encode())
-    return digest.hexdigest()
+    mechanics["links"] = {n: [k.mass, k.com.tolist(), k.inertia.tolist()] for n, k in sorted(d.links.items())}
+    mechanics["joints"] = {n: [j.parent, j.child, j.kind, j.origin.tolist(), j.axis.tolist(), j.lower, j.upper]
+                           for n, j in sorted(d.joints.items())}
+    return hashlib.sha256(json.dumps(mechanics, sort_keys=True).encode()).hexdigest()
 
 
 def code_hash() -> str:
