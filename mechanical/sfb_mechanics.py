@@ -176,7 +176,7 @@ def fmu_spec() -> FmuSpec:
         casadi_functions=equations(),
         discrete_states=2 * 38 + 1,
         discrete=True,
-        opt_level="-O1",
+        opt_level="-O1",  # -O2 runs 1.4x faster but compiles for 9 min instead of 1
         defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": 2 * 38 + 8 + 1 + 5,
                  "HAMR_NEWTON_TOL": NEWTON_TOLERANCE},
     )

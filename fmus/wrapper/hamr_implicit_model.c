@@ -34,7 +34,8 @@ typedef struct {
     double par[HAMR_N_PARAMETERS_IMPLICIT];
     int pivot[HAMR_N_UNKNOWNS];
     HamrCasadiCall x0_call, setup_call, res_call, jac_call, finish_call, out_call;
-    long long newton_iterations, steps, splits;
+    long long newton_iterations, jacobians, steps, splits;
+    int stale; /* the factored Jacobian should be refreshed */
 } ImplicitModel;
 
 static double norm_inf(const double *v, int n) {
@@ -46,8 +47,8 @@ static double norm_inf(const double *v, int n) {
     return m;
 }
 
-/* In-place LU with partial pivoting of the column-major n x n matrix a; solves a x = b. */
-static int lu_solve(double *a, int *piv, double *b, int n) {
+/* In-place LU with partial pivoting of the column-major n x n matrix a (P a = L U). */
+static int lu_factor(double *a, int *piv, int n) {
     for (int k = 0; k < n; ++k) {
         int p = k;
         double best = fabs(a[k + k * n]);
@@ -67,6 +68,11 @@ static int lu_solve(double *a, int *piv, double *b, int n) {
                 for (int j = k + 1; j < n; ++j) a[i + j * n] -= f * a[k + j * n];
         }
     }
+    return 0;
+}
+
+/* Solve a x = b with the factors of lu_factor; b is overwritten by x. */
+static void lu_solve(const double *a, const int *piv, double *b, int n) {
     for (int k = 0; k < n; ++k) { /* P b: the row swaps in the order they were made */
         double t = b[k];
         b[k] = b[piv[k]];
@@ -78,8 +84,9 @@ static int lu_solve(double *a, int *piv, double *b, int n) {
         for (int j = k + 1; j < n; ++j) b[k] -= a[k + j * n] * b[j];
         b[k] /= a[k + k * n];
     }
-    return 0;
 }
+
+static int fresh_enough(const ImplicitModel *m) { return !m->stale; }
 
 static int residual(ImplicitModel *m, const double *z, double *r) {
     const double *arg[] = {z, m->par};
@@ -91,6 +98,7 @@ static int residual(ImplicitModel *m, const double *z, double *r) {
 static int solve_step(ImplicitModel *m, double h) {
     const int n = HAMR_N_UNKNOWNS;
     double h_arg = h;
+    m->stale = 1; /* a new step: a new Jacobian */
     {
         const double *arg[] = {m->x, m->u, m->p, &h_arg};
         double *res[] = {m->z, m->par};
@@ -98,13 +106,22 @@ static int solve_step(ImplicitModel *m, double h) {
     }
     if (residual(m, m->z, m->r)) return -1;
     double norm = norm_inf(m->r, n);
+    /* Newton with a Jacobian kept while it works (the step's Jacobian changes little between
+       iterations: one evaluation and factorisation usually serves the whole step), refreshed
+       when the residual stops falling fast, and a backtracking line search on |r|_inf. */
+    int fresh = 0;
     for (int it = 0; it < MAX_ITER && !(norm < HAMR_NEWTON_TOL); ++it) {
         m->newton_iterations++;
-        const double *arg[] = {m->z, m->par};
-        double *res[] = {m->jac};
-        if (hamr_casadi_eval(&m->jac_call, arg, res)) return -1;
+        if (it == 0 || !fresh_enough(m)) {
+            const double *arg[] = {m->z, m->par};
+            double *res[] = {m->jac};
+            if (hamr_casadi_eval(&m->jac_call, arg, res)) return -1;
+            if (lu_factor(m->jac, m->pivot, n)) return -1;
+            fresh = 1;
+            m->jacobians++;
+        }
         for (int k = 0; k < n; ++k) m->dz[k] = -m->r[k];
-        if (lu_solve(m->jac, m->pivot, m->dz, n)) return -1;
+        lu_solve(m->jac, m->pivot, m->dz, n);
         double alpha = 1.0, trial = INFINITY;
         for (int ls = 0; ls < 12; ++ls, alpha *= 0.5) {
             for (int k = 0; k < n; ++k) m->z_try[k] = m->z[k] + alpha * m->dz[k];
@@ -113,6 +130,16 @@ static int solve_step(ImplicitModel *m, double h) {
             if (trial <= (1.0 - 1e-4 * alpha) * norm) break;
         }
         if (!(trial < INFINITY)) return -1;
+        if (!(trial <= 0.25 * norm)) {
+            if (!fresh && !(trial < norm)) { /* an old Jacobian that no longer descends: refresh, retry */
+                m->stale = 1;
+                continue;
+            }
+            m->stale = 1; /* slow: refresh for the next iteration */
+        } else {
+            m->stale = 0;
+        }
+        fresh = 0;
         memcpy(m->z, m->z_try, sizeof m->z);
         memcpy(m->r, m->r_try, sizeof m->r);
         norm = trial;

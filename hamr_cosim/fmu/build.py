@@ -240,6 +240,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
         digest.update(fn.serialize().encode())
     for name, data in sorted(spec.resources.items()):
         digest.update(name.encode() + data)
+    digest.update(repr((spec.opt_level, sorted(spec.defines.items()), spec.uses_cvode)).encode())
     guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
     xml = model_description_xml(spec, layout, guid)
     fmu_path = out_dir / f"{spec.name}.fmu"
