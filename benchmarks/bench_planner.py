@@ -2,6 +2,7 @@
 problem size (variables, constraints) for each gait and the jump.
 
     .venv/bin/python benchmarks/bench_planner.py [--repeats N] [--scenarios gait-10hz-cardstock ...]
+    .venv/bin/python benchmarks/bench_planner.py --table    # the committed plans' figures, no solving
 
 The solver for a given knot count is built once (symbolic expansion and derivative generation,
 reported separately as build time) and reused: the surface and the cost numbers are NLP
@@ -24,7 +25,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--scenarios", nargs="*", default=DEFAULT)
+    parser.add_argument("--table", action="store_true",
+                        help="print the committed plans' table (velocity, slip, solve figures, re-simulation error)")
+    parser.add_argument("--cycles", type=int, default=3, help="--table: cycles to re-simulate each gait")
     args = parser.parse_args()
+    if args.table:
+        table(args.scenarios, args.cycles)
+        return
 
     from hamr_cosim.model import load_model
     from hamr_cosim.planner.api import setup_for
@@ -44,6 +51,35 @@ def main() -> None:
             builds.append(sol.build_time_s)
         print(f"{name:24s} {statistics.median(times):9.1f} {min(times):7.1f} {max(builds):8.1f} {sol.iterations:5d} "
               f"{sol.n_variables:6d} {sol.n_constraints:6d}  {sol.status}", flush=True)
+
+
+def table(names, cycles: int) -> None:
+    """Gait table of the committed plans (scenarios/plans/), with the contact time-stepper's
+    re-simulation error of the chassis position (first cycle, and the last of `cycles`)."""
+    from hamr_cosim.model import load_model
+    from hamr_cosim.planner.plan import Plan
+    from hamr_cosim.planner.resimulate import ContactStepper, resimulate_plan
+
+    model = load_model()
+    stepper = ContactStepper(model)
+    print(f"{'plan':22s} {'mm/cycle':>8s} {'slip':>6s} {'solve s':>7s} {'iter':>5s} {'vars':>6s} {'cons':>6s} "
+          f"{'resim 1st':>9s} {'resim last':>10s}  status")
+    for name in names:
+        path = SCENARIO_DIR / "plans" / f"{name}.plan.json"
+        if not path.is_file():
+            print(f"{name:22s} (no committed plan)")
+            continue
+        plan = Plan.read(path)
+        sim = resimulate_plan(model, plan, cycles=cycles if plan.periodic else 1, stepper=stepper)
+        s, m = plan.solver, plan.metrics
+        if plan.periodic:
+            figures = f"{m['mean_velocity_mm_per_cycle']:8.2f} {m['slip']:6.3f}"
+            errors = f"{sim['per_cycle_position_error_mm'][0]:9.2e} {sim['per_cycle_position_error_mm'][-1]:10.2e}"
+        else:
+            figures = f"apex {m['apex_com_mm']:.2f} mm ({m['apex_ratio']:.2f}x)"
+            errors = f"{sim['max_position_error_mm']:9.2e} {'':10s}"
+        print(f"{name:22s} {figures} {s['solve_time_s']:7.0f} {s['iterations']:5d} {s['n_variables']:6d} "
+              f"{s['n_constraints']:6d} {errors}  {s['status']}", flush=True)
 
 
 if __name__ == "__main__":
