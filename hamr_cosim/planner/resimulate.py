@@ -80,7 +80,8 @@ class ContactStepper:
         for k in range(1, len(u)):
             guess = guesses[k - 1] if guesses is not None else previous
             x, ok = self.step(qs[-2], qs[-1], u[k - 1], u[k], h, mu, guess)
-            failures += not ok
+            # a step whose slack stays above the plan acceptance did not find an exact contact solution
+            failures += (not ok) or x[-1] > 1e-4
             previous = x
             qs.append(x[: LAYOUT.n_q])
             gammas.append(x[o[2]: o[3]] / FORCE_SCALE)
