@@ -2,7 +2,6 @@
 heuristic gait (hamr_cosim.gaits.heuristic). Skipped, with the reason, only while those files are
 absent; every piece of master logic they use is tested on hand-written FMUs in test_cosim_master.py."""
 
-import importlib.util
 import json
 
 import numpy as np
@@ -18,12 +17,14 @@ BASELINE = SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml"
 CORE = ["controller", "sfb_mechanics", "mocap", "encoder"]
 
 
+@pytest.fixture(autouse=True, scope="module")
+def _our_fmus(built_fmus):
+    """Our FMUs, built (or found up to date) before these trials run."""
+
+
 def need(*fmus):
     missing = [f"{n}.fmu" for n in (*CORE, *fmus) if not (BUILD / f"{n}.fmu").is_file()]
-    if missing:
-        pytest.skip(f"needs our FMUs {missing} in fmus/build/ (run `hamr-cosim build-fmus`)")
-    if importlib.util.find_spec("hamr_cosim.gaits") is None or importlib.util.find_spec("hamr_cosim.gaits.heuristic") is None:
-        pytest.skip("needs hamr_cosim.gaits.heuristic (the planner branch) for the heuristic plan")
+    assert not missing, f"our FMUs {missing} are not in fmus/build/ after the build"
 
 
 def variant(tmp_path, name, circuit=None, cycles=None, held_drive=False):

@@ -88,6 +88,24 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
     )
 
 
+def committed_plan(scenario: PlanScenario, model) -> Plan | None:
+    """The plan shipped in scenarios/plans/ for this scenario, if it was made for the same robot
+    mechanics and the same [surface] and [plan] (its residuals are re-checked by the test suite),
+    so that a change of the planner's code does not force re-planning the paper's gaits."""
+    from hamr_cosim.paths import SCENARIO_DIR
+
+    path = SCENARIO_DIR / "plans" / f"{scenario.name}.plan.json"
+    if not path.is_file():
+        return None
+    plan = Plan.read(path)
+    meta = plan.metadata
+    same_problem = (meta.get("scenario", {}).get("plan") == scenario.plan.model_dump(mode="json")
+                    and meta.get("scenario", {}).get("surface", {}).get("mu") == scenario.surface.mu)
+    if meta.get("model_hash") == model_hash(model) and same_problem and plan.solver.get("success"):
+        return plan
+    return None
+
+
 def plan_scenario(scenario: PlanScenario | Path | str, model=None, out: Path | str | None = None, use_cache: bool = True,
                   cache_dir: Path | None = None, verbose: bool = False) -> tuple[Plan, Path]:
     """Plan a scenario, or reuse the cached plan with the same content hash.  Returns the plan and
@@ -97,7 +115,10 @@ def plan_scenario(scenario: PlanScenario | Path | str, model=None, out: Path | s
         scenario = load_scenario(scenario)
     key = plan_key(model, scenario)
     cached = cached_plan_path(key, scenario.name, cache_dir)
-    if use_cache and cached.is_file():
+    shipped = committed_plan(scenario, model) if use_cache else None
+    if shipped is not None:
+        plan = shipped
+    elif use_cache and cached.is_file():
         plan = Plan.read(cached)
     else:
         plan = make_plan(scenario, model, verbose=verbose)
