@@ -122,3 +122,16 @@ def test_bad_plan_file_is_a_clear_error(built_fmus, tmp_path, content, message):
         fmu.instantiate(0.0, [(vr, "String", str(path))], [])
     logged = "\n".join(fmu.log.messages)
     assert message in logged and str(path) in logged
+
+
+def test_packed_default_plan_is_the_heuristic_trot(built_fmus):
+    from hamr_cosim.gaits.heuristic import heuristic_trot
+
+    trot = heuristic_trot(10.0)
+    with FmuHarness(built_fmus["controller"]) as h:
+        for _ in range(50):  # 20 ms
+            h.step(4e-4)
+        expected = np.array([np.interp(0.02, np.append(trot.times_s, 0.1), np.append(trot.u[:, j], trot.u[0, j]))
+                             for j in range(8)])
+        np.testing.assert_allclose(h.get_vector("u_ff", 8), expected, atol=1e-6)
+        assert np.ptp(expected) > 10  # a real drive, not the neutral hold

@@ -7,11 +7,11 @@ from pathlib import Path
 import numpy as np
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.fmu.ports import ACTUATORS
 from hamr_cosim.model import load_model
 
 HERE = Path(__file__).resolve().parent
 LEGS = ["FL", "RL", "FR", "RR"]
-ACTUATORS = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
 
 
 def feedback_directions() -> list[float]:
@@ -30,11 +30,14 @@ def feedback_directions() -> list[float]:
     return out
 
 
-def neutral_plan_csv() -> bytes:
-    """Packed default plan: hold the neutral drive and the neutral leg positions."""
-    header = "time_s," + ",".join(f"u_{a}" for a in ACTUATORS) + "," + ",".join(f"{c}_{leg}" for leg in LEGS for c in "xz")
-    row = ",".join(["0"] + ["112.5"] * 8 + ["0"] * 8)
-    return f"# hamr-cosim plan v1\n# periodic = 0\n{header}\n{row}\n".encode()
+def default_plan_csv() -> bytes:
+    """Packed default plan: the heuristic open-loop trot at 10 Hz (the paper's manual baseline)."""
+    import tempfile
+
+    from hamr_cosim.gaits.heuristic import heuristic_trot
+
+    with tempfile.TemporaryDirectory() as tmp:
+        return heuristic_trot(10.0).write_csv(Path(tmp) / "default.plan.csv").read_bytes()
 
 
 def fmu_spec() -> FmuSpec:
@@ -55,13 +58,13 @@ def fmu_spec() -> FmuSpec:
         *vector("direction", 8, "parameter", "1", feedback_directions(),
                 "sign of d(leg)/d(voltage): makes positive gains stabilising", ACTUATORS),
         Variable("plan_file", "parameter", start="", type="String",
-                 description="plan playback file (*.plan.csv); empty: resources/default.plan.csv"),
+                 description="plan playback file (*.plan.csv); empty: the packed heuristic 10 Hz trot"),
     ]
     return FmuSpec(
         name="controller",
         description="HAMR-VI leg controller (paper eq. 22) playing back a plan: u = Vn + Kf(u0 - Vn) + Kp e + Kd de/dt",
         variables=variables,
         c_sources=[HERE / "controller.c"],
-        resources={"default.plan.csv": neutral_plan_csv()},
+        resources={"default.plan.csv": default_plan_csv()},
         discrete=True,
     )
