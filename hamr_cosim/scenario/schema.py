@@ -61,6 +61,7 @@ class Master(_Strict):
 
 class Surface(_Strict):
     mu: float = Field(ge=0, le=10, description="Coulomb friction coefficient of the ground.")
+    name: str | None = Field(None, description="A label (the planner's too).")
     role: str = "mechanics"
     parameter: str = "mu"
 
