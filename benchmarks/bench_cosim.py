@@ -22,13 +22,21 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _toy_scenario(tmp: Path) -> Path:
+def _toy_scenario(tmp: Path, extra: str = "") -> Path:
     sys.path.insert(0, str(ROOT / "tests"))
     import cosim_testfmus as t
 
     fmus = {"controller": t.controller_fmu(tmp), "circuit": t.circuit_fmu(tmp), "mechanics": t.mechanics_fmu(tmp),
             "mocap": t.mocap_fmu(tmp)}
-    return t.write(tmp / "toy.toml", t.toy_loop_toml(fmus, cycles=15, name="toy_bench"))
+    return t.write(tmp / "toy.toml", t.toy_loop_toml(fmus, cycles=15, name="toy_bench", extra=extra))
+
+
+def default_scenario(tmp: Path, toy_extra: str = "") -> Path:
+    """The heuristic trot on our FMUs when they are built, else the toy loop of the tests."""
+    real = ROOT / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
+    built = all((ROOT / "fmus" / "build" / f"{n}.fmu").exists()
+                for n in ("controller", "piezo_lumped", "sfb_mechanics", "mocap", "encoder"))
+    return real if built else _toy_scenario(tmp, toy_extra)
 
 
 def _bare_stepping(scenario: Path, workdir: Path) -> float:
@@ -67,12 +75,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        scenario = args.scenario
-        if scenario is None:
-            real = ROOT / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
-            built = all((ROOT / "fmus" / "build" / f"{n}.fmu").exists()
-                        for n in ("controller", "piezo_lumped", "sfb_mechanics", "mocap", "encoder"))
-            scenario = real if built else _toy_scenario(tmp)
+        scenario = args.scenario or default_scenario(tmp)
         rtf, walls, sims, inside = [], [], [], []
         for i in range(args.repeats):
             r = run_scenario(scenario, tmp / f"run{i}")

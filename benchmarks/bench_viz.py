@@ -29,17 +29,13 @@ import tempfile
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
 
 
-def _toy_scenario(tmp: Path) -> Path:
-    sys.path.insert(0, str(ROOT / "tests"))
-    import cosim_testfmus as t
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_cosim import default_scenario  # noqa: E402 - the benchmarks share their scenario choice
 
-    fmus = {"controller": t.controller_fmu(tmp), "circuit": t.circuit_fmu(tmp), "mechanics": t.mechanics_fmu(tmp),
-            "mocap": t.mocap_fmu(tmp)}
-    extra = '[output]\nrecord = ["mechanics.tip_deflection", "mechanics.com_z"]\n'
-    return t.write(tmp / "toy.toml", t.toy_loop_toml(fmus, cycles=15, name="toy_bench", extra=extra))
+# the toy loop records the tip deflections, so every 3-D frame solves the loop closure
+TOY_RECORD = '[output]\nrecord = ["mechanics.tip_deflection", "mechanics.com_z"]\n'
 
 
 class _Off:
@@ -82,12 +78,7 @@ def main() -> None:
     original = master.TrialRecording
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        scenario = args.scenario
-        if scenario is None:
-            real = ROOT / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
-            built = all((ROOT / "fmus" / "build" / f"{n}.fmu").exists()
-                        for n in ("controller", "piezo_lumped", "sfb_mechanics", "mocap", "encoder"))
-            scenario = real if built else _toy_scenario(tmp)
+        scenario = args.scenario or default_scenario(tmp, TOY_RECORD)
         # warm-up: imports, model build, FMU unpacking caches
         master.TrialRecording = _factory("full", args.pose_hz)
         run_scenario(scenario, tmp / "warm")
