@@ -40,6 +40,23 @@ def test_kinetic_energy_of_rigid_motion(model, rng):
     assert float(fns["T"](q, qd)) == pytest.approx(0.5 * izz * 0.01**2, rel=1e-10)
 
 
+def test_kinetic_energy_equals_the_world_frame_sum(model, rng):
+    """The chassis-frame T equals sum 1/2 m |d/dt p_world|^2 + 1/2 w_body^T I w_body computed from
+    the world poses, at random rotated, moving states."""
+    kin, d = model.kinematics, model.description
+    world = ca.SX(0)
+    for name, link in d.links.items():
+        r, p = kin.world_pose(name)
+        v = ca.jtimes(p + r @ ca.DM(link.com), kin.q, kin.qd)
+        w = r.T @ kin.world_angular_velocity(name)
+        world += 0.5 * link.mass * ca.dot(v, v) + 0.5 * ca.dot(w, ca.DM(link.inertia) @ w)
+    world_T = ca.Function("T_world", [kin.q, kin.qd], [world])
+    for _ in range(5):
+        q, qd = _random_state(model, rng)
+        qd = rng.normal(size=38)
+        assert float(model.dynamics.functions["T"](q, qd)) == pytest.approx(float(world_T(q, qd)), rel=1e-12)
+
+
 def test_gravity_force_is_the_weight(model):
     V = model.dynamics.potential_energy
     grad = ca.Function("g", [model.kinematics.q], [ca.gradient(V, model.kinematics.q)])(np.zeros(38))
