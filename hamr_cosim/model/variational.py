@@ -50,15 +50,28 @@ class Variational:
     def discrete_force(self, q0, q1, u, h):
         return h * self._F_ext(0.5 * (q0 + q1), (q1 - q0) / h, u)
 
-    def del_residual_expr(self, q0, q1, q2, u0, u1, lam, gamma, b, h, external_forces: bool = True):
-        _, d2 = self.discrete_lagrangian_slots(q0, q1, h)
-        d1, _ = self.discrete_lagrangian_slots(q1, q2, h)
-        n_t, d_t = self._contact_jacobian(q2)
-        constraint = 0.5 * h * (self._C(0.5 * (q0 + q1)) + self._C(0.5 * (q1 + q2))).T @ lam
-        r = d2 + d1 + constraint + h * (n_t @ gamma) + h * (d_t @ b)
+    def interval_terms(self, q0, q1, u, h, lam0, lam1, external_forces: bool = True):
+        """The interval q0 -> q1's two shares of the DEL residual: to the knot at q0,
+        D1Ld + 1/2 F_d + h/2 C(q_mid)^T lam0, and to the knot at q1, D2Ld + 1/2 F_d + h/2 C(q_mid)^T lam1
+        (lam0, lam1: the loop forces of those knots).  A knot's residual is the sum of the shares
+        of its two intervals plus its contact forces; the planner differentiates interval by interval."""
+        d1, d2 = self.discrete_lagrangian_slots(q0, q1, h)
+        c_mid = self._C(0.5 * (q0 + q1)).T
+        to_first, to_second = d1 + 0.5 * h * (c_mid @ lam0), d2 + 0.5 * h * (c_mid @ lam1)
         if external_forces:
-            r += 0.5 * self.discrete_force(q0, q1, u0, h) + 0.5 * self.discrete_force(q1, q2, u1, h)
-        return r
+            forcing = 0.5 * self.discrete_force(q0, q1, u, h)
+            to_first, to_second = to_first + forcing, to_second + forcing
+        return to_first, to_second
+
+    def contact_term(self, q, gamma, b, h):
+        """h (N(q)^T gamma + D(q)^T b): the contact forces of a knot, acting at its next configuration q."""
+        n_t, d_t = self._contact_jacobian(q)
+        return h * (n_t @ gamma) + h * (d_t @ b)
+
+    def del_residual_expr(self, q0, q1, q2, u0, u1, lam, gamma, b, h, external_forces: bool = True):
+        _, from_previous = self.interval_terms(q0, q1, u0, h, lam, lam, external_forces)
+        from_next, _ = self.interval_terms(q1, q2, u1, h, lam, lam, external_forces)
+        return from_previous + from_next + self.contact_term(q2, gamma, b, h)
 
     @cached_property
     def del_residual(self) -> ca.Function:

@@ -66,24 +66,31 @@ def tangential_force(beta) -> ca.SX:
     return ca.vertcat(*rows)
 
 
-def knot_function(model) -> ca.Function:
-    """K(q_prev, q, q_next, u_prev, u, lam, gamma, beta, psi, eta, s, h, mu) -> (eq, ineq, comp).
+# The knot's equations, split into the two kinds of element the planner differentiates one by one
+# (`assembly.py`): an interval element per step q_a -> q_b (its shares of the DEL rows of knots a
+# and b) and a contact element per knot (its contact forces' share of the DEL rows, and every other
+# row of the knot).  A knot's DEL row = interval(k-1)'s second share + interval(k)'s first share +
+# contact(k)'s share.
 
-    Forces (lam, gamma, beta) in mN, voltages in V, h in ms.  eq = 0, ineq >= 0, comp <= 0.
-    """
-    v = model.variational
-    kin = model.kinematics.functions
-    lay = KnotLayout()
-    S = ca.SX.sym
-    q0, q1, q2 = S("q_prev", lay.n_q), S("q", lay.n_q), S("q_next", lay.n_q)
-    u0, u1 = S("u_prev", lay.n_u), S("u", lay.n_u)
-    lam, gam = S("lam", lay.n_lambda), S("gamma", lay.n_contacts)
-    beta, psi, eta = S("beta", lay.n_beta), S("psi", lay.n_contacts), S("eta", lay.n_beta)
-    s, h, mu = S("s"), S("h"), S("mu")
 
+def interval_element(model) -> ca.Function:
+    """I(z) -> [share of knot a's DEL rows (38); share of knot b's (38)], z = [q_a; q_b; u_a; h; lam_a; lam_b]
+    (mN, V, ms): eq. 9's Lagrangian, damping, actuator and loop-force terms of one step, in the
+    knots' scaled DEL units (the rows of `knot_function`)."""
+    v, lay, S = model.variational, KnotLayout(), ca.SX.sym
+    qa, qb, u, h = S("q_a", lay.n_q), S("q_b", lay.n_q), S("u_a", lay.n_u), S("h")
+    lam_a, lam_b = S("lam_a", lay.n_lambda), S("lam_b", lay.n_lambda)
+    to_a, to_b = v.interval_terms(qa, qb, u, h, lam_a / FORCE_SCALE, lam_b / FORCE_SCALE)
+    z = ca.vertcat(qa, qb, u, h, lam_a, lam_b)
+    return ca.Function("interval", [z], [ca.vertcat(to_a, to_b) * (FORCE_SCALE / h)], ["z"], ["y"])
+
+
+def _contact_rows(model, q, q_next, gam, beta, psi, eta, s, h, mu):
+    """(DEL share, loops c(q_next), g1, phi, g2, complementarities - s) of a knot."""
+    kin, lay = model.kinematics.functions, KnotLayout()
     b = tangential_force(beta)
-    r = v.del_residual_expr(q0, q1, q2, u0, u1, lam / FORCE_SCALE, gam / FORCE_SCALE, b / FORCE_SCALE, h)
-    foot_velocity = kin["D"](q2) @ (q2 - q1) / h  # world x/y per foot (mm/ms)
+    del_share = model.variational.contact_term(q_next, gam / FORCE_SCALE, b / FORCE_SCALE, h) * (FORCE_SCALE / h)
+    foot_velocity = kin["D"](q_next) @ (q_next - q) / h  # world x/y per foot (mm/ms)
     g1, g2 = [], []
     for j in range(lay.n_contacts):
         vj = foot_velocity[2 * j: 2 * j + 2]
@@ -91,10 +98,42 @@ def knot_function(model) -> ca.Function:
             g1.append(ca.dot(ca.DM(DIRECTIONS[i]), vj) + psi[j] - eta[4 * j + i])
         g2.append(mu * gam[j] - ca.sum1(beta[4 * j: 4 * j + 4]))
     g1, g2 = ca.vertcat(*g1), ca.vertcat(*g2)
-    phi = kin["phi"](q2)
-    eq = ca.vertcat(r * (FORCE_SCALE / h), kin["c"](q2), g1)
-    ineq = ca.vertcat(phi, g2)
+    phi = kin["phi"](q_next)
     comp = ca.vertcat(gam * phi, psi * g2, beta * eta) - s
+    return del_share, kin["c"](q_next), g1, phi, g2, comp
+
+
+def contact_element(model) -> ca.Function:
+    """C(z, mu) -> [DEL share (38); c (24); g1 (16); phi (4); g2 (4); comp (24)] of knot k,
+    z = [q_k; q_k+1; gamma; beta; psi; eta; s; h] (the knot's contact acts at q_k+1)."""
+    lay, S = KnotLayout(), ca.SX.sym
+    q, q_next = S("q", lay.n_q), S("q_next", lay.n_q)
+    gam, beta, psi, eta = S("gamma", lay.n_contacts), S("beta", lay.n_beta), S("psi", lay.n_contacts), S("eta", lay.n_beta)
+    s, h, mu = S("s"), S("h"), S("mu")
+    rows = _contact_rows(model, q, q_next, gam, beta, psi, eta, s, h, mu)
+    z = ca.vertcat(q, q_next, gam, beta, psi, eta, s, h)
+    return ca.Function("contact", [z, mu], [ca.vertcat(*rows)], ["z", "mu"], ["y"])
+
+
+def knot_function(model) -> ca.Function:
+    """K(q_prev, q, q_next, u_prev, u, lam, gamma, beta, psi, eta, s, h, mu) -> (eq, ineq, comp), the
+    sum of the knot's elements.
+
+    Forces (lam, gamma, beta) in mN, voltages in V, h in ms.  eq = 0, ineq >= 0, comp <= 0.
+    """
+    lay = KnotLayout()
+    S = ca.SX.sym
+    q0, q1, q2 = S("q_prev", lay.n_q), S("q", lay.n_q), S("q_next", lay.n_q)
+    u0, u1 = S("u_prev", lay.n_u), S("u", lay.n_u)
+    lam, gam = S("lam", lay.n_lambda), S("gamma", lay.n_contacts)
+    beta, psi, eta = S("beta", lay.n_beta), S("psi", lay.n_contacts), S("eta", lay.n_beta)
+    s, h, mu = S("s"), S("h"), S("mu")
+    interval, n = interval_element(model), lay.n_q
+    from_previous = interval(ca.vertcat(q0, q1, u0, h, lam, lam))[n:]
+    from_next = interval(ca.vertcat(q1, q2, u1, h, lam, lam))[:n]
+    del_share, loops, g1, phi, g2, comp = _contact_rows(model, q1, q2, gam, beta, psi, eta, s, h, mu)
+    eq = ca.vertcat(from_previous + from_next + del_share, loops, g1)
+    ineq = ca.vertcat(phi, g2)
     return ca.Function(
         "knot", [q0, q1, q2, u0, u1, lam, gam, beta, psi, eta, s, h, mu], [eq, ineq, comp],
         ["q_prev", "q", "q_next", "u_prev", "u", "lam", "gamma", "beta", "psi", "eta", "s", "h", "mu"],

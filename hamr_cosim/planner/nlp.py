@@ -14,11 +14,15 @@ Two layouts:
   velocity, and the inputs, are periodic except the chassis x, which advances by dx per cycle.
 - aperiodic: q_0 = q_1 fixed (the robot at rest), free q_2 … q_N, DEL at knots 1 … N-1.
 
-The DEL is one SX Function mapped over the knots inside an MX graph (small graph, exact Hessian).
+The constraints are assembled from two kinds of element (`contact.py`): one per interval (its
+shares of the DEL rows of its two knots) and one per knot (its contact share of the DEL rows and
+its other rows).  Their exact Jacobians and Lagrangian Hessians are compiled C, cached on disk and
+assembled by `assembly.SeparableNLP`; only the small cost is differentiated by CasADi at build time.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Callable
@@ -26,9 +30,16 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
-from hamr_cosim.planner.contact import FORCE_SCALE, KnotLayout, knot_function
+from hamr_cosim.planner.assembly import ElementGroup, SeparableNLP, compiled_elements
+from hamr_cosim.planner.cache import element_key
+from hamr_cosim.planner.contact import FORCE_SCALE, KnotLayout, contact_element, interval_element
 
 LAYOUT = KnotLayout()
+
+# MUMPS' BLAS (CasADi's OpenBLAS, loaded with the IPOPT plugin) reads this when it loads: threaded
+# BLAS reductions make IPOPT's path, and so the plan, differ run to run (measured: 456 vs 547
+# iterations on the same gait) for no gain in speed on this problem size
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 
 class PlannerError(RuntimeError):
@@ -72,6 +83,7 @@ class ProblemSetup:
     # 1e-5 mN·mm is far below the 1e-4 acceptance of a plan
     s_min: float = 1e-5
     ipopt: dict = field(default_factory=dict)
+    threads: int = 1  # element derivatives evaluated on this many threads
 
 
 @dataclass
@@ -102,11 +114,11 @@ class _Blocks:
     """Decision-variable bookkeeping: named blocks with bounds and initial values."""
 
     def __init__(self):
-        self.syms, self.lb, self.ub, self.x0, self.slices = [], [], [], [], {}
+        self.syms, self.lb, self.ub, self.x0, self.slices, self.matrices = [], [], [], [], {}, {}
         self.n = 0
 
-    def add(self, name: str, shape: tuple[int, int], lb, ub, x0) -> ca.MX:
-        sym = ca.MX.sym(name, *shape)
+    def add(self, name: str, shape: tuple[int, int], lb, ub, x0) -> ca.SX:
+        sym = ca.SX.sym(name, *shape)
         size = shape[0] * shape[1]
         # column-major vec, like CasADi's
         as_mat = lambda a: np.broadcast_to(np.asarray(a, float), shape).reshape(-1, order="F")  # noqa: E731
@@ -115,6 +127,7 @@ class _Blocks:
         self.ub.append(as_mat(ub))
         self.x0.append(as_mat(x0))
         self.slices[name] = (slice(self.n, self.n + size), shape)
+        self.matrices[name] = sym
         self.n += size
         return sym
 
@@ -141,12 +154,71 @@ def _u_normalisation(model) -> tuple[float, float]:
 
 
 # Built solvers, keyed by what their graph depends on: the surface, the cost's numbers and α are
-# NLP parameters, so all gaits with the same knot count share one solver (building is ~half the time)
+# NLP parameters, so all gaits with the same knot count share one solver
 _SOLVERS: dict = {}
 
 
-def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
-    t_build = time.perf_counter()
+def planner_elements(model, verbose: bool = False):
+    """The interval and contact elements' compiled derivatives (built once per robot and source)."""
+    return compiled_elements({"interval": interval_element(model), "contact": contact_element(model)},
+                             key=element_key(model), verbose=verbose)
+
+
+def _element_groups(model, Q, u_volts, h, lam, gam, beta, psi, eta, s, mu, knots: list[int], N: int,
+                    verbose: bool = False):
+    """The NLP's constraints as element instances.  Row layout of g (as the knot function's):
+    for each DEL knot its [DEL 38, loops 24, g1 16] rows, then each knot's [phi 4, g2 4], then each
+    knot's 24 complementarities."""
+    lay, n = LAYOUT, LAYOUT.n_q
+    K = len(knots)
+    slot = {k: i for i, k in enumerate(knots)}  # DEL knot k -> its column in lam, gamma, ...
+    elements = planner_elements(model, verbose)
+    eq_rows = lambda i, a, b: np.arange(i * lay.n_equalities + a, i * lay.n_equalities + b)  # noqa: E731
+    dropped = np.full(n, -1)
+
+    # interval q_a -> q_a+1 (its input u_a, u_N = u_0 in the periodic layout) feeds knots a and a+1
+    intervals = [a for a in range(Q.shape[1] - 1) if a in slot or a + 1 in slot]
+    zero_lam = ca.SX.zeros(lay.n_lambda)
+    z_int, rows_int = [], []
+    for a in intervals:
+        lam_a = lam[:, slot[a]] if a in slot else zero_lam
+        lam_b = lam[:, slot[a + 1]] if a + 1 in slot else zero_lam
+        z_int.append(ca.vertcat(Q[:, a], Q[:, a + 1], u_volts[:, a % N], h, lam_a, lam_b))
+        rows_int.append(np.concatenate([eq_rows(slot[a], 0, n) if a in slot else dropped,
+                                        eq_rows(slot[a + 1], 0, n) if a + 1 in slot else dropped]))
+
+    # contact of knot k (acting at q_k+1): DEL share, loops, g1; phi, g2; complementarities
+    z_con, rows_con = [], []
+    for i, k in enumerate(knots):
+        z_con.append(ca.vertcat(Q[:, k], Q[:, k + 1], gam[:, i], beta[:, i], psi[:, i], eta[:, i], s[:, i], h))
+        ineq = K * lay.n_equalities + i * lay.n_inequalities + np.arange(lay.n_inequalities)
+        comp = K * (lay.n_equalities + lay.n_inequalities) + i * lay.n_complementarities + np.arange(lay.n_complementarities)
+        rows_con.append(np.concatenate([eq_rows(i, 0, lay.n_equalities), ineq, comp]))
+    groups = [ElementGroup(elements["interval"], ca.horzcat(*z_int), np.stack(rows_int, axis=1)),
+              ElementGroup(elements["contact"], ca.horzcat(*z_con), np.stack(rows_con, axis=1), p=ca.repmat(mu, 1, K))]
+    return groups, K * (lay.n_equalities + lay.n_inequalities + lay.n_complementarities)
+
+
+@dataclass
+class Transcription:
+    """The NLP of a setup, symbolic in x (SX) and p: what the solver is built from (and what the
+    tests differentiate independently)."""
+
+    x: ca.SX
+    p: ca.SX
+    objective: ca.SX
+    groups: list
+    n_g: int
+    lbg: np.ndarray
+    ubg: np.ndarray
+    blocks: _Blocks
+    Q: ca.SX  # all knot configurations (38 x M), affine in x
+    U: ca.SX  # normalised inputs (8 x N)
+    knots: list[int]
+    p_value: np.ndarray
+
+
+def transcribe(model, setup: ProblemSetup, verbose: bool = False) -> Transcription:
     lay = LAYOUT
     n, N = lay.n_q, setup.n_intervals
     g = setup.guess
@@ -161,7 +233,7 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         q_lb_free[0, 0] = q_ub_free[0, 0] = 0.0  # translation gauge: the cycle starts at x = 0
         Qf = var.add("q", (n, n_free), q_lb_free, q_ub_free, g.q[:n_free].T)
         dx = var.add("dx", (1, 1), -np.inf, np.inf, g.dx)
-        shift = ca.vertcat(dx, ca.MX.zeros(n - 1, 1))
+        shift = ca.vertcat(dx, ca.SX.zeros(n - 1, 1))
         Q = ca.horzcat(Qf, Qf[:, 0] + shift, Qf[:, 1] + shift)
         knots = list(range(1, N + 1))
     else:
@@ -170,7 +242,7 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         q_lb_all, q_ub_all = np.tile(q_lb[:, None], (1, N + 1)), np.tile(q_ub[:, None], (1, N + 1))
         q_lb_all[:, :2] = q_ub_all[:, :2] = setup.q_start[:, None]
         Q = var.add("q", (n, N + 1), q_lb_all, q_ub_all, g.q[: N + 1].T)
-        dx = ca.MX(0)
+        dx = ca.SX(0)
         knots = list(range(1, N))
     K = len(knots)
     U = var.add("u", (lay.n_u, N), -1.0, 1.0, (np.asarray(g.u) - centre).T / half)
@@ -182,25 +254,26 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
     s = var.add("s", (1, K), setup.s_min, np.inf, np.maximum(g.s, setup.s_min)[None, :])
 
     u_volts = centre + half * U
-    u_next_cols = [(k % N) for k in knots]  # periodic: u_N = u_0
-    q_prev = ca.horzcat(*[Q[:, k - 1] for k in knots])
-    q_mid = ca.horzcat(*[Q[:, k] for k in knots])
-    q_next = ca.horzcat(*[Q[:, k + 1] for k in knots])
-    u_prev = ca.horzcat(*[u_volts[:, k - 1] for k in knots])
-    u_this = ca.horzcat(*[u_volts[:, c] for c in u_next_cols])
     n_cost = len(setup.cost_parameters)
-    p = ca.MX.sym("p", 2 + n_cost)  # mu, alpha, cost parameters
+    p = ca.SX.sym("p", 2 + n_cost)  # mu, alpha, cost parameters
     mu_p, alpha_p, cost_p = p[0], p[1], p[2:]
-    knot_map = knot_function(model).map(K)
-    eq, ineq, comp = knot_map(q_prev, q_mid, q_next, u_prev, u_this, lam, gam, beta, psi, eta, s,
-                              ca.repmat(h, 1, K), ca.repmat(mu_p, 1, K))
-    constraints = [ca.vec(eq), ca.vec(ineq), ca.vec(comp)]
-    lbg = [np.zeros(eq.numel()), np.zeros(ineq.numel()), np.full(comp.numel(), -np.inf)]
-    ubg = [np.zeros(eq.numel()), np.full(ineq.numel(), np.inf), np.zeros(comp.numel())]
-
+    groups, n_g = _element_groups(model, Q, u_volts, h, lam, gam, beta, psi, eta, s, mu_p, knots, N, verbose)
     objective = setup.cost(Q, u_volts, U, h, dx, cost_p) + alpha_p * ca.sum2(s)
     x = ca.vertcat(*var.syms)
-    nlp = {"x": x, "p": p, "f": objective, "g": ca.vertcat(*constraints)}
+    K_eq, K_in, K_comp = LAYOUT.n_equalities * K, LAYOUT.n_inequalities * K, LAYOUT.n_complementarities * K
+    lbg = np.concatenate([np.zeros(K_eq), np.zeros(K_in), np.full(K_comp, -np.inf)])
+    ubg = np.concatenate([np.zeros(K_eq), np.full(K_in, np.inf), np.zeros(K_comp)])
+    p_value = np.concatenate([[setup.mu, setup.alpha], setup.cost_parameters])
+    return Transcription(x=x, p=p, objective=objective, groups=groups, n_g=n_g, lbg=lbg, ubg=ubg, blocks=var, Q=Q, U=U,
+                         knots=knots, p_value=p_value)
+
+
+def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
+    t_build = time.perf_counter()
+    N = setup.n_intervals
+    centre, half = _u_normalisation(model)
+    nlp = transcribe(model, setup, verbose)
+    var, knots, x, lbg, ubg = nlp.blocks, nlp.knots, nlp.x, nlp.lbg, nlp.ubg
     options = {
         "ipopt.linear_solver": "mumps",
         "ipopt.tol": 1e-8,
@@ -214,29 +287,27 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         "ipopt.print_level": 5 if verbose else 0,
         "ipopt.sb": "yes",
         "print_time": False,
-        # expand the MX graph (the DEL mapped over the knots) to SX before IPOPT's derivatives are
-        # generated: SX Hessians exploit the scalar sparsity of each knot and evaluate ~7x faster
-        # than the MX Hessian of the mapped Function (measured: 0.11 s vs 0.72 s at 10 knots)
-        "expand": True,
     }
     options.update({f"ipopt.{k}" if not k.startswith("ipopt.") else k: v for k, v in setup.ipopt.items()})
-    key = (id(model), setup.periodic, N, setup.cost_key, n_cost, tuple(sorted((k, str(v)) for k, v in options.items())))
+    key = (id(model), setup.periodic, N, setup.cost_key, len(nlp.p_value), setup.threads,
+           tuple(sorted((k, str(v)) for k, v in options.items())))
     if key not in _SOLVERS:
-        _SOLVERS[key] = ca.nlpsol("contact_implicit_plan", "ipopt", nlp, options)
-    solver = _SOLVERS[key]
+        problem = SeparableNLP(x, nlp.p, nlp.objective, nlp.groups, nlp.n_g, threads=setup.threads)
+        _SOLVERS[key] = (ca.nlpsol("contact_implicit_plan", "ipopt", problem.nlp(), {**options, **problem.solver_options()}),
+                         ca.Function("Q", [x], [nlp.Q]))
+    solver, q_of_x = _SOLVERS[key]
     build_time = time.perf_counter() - t_build
 
     x0 = np.concatenate(var.x0)
     lbx, ubx = np.concatenate(var.lb), np.concatenate(var.ub)
     x0 = np.clip(x0, lbx, ubx)
     t0 = time.perf_counter()
-    p_value = np.concatenate([[setup.mu, setup.alpha], setup.cost_parameters])
-    sol = solver(x0=x0, p=p_value, lbx=lbx, ubx=ubx, lbg=np.concatenate(lbg), ubg=np.concatenate(ubg))
+    sol = solver(x0=x0, p=nlp.p_value, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
     solve_time = time.perf_counter() - t0
     stats = solver.stats()
     xs = np.asarray(sol["x"]).ravel()
 
-    q_all = np.asarray(ca.Function("Q", [x], [Q])(xs)).T
+    q_all = np.asarray(q_of_x(xs)).T
     beta_n = var.get(xs, "beta").T / FORCE_SCALE
     b = np.stack([np.concatenate([[bj[0] - bj[2], bj[1] - bj[3]] for bj in row.reshape(4, 4)]) for row in beta_n])
     return Solution(
@@ -258,6 +329,6 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         solve_time_s=solve_time,
         build_time_s=build_time,
         n_variables=int(x.numel()),
-        n_constraints=int(sum(c.numel() for c in constraints)),
+        n_constraints=len(lbg),
         knots=knots,
     )
