@@ -4,10 +4,12 @@ problem size (variables, constraints) for each gait and the jump.
     .venv/bin/python benchmarks/bench_planner.py [--repeats N] [--scenarios gait-10hz-cardstock ...]
     .venv/bin/python benchmarks/bench_planner.py --table    # the committed plans' figures, no solving
 
-The solver for a given knot count is built once (symbolic expansion and derivative generation,
-reported separately as build time) and reused: the surface and the cost numbers are NLP
-parameters.  Each repeat solves from the same heuristic initial guess.  The machine is shared:
-medians, not single runs.  (The paper's MATLAB/SNOPT implementation needs several minutes per plan.)
+The element derivatives are compiled once per robot and model source (about 80 s, cached in
+build/planner/; a first run reports it in the build column); the solver for a given knot count is
+built once and reused: the surface and the cost numbers are NLP parameters.  Each repeat solves
+from the same heuristic initial guess (IPOPT's path is deterministic: the iterations repeat).  The
+machine is shared: medians, not single runs.  (The paper's MATLAB/SNOPT implementation needs
+several minutes per plan.)
 """
 
 from __future__ import annotations

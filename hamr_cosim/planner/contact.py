@@ -1,6 +1,6 @@
-"""The per-knot constraints of the variational contact-implicit dynamics (paper eqs. 9-14), as one
-SX Function shared by the trajectory optimiser (mapped over the knots) and the contact
-time-stepper (solved one step at a time).
+"""The per-knot constraints of the variational contact-implicit dynamics (paper eqs. 9-14): as the
+interval and contact elements the trajectory optimiser differentiates one by one, and as the knot
+Function they sum to, which the contact time-stepper solves one step at a time.
 
 Knot k links q_{k-1}, q_k, q_{k+1}; its contact forces act at q_{k+1} (Manchester & Kuindersma).
 Friction is the polyhedral cone with the 4 directions d = +x, +y, -x, -y per foot, so the world

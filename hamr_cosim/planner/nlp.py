@@ -278,12 +278,23 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         "ipopt.linear_solver": "mumps",
         "ipopt.tol": 1e-8,
         "ipopt.constr_viol_tol": 1e-10,
-        "ipopt.acceptable_tol": 1e-4,  # the plan checks below hold at this level; the MPCC dual stalls
+        # the MPCC's dual infeasibility keeps moving for ~100 iterations after the objective and
+        # the constraints have settled: stop there (objective change < 1e-7 for 10 iterations,
+        # constraints to 1e-9; the plan checks hold far below their limits at that point)
+        "ipopt.acceptable_tol": 1e-2,
+        "ipopt.acceptable_obj_change_tol": 1e-7,
         "ipopt.acceptable_constr_viol_tol": 1e-9,
         "ipopt.acceptable_iter": 10,
         "ipopt.max_iter": 1500,
         "ipopt.mu_strategy": "adaptive",
         "ipopt.bound_relax_factor": 0.0,  # bounds hold exactly (voltages, flexure limits, forces >= 0)
+        # the NLP is scaled by hand (mN, mm/ms, DEL rows / h, inputs in [-1, 1]); IPOPT's gradient
+        # scaling on top of it costs iterations overall (measured: 10 Hz card-stock 337 vs 425,
+        # 30 Hz Teflon 500 vs 751, but 2 Hz sandpaper 443 vs 385 and the jump 428 vs 347)
+        "ipopt.nlp_scaling_method": "none",
+        # AMD ordering: the KKT factorisation, IPOPT's main cost once the derivatives are compiled,
+        # ~25 % faster per iteration than MUMPS' automatic choice here
+        "ipopt.mumps_pivot_order": 0,
         "ipopt.print_level": 5 if verbose else 0,
         "ipopt.sb": "yes",
         "print_time": False,

@@ -1,16 +1,18 @@
-"""Full plans (slow; `./dev test -m slow`): the paper's 9 gaits and the vertical jump, planned from
-scratch into the cache, checked against the issue's figures, and re-simulated."""
+"""Full plans: the paper's 9 gaits and the vertical jump, planned from scratch into an empty
+cache, checked against the issue's figures, and re-simulated.  The 2 Hz and 10 Hz card-stock gaits
+(about 25 s each) run in the default suite; the rest are marked slow (`./dev test -m slow`)."""
 
 import numpy as np
 import pytest
 
 from hamr_cosim.paths import SCENARIO_DIR
 from hamr_cosim.planner import load_scenario, plan_scenario
+from hamr_cosim.planner.cache import code_hash
 from hamr_cosim.planner.checks import residuals
 from hamr_cosim.planner.resimulate import resimulate_plan
 
 GAITS = [f"gait-{f}hz-{s}" for f in (2, 10, 30) for s in ("teflon", "cardstock", "sandpaper")]
-pytestmark = pytest.mark.slow
+EVERY_RUN = {"gait-2hz-cardstock", "gait-10hz-cardstock"}
 
 
 def _check(model, plan):
@@ -21,10 +23,11 @@ def _check(model, plan):
     return res
 
 
-@pytest.mark.parametrize("name", GAITS)
+@pytest.mark.parametrize("name", [pytest.param(n, marks=[] if n in EVERY_RUN else [pytest.mark.slow]) for n in GAITS])
 def test_gait_converges_and_walks(name, model, tmp_path):
-    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"), model=model, cache_dir=tmp_path)
+    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"), model=model, cache_dir=tmp_path, use_cache=False)
     _check(model, plan)
+    assert plan.metadata["code_hash"] == code_hash()  # solved by this code, not read from scenarios/plans/
     velocity = plan.metrics["mean_velocity_mm_per_cycle"]
     print(f"{name}: {velocity:.2f} mm/cycle, slip {plan.metrics['slip']:.3f}, "
           f"{plan.solver['iterations']} iterations, {plan.solver['solve_time_s']:.0f} s")
@@ -34,13 +37,15 @@ def test_gait_converges_and_walks(name, model, tmp_path):
         assert velocity > 0.0
 
 
+@pytest.mark.slow
 def test_jump_reaches_the_apex(model, tmp_path):
-    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / "jump-cardstock.toml"), model=model, cache_dir=tmp_path)
+    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / "jump-cardstock.toml"), model=model, cache_dir=tmp_path, use_cache=False)
     _check(model, plan)
     standing = model.statics.standing_equilibrium.com[2]
     assert plan.metrics["apex_com_mm"] >= 1.7 * standing
 
 
+@pytest.mark.slow
 def test_committed_10hz_plan_resimulates_over_three_cycles(model):
     from hamr_cosim.planner.plan import Plan
 
