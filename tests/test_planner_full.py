@@ -2,7 +2,6 @@
 cache, checked against the issue's figures, and re-simulated.  The 2 Hz and 10 Hz card-stock gaits
 (about 25 s each) run in the default suite; the rest are marked slow (`./dev test -m slow`)."""
 
-import numpy as np
 import pytest
 
 from hamr_cosim.paths import SCENARIO_DIR
@@ -45,12 +44,18 @@ def test_jump_reaches_the_apex(model, tmp_path):
     assert plan.metrics["apex_com_mm"] >= 1.7 * standing
 
 
-@pytest.mark.slow
-def test_committed_10hz_plan_resimulates_over_three_cycles(model):
+@pytest.mark.parametrize("name, tolerance_mm", [("gait-10hz-cardstock", 0.5), ("gait-30hz-teflon", 0.05),
+                                                ("jump-cardstock", 0.1)])
+def test_committed_plan_resimulates(name, tolerance_mm, model):
+    """The contact time-stepper (the knot equations solved step by step, exact complementarity)
+    driven by the plan's inputs follows the planned chassis through the first cycle (the jump:
+    its whole horizon).  Measured: 0.05, 0.001 and 0.011 mm; on sandpaper the stepper picks a
+    different contact mode within the first cycle (README)."""
     from hamr_cosim.planner.plan import Plan
 
-    plan = Plan.read(SCENARIO_DIR / "plans" / "gait-10hz-cardstock.plan.json")
-    result = resimulate_plan(model, plan, cycles=3)
-    print("re-simulation error per cycle (mm):", np.round(result["per_cycle_position_error_mm"], 4))
+    plan = Plan.read(SCENARIO_DIR / "plans" / f"{name}.plan.json")
+    result = resimulate_plan(model, plan, cycles=1)
+    error = result["per_cycle_position_error_mm"][0] if plan.periodic else result["max_position_error_mm"]
+    print(f"{name}: re-simulation error {error:.4f} mm")
     assert result["failed_steps"] == 0
-    assert result["per_cycle_position_error_mm"][0] < 0.5
+    assert error < tolerance_mm
