@@ -20,6 +20,13 @@ from hamr_cosim.planner.guess import ground_touching_configuration, knot_guess
 from hamr_cosim.planner.nlp import Guess, ProblemSetup
 
 
+# IPOPT's gradient scaling, which the gaits go without (nlp.py): without it the jump plan pumps
+# the lift actuators with every foot off the ground before take-off, a motion the compliant-contact
+# mechanics FMU cannot follow in closed loop (its step fails at 21 ms); with it the solve takes
+# fewer iterations (347 vs 428) and the closed-loop trial reaches a 23.1 mm apex (measured)
+JUMP_IPOPT = {"nlp_scaling_method": "gradient-based"}
+
+
 def jump_setup(model, mu: float, n_intervals: int = 40, duration_s: float = 0.09, apex_mm: float = 24.0,
                apex_weight: float = 10.0, swing_input_weight: float = 1.0, alpha: float = 100.0,
                ipopt: dict | None = None) -> ProblemSetup:
@@ -75,5 +82,5 @@ def jump_setup(model, mu: float, n_intervals: int = 40, duration_s: float = 0.09
         return terminal + inputs
 
     return ProblemSetup(periodic=False, n_intervals=n_intervals, mu=mu, h=h, h_bounds=(0.5 * h, 1.5 * h),
-                        alpha=alpha, cost=cost, guess=guess, q_start=rest, ipopt=ipopt or {}, cost_key="jump-eq17",
+                        alpha=alpha, cost=cost, guess=guess, q_start=rest, ipopt={**JUMP_IPOPT, **(ipopt or {})}, cost_key="jump-eq17",
                         cost_parameters=np.array([apex_mm, apex_weight, swing_input_weight]))
