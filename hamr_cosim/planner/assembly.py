@@ -119,7 +119,7 @@ def compiled_elements(elements: dict[str, ca.Function], key: str, directory: Pat
             continue
         t0 = time.perf_counter()
         functions = element_functions(name, element)
-        source = directory / f"{name}_{tag}.c"
+        source = directory / f"{name}_{tag}_{os.getpid()}.c"  # per process: concurrent builds do not collide
         generator = ca.CodeGenerator(source.name, {"with_header": False})
         for f in (functions.y, functions.jac, functions.hess):
             generator.add(f)
