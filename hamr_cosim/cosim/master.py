@@ -132,6 +132,35 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
     return (out / "plan.plan.csv").resolve()
 
 
+class _InterruptFlag:
+    """Ctrl-C as a flag the loop checks at every communication point.  Python's default handler
+    raises KeyboardInterrupt wherever the main thread is, and native code that polls for signals
+    may swallow it: with the Rerun logging that follows each results flush, a SIGINT arriving then
+    was lost in about half the runs on a loaded machine (measured).  Only in the main thread (the
+    only one that can install handlers)."""
+
+    def __init__(self):
+        import signal
+        import threading
+
+        self.raised = False
+        self._previous = None
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+
+    def _handle(self, signum, frame) -> None:
+        if self.raised:  # a second Ctrl-C: stop now, wherever the run is
+            raise KeyboardInterrupt
+        self.raised = True
+
+    def restore(self) -> None:
+        if self._previous is not None:
+            import signal
+
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
 class _Slot:
     """One FMU in the loop with its exchange index arrays."""
 
@@ -203,6 +232,7 @@ class Master:
                 pending_t.clear()
                 pending_rows.clear()
 
+        stop = None
         try:
             for name in sysm.order:
                 role = sysm.roles[name]
@@ -229,7 +259,10 @@ class Master:
 
             n_steps = self.sc.n_steps
             report_every = max(1, n_steps // 200)
+            stop = _InterruptFlag()
             for k in range(n_steps + 1):
+                if stop.raised:
+                    raise KeyboardInterrupt
                 t = t0 + k * H
                 # 1. exchange, in feedthrough order
                 y_prev[:] = y
@@ -286,6 +319,8 @@ class Master:
         except KeyboardInterrupt:
             status, failure = "interrupted", {"fmu": None, "time": t, "message": "stopped by the user (Ctrl-C)"}
         finally:
+            if stop is not None:
+                stop.restore()
             writer.close()
             ship()
             for s in slots:
