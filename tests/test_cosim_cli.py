@@ -86,3 +86,28 @@ def test_compare_reports_the_difference_in_mean_velocity(test_fmus, tmp_path):
     assert row["difference"] != 0.0
     text = subprocess.run([*CLI, "compare", str(tmp_path / "ra"), str(tmp_path / "rb")], capture_output=True, text=True).stdout
     assert "mean_velocity_mm_per_cycle" in text
+
+
+def test_the_ctrl_c_flag_restores_the_previous_handler_and_respects_an_ignored_sigint():
+    from hamr_cosim.cosim.master import _InterruptFlag
+
+    def mine(signum, frame):
+        pass
+
+    previous = signal.signal(signal.SIGINT, mine)
+    try:
+        flag = _InterruptFlag()
+        assert signal.getsignal(signal.SIGINT) == flag._handle
+        flag._handle(signal.SIGINT, None)
+        assert flag.raised
+        with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C stops at once
+            flag._handle(signal.SIGINT, None)
+        flag.restore()
+        assert signal.getsignal(signal.SIGINT) is mine
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        ignored = _InterruptFlag()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+        ignored.restore()
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGINT, previous)

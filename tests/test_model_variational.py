@@ -67,3 +67,24 @@ def test_del_residual_vanishes_on_a_static_equilibrium(model):
     lam_num = np.linalg.lstsq(np.asarray(J), -np.asarray(r0).ravel(), rcond=None)[0]
     residual = np.asarray(ca.Function("r", [lam], [r])(lam_num)).ravel()
     assert np.abs(residual).max() < 1e-10
+
+
+def test_del_residual_is_eq9_written_out(model, rng):
+    """The DEL residual assembled from interval shares equals eq. 9 written out from its pieces:
+    D2Ld(q0,q1) + D1Ld(q1,q2) + h/2 (C(q01) + C(q12))^T lam + h N^T gamma + h D^T b
+    + 1/2 F_d(q0,q1,u0) + 1/2 F_d(q1,q2,u1), at random arguments."""
+    v = model.variational
+    q0, q1, q2 = (rng.normal(size=38) * 0.1 for _ in range(3))
+    q1 = q0 + 0.01 * rng.normal(size=38)
+    q2 = q1 + 0.01 * rng.normal(size=38)
+    u0, u1 = rng.uniform(0, 225, 8), rng.uniform(0, 225, 8)
+    lam, gamma, b, h = rng.normal(size=24) * 1e-3, rng.uniform(0, 5e-3, 4), rng.normal(size=8) * 1e-3, 0.37
+    _, d2 = (np.asarray(a).ravel() for a in v.discrete_lagrangian_slots(q0, q1, h))
+    d1, _ = (np.asarray(a).ravel() for a in v.discrete_lagrangian_slots(q1, q2, h))
+    C = lambda q: np.asarray(v._C(q))  # noqa: E731
+    n_t, d_t = (np.asarray(a) for a in v._contact_jacobian(q2))
+    force = lambda qa, qb, u: np.asarray(v.discrete_force(qa, qb, u, h)).ravel()  # noqa: E731
+    expected = (d2 + d1 + 0.5 * h * (C(0.5 * (q0 + q1)) + C(0.5 * (q1 + q2))).T @ lam + h * n_t @ gamma + h * d_t @ b
+                + 0.5 * force(q0, q1, u0) + 0.5 * force(q1, q2, u1))
+    r = np.asarray(v.del_residual(q0, q1, q2, u0, u1, lam, gamma, b, h)).ravel()
+    np.testing.assert_allclose(r, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())

@@ -68,23 +68,47 @@ def test_assembled_derivatives_equal_casadi_ad():
     _check_against_casadi(elements)
 
 
-def test_compiled_elements_equal_casadi_ad_and_are_cached(tmp_path):
-    elements = compiled_elements(_toy_elements(), key="toy", directory=tmp_path)
+def test_compiled_elements_equal_casadi_ad_and_are_cached(tmp_path, monkeypatch):
+    elements = compiled_elements(_toy_elements(), directory=tmp_path)
     assert all(e.compiled for e in elements.values())
     _check_against_casadi(elements)
     libraries = sorted(tmp_path.glob("*.so"))
-    assert len(libraries) == 2 and not list(tmp_path.glob("*.c"))
+    assert len(libraries) == 2 and not list(tmp_path.glob("*.c")) and not list(tmp_path.glob("*.part"))
     stamps = [lib.stat().st_mtime_ns for lib in libraries]
-    compiled_elements(_toy_elements(), key="toy", directory=tmp_path)  # cache hit: nothing rebuilt
+    monkeypatch.setenv("CC", str(tmp_path / "no-such-compiler"))  # a cache hit needs no compiler
+    compiled_elements(_toy_elements(), directory=tmp_path)
     assert [lib.stat().st_mtime_ns for lib in libraries] == stamps
-    compiled_elements(_toy_elements(), key="toy-changed", directory=tmp_path)
-    assert len(list(tmp_path.glob("*.so"))) == 4
+    # a changed element (other equations or numbers) is a different library
+    changed = dict(_toy_elements())
+    u = ca.SX.sym("u", 2)
+    changed["single"] = ca.Function("single", [u], [ca.vertcat(u[0] ** 2 * u[1], ca.cos(2 * u[1]))])
+    with pytest.raises(AssemblyError, match="could not start the C compiler.*set CC"):
+        compiled_elements(changed, directory=tmp_path)
+    monkeypatch.delenv("CC")
+    compiled_elements(changed, directory=tmp_path)
+    assert len(list(tmp_path.glob("*.so"))) == 3 and not list(tmp_path.glob("*.c"))
+
+
+def test_a_broken_cached_library_is_rebuilt(tmp_path):
+    compiled_elements(_toy_elements(), directory=tmp_path)
+    broken = sorted(tmp_path.glob("pair_*.so"))[0]
+    broken.write_bytes(b"")  # what a crash between writing and renaming could leave
+    elements = compiled_elements(_toy_elements(), directory=tmp_path)
+    assert broken.stat().st_size > 0
+    _check_against_casadi(elements)
+
+
+def test_a_failing_compile_names_the_file_and_leaves_nothing_behind(tmp_path, monkeypatch):
+    monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
+    with pytest.raises(AssemblyError, match=r"pair_.*\.c: compiling the planner's pair derivatives failed"):
+        compiled_elements(_toy_elements(), directory=tmp_path)
+    assert not list(tmp_path.iterdir())
 
 
 def test_solving_through_the_assembled_derivatives(tmp_path):
     """A small NLP solved by IPOPT with only the assembled derivatives: the compiled elements
     cannot be differentiated by CasADi, so any derivative it generated itself would fail."""
-    elements = compiled_elements(_toy_elements(), key="toy", directory=tmp_path)
+    elements = compiled_elements(_toy_elements(), directory=tmp_path)
     x, p, f, groups, g_whole = _toy_problem(elements)
     nlp = SeparableNLP(x, p, f, groups, n_g=12)
     options = {**nlp.solver_options(), "ipopt.print_level": 0, "print_time": False, "ipopt.tol": 1e-10}

@@ -136,29 +136,33 @@ class _InterruptFlag:
     """Ctrl-C as a flag the loop checks at every communication point.  Python's default handler
     raises KeyboardInterrupt wherever the main thread is, and native code that polls for signals
     may swallow it: with the Rerun logging that follows each results flush, a SIGINT arriving then
-    was lost in about half the runs on a loaded machine (measured).  Only in the main thread (the
-    only one that can install handlers)."""
+    was lost in about half the runs on a loaded machine (measured).  Installed only in the main
+    thread (the only one that can install handlers) and not where SIGINT is ignored (a background
+    job); a second Ctrl-C stops at once."""
 
     def __init__(self):
         import signal
         import threading
 
         self.raised = False
-        self._previous = None
-        if threading.current_thread() is threading.main_thread():
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+        self._installed = False
+        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            self._previous = signal.getsignal(signal.SIGINT)
+            signal.signal(signal.SIGINT, self._handle)
+            self._installed = True
 
     def _handle(self, signum, frame) -> None:
-        if self.raised:  # a second Ctrl-C: stop now, wherever the run is
+        if self.raised:
             raise KeyboardInterrupt
         self.raised = True
 
     def restore(self) -> None:
-        if self._previous is not None:
+        if self._installed:
             import signal
 
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+            # None: the previous handler was not installed from Python; the default is the closest
+            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
+            self._installed = False
 
 
 class _Slot:
@@ -301,6 +305,8 @@ class Master:
                     writer.flush()
                     ship()
                 if k == n_steps:
+                    if stop.raised:  # Ctrl-C during the last step's recording
+                        raise KeyboardInterrupt
                     break
                 # 3. step (Jacobi)
                 for s in step_order:
@@ -319,8 +325,7 @@ class Master:
         except KeyboardInterrupt:
             status, failure = "interrupted", {"fmu": None, "time": t, "message": "stopped by the user (Ctrl-C)"}
         finally:
-            if stop is not None:
-                stop.restore()
+            # with the flag still installed, a Ctrl-C now only sets it: the clean-up always completes
             writer.close()
             ship()
             for s in slots:
@@ -328,6 +333,8 @@ class Master:
             import shutil
 
             shutil.rmtree(workdir, ignore_errors=True)
+            if stop is not None:
+                stop.restore()
 
         wall = wallclock.perf_counter() - wall0
         sim_end = writer.last_time if writer.last_time is not None else t0

@@ -20,6 +20,8 @@ from __future__ import annotations
 
 import hashlib
 import os
+import platform
+import shlex
 import shutil
 import subprocess
 import time
@@ -95,52 +97,91 @@ def element_functions(name: str, element: ca.Function) -> ElementFunctions:
     )
 
 
-def _compiler() -> str:
+def _compiler() -> list[str]:
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if not cc:
         raise AssemblyError("no C compiler found to build the planner's derivatives: install gcc "
                             "(./dev installs build-essential) or set CC")
-    return cc
+    return shlex.split(cc)  # CC may carry arguments ("ccache gcc", "gcc -m64")
 
 
-def compiled_elements(elements: dict[str, ca.Function], key: str, directory: Path | None = None,
-                      verbose: bool = False) -> dict[str, ElementFunctions]:
-    """Compiled derivative functions of each element, from `directory` when a library built for
-    the same `key` (a hash of everything the elements depend on) is there, else generated as C and
-    compiled, the element kinds in parallel.  Returns {name: ElementFunctions}."""
-    directory = Path(directory or DERIVATIVE_CACHE)
-    directory.mkdir(parents=True, exist_ok=True)
+def library_tag(element: ca.Function) -> str:
+    """Names a compiled element by what it is: the serialised symbolic function (robot numbers
+    and equations alike), CasADi's version, the flags and the machine."""
+    digest = hashlib.sha256(element.serialize().encode())
+    digest.update(f"|{ca.__version__}|{' '.join(COMPILE_FLAGS)}|{platform.machine()}".encode())
+    return digest.hexdigest()[:16]
+
+
+def _load(name: str, library: Path) -> ElementFunctions:
+    path = str(library)
+    return ElementFunctions(name=name, y=ca.external(f"{name}_y", path), jac=ca.external(f"{name}_jac", path),
+                            hess=ca.external(f"{name}_hess", path), compiled=True)
+
+
+def _compile(jobs: dict[str, tuple[ca.Function, Path]], directory: Path, verbose: bool) -> None:
+    """Generate and compile the given elements' derivatives, all in parallel; on failure every
+    job is waited for and its files removed before the one error is raised."""
     cc = _compiler()
-    tag = hashlib.sha256(f"{key}|{ca.__version__}|{' '.join(COMPILE_FLAGS)}".encode()).hexdigest()[:16]
-    libraries = {name: directory / f"{name}_{tag}.so" for name in elements}
-    jobs = []
-    for name, element in elements.items():
-        if libraries[name].is_file():
-            continue
+    running, errors = [], []
+    for name, (element, library) in jobs.items():
         t0 = time.perf_counter()
         functions = element_functions(name, element)
-        source = directory / f"{name}_{tag}_{os.getpid()}.c"  # per process: concurrent builds do not collide
+        source = directory / f"{library.stem}_{os.getpid()}.c"  # per process: concurrent builds do not collide
         generator = ca.CodeGenerator(source.name, {"with_header": False})
         for f in (functions.y, functions.jac, functions.hess):
             generator.add(f)
         generator.generate(str(directory) + os.sep)
-        partial = libraries[name].with_suffix(f".{os.getpid()}.so.part")
-        command = [cc, *COMPILE_FLAGS, str(source), "-o", str(partial), "-lm"]
+        partial = library.with_suffix(f".{os.getpid()}.so.part")
+        command = [*cc, *COMPILE_FLAGS, str(source), "-o", str(partial), "-lm"]
         if verbose:
             print(f"planner: compiling {name} derivatives ({time.perf_counter() - t0:.1f} s to generate)", flush=True)
-        jobs.append((name, source, partial, subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)))
-    for name, source, partial, job in jobs:
+        try:
+            job = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+        except OSError as err:
+            errors.append(f"{source}: could not start the C compiler ({' '.join(command)}): {err}; "
+                          "install gcc or set CC to a working compiler")
+            source.unlink(missing_ok=True)
+            continue
+        running.append((name, source, partial, library, job))
+    for name, source, partial, library, job in running:
         output = job.communicate()[0].decode(errors="replace")
-        if job.returncode != 0:
-            raise AssemblyError(f"{source}: compiling the planner's {name} derivatives failed "
-                                f"({' '.join(job.args)}):\n{output[-2000:]}")
-        partial.replace(libraries[name])  # atomic: a half-written library is never loaded
+        if job.returncode == 0:
+            partial.replace(library)  # atomic: a half-written library is never loaded
+        else:
+            errors.append(f"{source}: compiling the planner's {name} derivatives failed "
+                          f"({' '.join(job.args)}):\n{output[-2000:]}")
+            partial.unlink(missing_ok=True)
         source.unlink(missing_ok=True)
-    out = {}
+    if errors:
+        raise AssemblyError("\n".join(errors))
+
+
+def compiled_elements(elements: dict[str, ca.Function], directory: Path | None = None,
+                      verbose: bool = False) -> dict[str, ElementFunctions]:
+    """Compiled derivative functions of each element: loaded from `directory` when a library of
+    the same element (`library_tag`) is there, else generated as C and compiled, the element
+    kinds in parallel.  A library that cannot be loaded (a crash left it empty, another machine
+    built it) is rebuilt once.  Returns {name: ElementFunctions}."""
+    directory = Path(directory or DERIVATIVE_CACHE)
+    directory.mkdir(parents=True, exist_ok=True)
+    libraries = {name: directory / f"{name}_{library_tag(element)}.so" for name, element in elements.items()}
+    _compile({n: (elements[n], lib) for n, lib in libraries.items() if not lib.is_file()}, directory, verbose)
+    out, broken = {}, {}
     for name, library in libraries.items():
-        path = str(library)
-        out[name] = ElementFunctions(name=name, y=ca.external(f"{name}_y", path), jac=ca.external(f"{name}_jac", path),
-                                     hess=ca.external(f"{name}_hess", path), compiled=True)
+        try:
+            out[name] = _load(name, library)
+        except RuntimeError:
+            library.unlink(missing_ok=True)
+            broken[name] = (elements[name], library)
+    if broken:
+        _compile(broken, directory, verbose)
+        for name, (_, library) in broken.items():
+            try:
+                out[name] = _load(name, library)
+            except RuntimeError as err:
+                raise AssemblyError(f"{library}: the freshly compiled {name} derivatives do not load "
+                                    f"({str(err).splitlines()[0]})") from None
     return out
 
 

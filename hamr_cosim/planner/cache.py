@@ -47,22 +47,6 @@ def code_hash() -> str:
     return _hash_files(files)
 
 
-# what the planner's compiled element derivatives are generated from (besides the robot's files)
-_ELEMENT_SOURCES = ("hamr_cosim/model", "hamr_cosim/planner/contact.py", "hamr_cosim/planner/assembly.py")
-
-
-def element_key(model) -> str:
-    """Hash of everything the compiled element derivatives depend on: the robot's URDF and
-    sidecar, and the model's and the elements' source."""
-    d = model.description
-    files = [p for entry in _ELEMENT_SOURCES for p in ((REPO_ROOT / entry).rglob("*.py") if (REPO_ROOT / entry).is_dir()
-                                                       else [REPO_ROOT / entry])]
-    digest = hashlib.sha256(_hash_files(files).encode())
-    for path in (d.urdf_path, d.sidecar_path):
-        digest.update(Path(path).read_bytes())
-    return digest.hexdigest()
-
-
 def plan_key(model, scenario) -> str:
     """Content hash of a plan's inputs; equal keys mean an identical plan."""
     payload = {

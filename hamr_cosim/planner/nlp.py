@@ -31,7 +31,6 @@ import casadi as ca
 import numpy as np
 
 from hamr_cosim.planner.assembly import ElementGroup, SeparableNLP, compiled_elements
-from hamr_cosim.planner.cache import element_key
 from hamr_cosim.planner.contact import FORCE_SCALE, KnotLayout, contact_element, interval_element
 
 LAYOUT = KnotLayout()
@@ -160,8 +159,7 @@ _SOLVERS: dict = {}
 
 def planner_elements(model, verbose: bool = False):
     """The interval and contact elements' compiled derivatives (built once per robot and source)."""
-    return compiled_elements({"interval": interval_element(model), "contact": contact_element(model)},
-                             key=element_key(model), verbose=verbose)
+    return compiled_elements({"interval": interval_element(model), "contact": contact_element(model)}, verbose=verbose)
 
 
 def _element_groups(model, Q, u_volts, h, lam, gam, beta, psi, eta, s, mu, knots: list[int], N: int,
