@@ -261,3 +261,43 @@ def test_the_results_reader_drops_a_line_cut_short_by_a_kill(tmp_path):
     p.write_text("time,a.x\n0,1\n0.0004,2\n0.0008,3")  # no newline: the writer was killed mid-line
     res = read_results(p)
     assert res.time.tolist() == [0, 0.0004] and res["a.x"].tolist() == [1, 2]
+
+
+def test_results_io_leaves_ctrl_c_to_python(tmp_path):
+    """Arrow installs its own SIGINT handler during CSV reads and writes unless told not to; a
+    Ctrl-C in that window never reached the master.  Watch the process's SIGINT disposition
+    (sigaction) while a large results file is written and read."""
+    import ctypes
+    import threading
+
+    from hamr_cosim.cosim.results import ResultsWriter
+
+    class SigAction(ctypes.Structure):
+        _fields_ = [("handler", ctypes.c_void_p), ("mask", ctypes.c_ulong * 16), ("flags", ctypes.c_int),
+                    ("restorer", ctypes.c_void_p)]
+
+    libc = ctypes.CDLL(None)
+
+    def disposition():
+        action = SigAction()
+        libc.sigaction(2, None, ctypes.byref(action))
+        return action.handler
+
+    before, seen, done = disposition(), set(), threading.Event()
+
+    def watch():
+        while not done.is_set():
+            seen.add(disposition())
+
+    watcher = threading.Thread(target=watch)
+    watcher.start()
+    try:
+        writer = ResultsWriter(tmp_path / "r.csv", [f"c{i}" for i in range(20)], {}, buffer_rows=50_000)
+        for k in range(200_000):
+            writer.append(k * 1e-4, np.full(20, 0.5))
+        writer.close()
+        assert len(read_results(tmp_path / "r.csv").time) == 200_000
+    finally:
+        done.set()
+        watcher.join()
+    assert seen == {before}

@@ -133,12 +133,12 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
 
 
 class _InterruptFlag:
-    """Ctrl-C as a flag the loop checks at every communication point.  Python's default handler
-    raises KeyboardInterrupt wherever the main thread is, and native code that polls for signals
-    may swallow it: with the Rerun logging that follows each results flush, a SIGINT arriving then
-    was lost in about half the runs on a loaded machine (measured).  Installed only in the main
-    thread (the only one that can install handlers) and not where SIGINT is ignored (a background
-    job); a second Ctrl-C stops at once."""
+    """Ctrl-C as a flag the loop checks at every communication point, so the run stops between
+    steps: Python's default handler raises KeyboardInterrupt wherever the main thread is, and
+    inside a callback from native code (an FMU's logger) such an exception is printed and dropped.
+    (The Ctrl-Cs that were really lost went to Arrow's own handler: see cosim/results.py.)
+    Installed only in the main thread (the only one that can install handlers) and not where
+    SIGINT is ignored (a background job); a second Ctrl-C stops at once."""
 
     def __init__(self):
         import signal

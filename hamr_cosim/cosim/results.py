@@ -18,6 +18,12 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.csv as pacsv
 
+# Arrow swaps in its own SIGINT handler for the length of each CSV read and write, and a Ctrl-C
+# that lands in that window is taken by Arrow and never reaches Python: the run went on as if
+# nothing had been pressed (seen on ~half the interrupts under load, as the results are written
+# every simulated second).  Our reads and writes are short; Ctrl-C belongs to the master.
+pa.enable_signal_handlers(False)
+
 
 class ResultsWriter:
     def __init__(self, path: Path, columns: list[str], units: dict[str, dict], buffer_rows: int):
