@@ -34,8 +34,12 @@ def test_a_failed_run_exits_1_naming_the_fmu_and_time(test_fmus, tmp_path):
 def _start_long_run(test_fmus, tmp_path):
     sc = write(tmp_path / "long.toml", toy_loop_toml(test_fmus, cycles=2000, name="long"))
     out = tmp_path / "o"
+    # the run gets SIGINT's default disposition, as in a terminal: a test suite started as a
+    # background job (CI scripts, `nohup … &`) passes SIGINT on ignored, and Python then never
+    # turns it into KeyboardInterrupt
     proc = subprocess.Popen([*CLI, "run", str(sc), "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     results = out / "results.csv"
     deadline = time.time() + 60
     while time.time() < deadline:  # wait until at least two flushes (two simulated seconds) are on disk
