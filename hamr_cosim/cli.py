@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import typer
@@ -12,6 +13,23 @@ from hamr_cosim.model.description import DEFAULT_SIDECAR, DescriptionError
 app = typer.Typer(add_completion=False, no_args_is_help=True, help="HAMR-VI co-simulation toolchain.")
 model_app = typer.Typer(no_args_is_help=True, help="The symbolic HAMR-VI model.")
 app.add_typer(model_app, name="model")
+
+
+@contextmanager
+def _scenario_errors_exit_2():
+    """A bad scenario is the user's to fix: its one message, exit code 2, no traceback.  (The
+    co-simulation's and the planner's schema each raise their own ScenarioError.)"""
+    try:
+        yield
+    except Exception as err:
+        # imported here: the planner package is not loaded for commands that never plan
+        from hamr_cosim.planner.spec import ScenarioError as PlanScenarioError
+        from hamr_cosim.scenario import ScenarioError
+
+        if not isinstance(err, (ScenarioError, PlanScenarioError)):
+            raise
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
 
 
 @model_app.command("info")
@@ -66,13 +84,9 @@ def main() -> None:  # pragma: no cover - console entry
 def validate_command(scenario: Path = typer.Argument(..., help="Scenario TOML file.")) -> None:
     """Check a scenario (schema, files, FMU ports, units, loops) without running it."""
     from hamr_cosim.cosim import validate_scenario
-    from hamr_cosim.scenario import ScenarioError
 
-    try:
+    with _scenario_errors_exit_2():
         system = validate_scenario(scenario)
-    except ScenarioError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
     sc = system.scenario
     typer.echo(f"{scenario}: ok — {len(system.roles)} FMUs, {len(system.links)} connected signals, "
                f"{sc.duration:g} s in {sc.n_steps} steps of {sc.spec.master.step:g} s")
@@ -95,7 +109,6 @@ def run_command(
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from hamr_cosim.cosim import run_scenario
-    from hamr_cosim.scenario import ScenarioError
 
     # The bar starts with the first simulated step, so a bad scenario prints only its error.
     bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
@@ -115,10 +128,8 @@ def run_command(
         if plan_ghost is not None:
             os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
         live = (connect or True) if (not headless or connect) else False
-        result = run_scenario(scenario, out, live=live, progress=progress)
-    except ScenarioError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
+        with _scenario_errors_exit_2():
+            result = run_scenario(scenario, out, live=live, progress=progress)
     finally:
         bar.stop()
     m = result.metrics
@@ -166,13 +177,10 @@ def plan_command(
     verbose: bool = typer.Option(False, "--verbose", help="Print IPOPT's iterations."),
 ) -> None:
     """Plan a gait or the jump with the variational contact-implicit optimiser (cached by content hash)."""
-    from hamr_cosim.planner import ScenarioError, plan_scenario
+    from hamr_cosim.planner import plan_scenario
 
-    try:
+    with _scenario_errors_exit_2():
         plan, path = plan_scenario(scenario, out=out, use_cache=not no_cache, verbose=verbose)
-    except ScenarioError as err:
-        typer.echo(f"error: {err}", err=True)
-        raise typer.Exit(2) from None
     s = plan.solver
     typer.echo(f"{plan.name}: {s['status']} after {s['iterations']} iterations, {s['solve_time_s']:.1f} s "
                f"({s['n_variables']} variables, {s['n_constraints']} constraints)")

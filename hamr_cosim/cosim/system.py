@@ -111,12 +111,7 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
         role = roles[name]
         for iname, value in rs.inputs.items():
             key = f"fmus.{name}.inputs.{iname}"
-            names = _expand(file, role, iname, key, "input")
-            values = value if isinstance(value, list) else [value] * len(names)
-            if len(values) != len(names):
-                raise ScenarioError(file, key, f"{len(values)} values for {len(names)} inputs {iname}[1..{len(names)}].",
-                                    f"give {len(names)} values or one value for all.")
-            for n, v in zip(names, values):
+            for n, v in _expand_values(file, role, iname, value, key, "input"):
                 if (name, n) in fed:
                     raise ScenarioError(file, key, f"input '{n}' is both connected and given a constant value.",
                                         "remove it from inputs or remove the connection.")
@@ -187,6 +182,17 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
         feedthrough = {out: set() for out in outputs}
     return Role(name, path, md, interface, major, variables, unit_table(md), inputs, outputs, feedthrough,
                 sc.steps[name], sc.ratios[name], rs.tolerance)
+
+
+def _expand_values(file: Path, role: Role, name: str, value, key: str, want: str) -> list[tuple[str, object]]:
+    """(variable, value) for a scenario value given to `name` (a vector's base name takes a list
+    of one value per element, or one value for all)."""
+    names = _expand(file, role, name, key, want)
+    values = value if isinstance(value, list) else [value] * len(names)
+    if len(values) != len(names):
+        raise ScenarioError(file, key, f"{len(values)} values for {len(names)} {want}s {name}[1..{len(names)}].",
+                            f"give {len(names)} values or one value for all.")
+    return list(zip(names, values))
 
 
 def _expand(file: Path, role: Role, name: str, key: str, want: str) -> list[str]:
@@ -265,12 +271,7 @@ def _type_kind(fmi_type: str) -> str:
 
 
 def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:
-    names = _expand(file, role, pname, key, "parameter")
-    values = value if isinstance(value, list) else [value] * len(names)
-    if len(values) != len(names):
-        raise ScenarioError(file, key, f"{len(values)} values for {len(names)} parameters {pname}[1..{len(names)}].",
-                            f"give {len(names)} values or one value for all.")
-    for n, v in zip(names, values):
+    for n, v in _expand_values(file, role, pname, value, key, "parameter"):
         var = role.variables[n]
         if var.causality != "parameter":
             raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a {var.causality}, not a parameter.",
