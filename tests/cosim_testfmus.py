@@ -63,6 +63,23 @@ def _cname(name: str) -> str:
     return re.sub(r"\W", "_", name.replace("]", ""))
 
 
+# the model's macros and hooks, shared by both runtimes (the Inst struct comes before it)
+_MODEL_GLUE = r"""
+#define V(k) (m->r[VR_##k])
+#define VEC(b, i) (m->r[VR_##b##_1 + (i) - 1])
+#define X (m->x)
+#define DX (m->dx)
+#define TIME (m->time)
+static void model_init(Inst* m) { (void)m; MODEL_INIT }
+static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
+static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
+static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
+static void outputs(Inst* m) {
+  model_outputs(m);
+  if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
+}
+"""
+
 FMI2_RUNTIME = r"""
 #include <math.h>
 #include <stdio.h>
@@ -78,20 +95,7 @@ typedef struct { fmi2Boolean newDiscreteStatesNeeded, terminateSimulation,
 typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time;
   const fmi2CallbackFunctions* cb; char name[128]; char* s[NR + 1]; } Inst;
 #define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
-#define V(k) (m->r[VR_##k])
-#define VEC(b, i) (m->r[VR_##b##_1 + (i) - 1])
-#define X (m->x)
-#define DX (m->dx)
-#define TIME (m->time)
-static void model_init(Inst* m) { (void)m; MODEL_INIT }
-static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
-static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
-static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
-static void outputs(Inst* m) {
-  model_outputs(m);
-  if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
-}
-const char* fmi2GetTypesPlatform(void) { return "default"; }
+""" + _MODEL_GLUE + r"""const char* fmi2GetTypesPlatform(void) { return "default"; }
 const char* fmi2GetVersion(void) { return "2.0"; }
 int fmi2SetDebugLogging(void* c, int l, size_t n, const char* cat[]) { return 0; }
 void* fmi2Instantiate(const char* name, int type, const char* guid, const char* res,
@@ -164,20 +168,7 @@ FMI3_RUNTIME = r"""
 #include <stdlib.h>
 #include <string.h>
 typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; } Inst;
-#define V(k) (m->r[VR_##k])
-#define VEC(b, i) (m->r[VR_##b##_1 + (i) - 1])
-#define X (m->x)
-#define DX (m->dx)
-#define TIME (m->time)
-static void model_init(Inst* m) { (void)m; MODEL_INIT }
-static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
-static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
-static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
-static void outputs(Inst* m) {
-  model_outputs(m);
-  if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
-}
-const char* fmi3GetVersion(void) { return "3.0"; }
+""" + _MODEL_GLUE + r"""const char* fmi3GetVersion(void) { return "3.0"; }
 int fmi3SetDebugLogging(void* c, bool l, size_t n, const char* cat[]) { return 0; }
 void* fmi3InstantiateCoSimulation(const char* name, const char* token, const char* res, bool vis,
     bool log, bool evm, bool early, const uint32_t* req, size_t nreq, void* env, void* logm, void* upd) {

@@ -25,7 +25,9 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 import tempfile
+import threading
 import time as wallclock
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -141,9 +143,6 @@ class _InterruptFlag:
     SIGINT is ignored (a background job); a second Ctrl-C stops at once."""
 
     def __init__(self):
-        import signal
-        import threading
-
         self.raised = False
         self._installed = False
         if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
@@ -158,8 +157,6 @@ class _InterruptFlag:
 
     def restore(self) -> None:
         if self._installed:
-            import signal
-
             # None: the previous handler was not installed from Python; the default is the closest
             signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
             self._installed = False

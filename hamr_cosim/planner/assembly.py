@@ -244,15 +244,11 @@ def _concatenate(parts: list[tuple]) -> tuple[np.ndarray, ...]:
     return tuple(np.concatenate(column) for column in zip(*parts))
 
 
-def _mapped(f: ca.Function, count: int, threads: int) -> ca.Function:
-    return f.map(count, "thread", threads) if threads > 1 else f.map(count)
-
-
 class SeparableNLP:
     """min f(x, p) s.t. lbg <= g(x, p) = Σ_e S_e y_e(z_e, p_e) <= ubg, with the derivative
     functions nlpsol needs assembled from the elements (see the module docstring)."""
 
-    def __init__(self, x: ca.SX, p: ca.SX, f: ca.SX, groups: list[ElementGroup], n_g: int, threads: int = 1):
+    def __init__(self, x: ca.SX, p: ca.SX, f: ca.SX, groups: list[ElementGroup], n_g: int):
         self.n_x, self.n_g = int(x.numel()), n_g
         X, P = ca.MX.sym("x", x.numel()), ca.MX.sym("p", p.numel())
         Lf, Lg = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", n_g)
@@ -276,12 +272,12 @@ class SeparableNLP:
             kept = np.flatnonzero(rows_flat >= 0)
             S = sp.csr_matrix((np.ones(len(kept)), (rows_flat[kept], kept)), shape=(n_g, n_y * K))
             S_dm = _to_dm(S)
-            g_terms.append(ca.mtimes(S_dm, ca.vec(_mapped(el.y, K, threads)(Z, Pe))))
+            g_terms.append(ca.mtimes(S_dm, ca.vec(el.y.map(K)(Z, Pe))))
 
             # Jacobian: entry t = (r_t, c_t) of instance k feeds row rows[r_t, k] and, with the
             # coefficient A[k n_z + c_t, m], every column m of that row of A
             jr, jc = _triplets(el.jac.sparsity_out(0))
-            jac_values.append(_mapped(el.jac, K, threads)(Z, Pe).nz[:])
+            jac_values.append(el.jac.map(K)(Z, Pe).nz[:])
             inst, t = np.divmod(np.arange(K * len(jr)), len(jr))
             out_rows = group.rows[jr[t], inst]
             keep = out_rows >= 0
@@ -293,7 +289,7 @@ class SeparableNLP:
             # adds A[k n_z + i, m] A[k n_z + j, n] at (m, n); the upper triangle m <= n is kept
             hr, hc = _triplets(el.hess.sparsity_out(0))
             W = ca.reshape(ca.mtimes(S_dm.T, Lg), n_y, K)
-            hess_values.append(_mapped(el.hess, K, threads)(Z, Pe, W).nz[:])
+            hess_values.append(el.hess.map(K)(Z, Pe, W).nz[:])
             off = hr != hc
             pair_i, pair_j = np.concatenate([hr, hc[off]]), np.concatenate([hc, hr[off]])
             pair_t = np.concatenate([np.arange(len(hr)), np.flatnonzero(off)])
@@ -321,7 +317,7 @@ class SeparableNLP:
         self.jac_g = ca.Function("nlp_jac_g_assembled", [X, P], [g, jac], ["x", "p"], ["g", "jac_g_x"])
         self.hess_lag = ca.Function("nlp_hess_l_assembled", [X, P, Lf, Lg], [ca.triu(hess)],
                                     ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-        self.jacobian_nonzeros, self.hessian_nonzeros = jac_sp.nnz(), hess_sp.nnz()
+        self.jacobian_nonzeros = jac_sp.nnz()
 
     def nlp(self) -> dict:
         return {"x": self.x, "p": self.p, "f": self.f, "g": self.g}

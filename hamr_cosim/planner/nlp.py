@@ -82,7 +82,6 @@ class ProblemSetup:
     # 1e-5 mN·mm is far below the 1e-4 acceptance of a plan
     s_min: float = 1e-5
     ipopt: dict = field(default_factory=dict)
-    threads: int = 1  # element derivatives evaluated on this many threads
 
 
 @dataclass
@@ -298,10 +297,10 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         "print_time": False,
     }
     options.update({f"ipopt.{k}" if not k.startswith("ipopt.") else k: v for k, v in setup.ipopt.items()})
-    key = (id(model), setup.periodic, N, setup.cost_key, len(nlp.p_value), setup.threads,
+    key = (id(model), setup.periodic, N, setup.cost_key, len(nlp.p_value),
            tuple(sorted((k, str(v)) for k, v in options.items())))
     if key not in _SOLVERS:
-        problem = SeparableNLP(x, nlp.p, nlp.objective, nlp.groups, nlp.n_g, threads=setup.threads)
+        problem = SeparableNLP(x, nlp.p, nlp.objective, nlp.groups, nlp.n_g)
         _SOLVERS[key] = (ca.nlpsol("contact_implicit_plan", "ipopt", problem.nlp(), {**options, **problem.solver_options()}),
                          ca.Function("Q", [x], [nlp.Q]))
     solver, q_of_x = _SOLVERS[key]
