@@ -22,20 +22,18 @@ def _table_csv() -> bytes:
 
 
 def fmu_spec() -> FmuSpec:
-    sensors = load_model().description.sidecar.sensors
-    latency = sensors["mocap_latency"].value * conversion_factor(sensors["mocap_latency"].unit, "s")
     variables = [
         *vector("u_sig", 8, "input", "V", 112.5, "voltage before the shunt", ports.ACTUATORS),
         *vector("u_act", 8, "input", "V", 112.5, "voltage after the shunt", ports.ACTUATORS),
         *vector("leg_mocap_x", 4, "input", "mm", 0.0, "delayed motion-capture leg x", LEGS),
         *vector("leg_mocap_z", 4, "input", "mm", 0.0, "delayed motion-capture leg z", LEGS),
+        Variable("mocap_sample_time", "input", "s", 0.0, "when the motion-capture sample was taken (its time stamp)"),
         *vector("i_m", 8, "output", "uA", description="mechanical current estimate (eq. 18)", labels=ports.ACTUATORS),
         *vector("tip_velocity_est", 8, "output", "m/s", description="actuator tip velocity estimate X i_m",
                 labels=ports.ACTUATORS),
         *vector("leg_est_x", 4, "output", "mm", description="low-latency leg x estimate (eq. 20)", labels=LEGS),
         *vector("leg_est_z", 4, "output", "mm", description="low-latency leg z estimate (eq. 20)", labels=LEGS),
         *ports.circuit_parameters(),
-        Variable("latency", "parameter", "s", latency, "motion-capture latency the estimator bridges"),
     ]
     return FmuSpec(
         name="encoder",
@@ -44,4 +42,8 @@ def fmu_spec() -> FmuSpec:
         c_sources=[REPO_ROOT / "fmus" / "models" / "encoder.c"],
         resources={"legtable.csv": _table_csv()},
         discrete=True,
+        # the sample of t_k from the inputs at t_k, as in one xPC tick (encoder.c)
+        feedthrough={"i_m": ["u_sig", "u_act"], "tip_velocity_est": ["u_sig", "u_act"],
+                     "leg_est_x": ["u_sig", "u_act", "leg_mocap_x", "leg_mocap_z", "mocap_sample_time"],
+                     "leg_est_z": ["u_sig", "u_act", "leg_mocap_x", "leg_mocap_z", "mocap_sample_time"]},
     )

@@ -90,6 +90,8 @@ def validate_command(scenario: Path = typer.Argument(..., help="Scenario TOML fi
     sc = system.scenario
     typer.echo(f"{scenario}: ok — {len(system.roles)} FMUs, {len(system.links)} connected signals, "
                f"{sc.duration:g} s in {sc.n_steps} steps of {sc.spec.master.step:g} s")
+    for note in system.notes:
+        typer.echo(f"note: {note}")
 
 
 @app.command("run")
@@ -135,6 +137,8 @@ def run_command(
     m = result.metrics
     summary = {k: m[k] for k in ("mean_velocity_mm_per_cycle", "slip", "drive_energy_J") if k in m}
     typer.echo(f"{result.status}: {result.sim_time:.4g} s simulated in {result.wall_time:.3g} s -> {result.out_dir}")
+    for note in result.notes:
+        typer.echo(f"note: {note}")
     if summary:
         typer.echo("  " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in summary.items()))
     if result.status == "failed":
@@ -190,6 +194,42 @@ def plan_command(
     typer.echo(f"  plan: {path} (+ .plan.csv)")
     if not s["success"]:
         raise typer.Exit(1)
+
+
+@app.command("tune")
+def tune_command(
+    scenario: Path = typer.Argument(None, help="Scenario TOML whose gait frequency ([plan] frequency_hz) and surface "
+                                               "([surface] mu) the gains are for (default: 10 Hz on card-stock)."),
+    out: Path = typer.Option(None, "--out", help="Write gains.json, bode.png and step.png here."),
+    verify: bool = typer.Option(False, "--verify", help="Also run the held-robot step and sine trials through the "
+                                                        "FMUs and compare them with the linear model (needs --out)."),
+    gain_margin: float = typer.Option(6.0, "--gain-margin", help="Required gain margin, dB."),
+    phase_margin: float = typer.Option(45.0, "--phase-margin", help="Required phase margin, degrees."),
+    sensitivity: float = typer.Option(6.0, "--sensitivity-peak", help="Largest allowed |1/(1+L)|, dB."),
+) -> None:
+    """Design the leg controller's Kp, Kd (eq. 22) from the linearised loop (python-control)."""
+    from hamr_cosim.tuning import tune
+
+    gait_hz, mu = 10.0, 0.51
+    if scenario is not None:
+        from hamr_cosim.scenario.loader import load_scenario
+
+        with _scenario_errors_exit_2():
+            spec = load_scenario(scenario).spec
+        gait_hz = spec.plan.frequency_hz or gait_hz
+        mu = spec.surface.mu if spec.surface is not None else mu
+    if verify and out is None:
+        typer.echo("error: --verify writes its trials into the --out folder: give --out DIR", err=True)
+        raise typer.Exit(2)
+    try:
+        result = tune(gait_hz, mu, out, verify, gain_margin, phase_margin, sensitivity)
+    except ValueError as err:
+        typer.echo(f"error: {err}; relax --gain-margin / --phase-margin / --sensitivity-peak", err=True)
+        raise typer.Exit(1) from None
+    for line in result.lines:
+        typer.echo(line)
+    for name, path in result.files.items():
+        typer.echo(f"  {name}: {path}")
 
 
 @app.command("legtable")

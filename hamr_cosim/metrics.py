@@ -22,6 +22,54 @@ def per_cycle_displacement(t: np.ndarray, x_mm: np.ndarray, frequency_hz: float,
     return np.diff(np.interp(edges, t, x))
 
 
+def _cycle_edges(t: np.ndarray, frequency_hz: float, t0: float | None = None) -> np.ndarray:
+    period = 1.0 / frequency_hz
+    t0 = t[0] if t0 is None else t0
+    n = int(np.floor((t[-1] - t0) / period + 1e-9))
+    return t0 + period * np.arange(n + 1) if n >= 1 else np.zeros(0)
+
+
+def per_cycle_mean_yaw(t, yaw_rad, frequency_hz: float, t0: float | None = None) -> np.ndarray:
+    """Mean yaw (rad, unwrapped) of each whole cycle: the heading with the gait's own in-cycle
+    yaw oscillation averaged out (time-weighted, trapezoid rule)."""
+    t, yaw = np.asarray(t, float), np.unwrap(np.asarray(yaw_rad, float))
+    edges = _cycle_edges(t, frequency_hz, t0)
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        grid = np.concatenate([[a], t[(t > a) & (t < b)], [b]])
+        values = np.interp(grid, t, yaw)
+        out.append(np.trapezoid(values, grid) / (b - a))
+    return np.asarray(out)
+
+
+def per_cycle_heading_displacement(t, x_mm, y_mm, yaw_rad, frequency_hz: float, t0: float | None = None) -> np.ndarray:
+    """Displacement of each whole cycle along the robot's own heading, mm: the cycle's (dx, dy)
+    projected on the direction of its mean yaw.  Equals the world-x figure for a robot walking
+    straight along x; for a turning robot it is the progress the gait itself makes."""
+    t = np.asarray(t, float)
+    edges = _cycle_edges(t, frequency_hz, t0)
+    if len(edges) < 2:
+        return np.zeros(0)
+    dx = np.diff(np.interp(edges, t, np.asarray(x_mm, float)))
+    dy = np.diff(np.interp(edges, t, np.asarray(y_mm, float)))
+    heading = per_cycle_mean_yaw(t, yaw_rad, frequency_hz, t0)
+    return dx * np.cos(heading) + dy * np.sin(heading)
+
+
+def yaw_drift_deg(t, yaw_rad, frequency_hz: float, skip_cycles: int = 0) -> float:
+    """How far the robot turned over the steady cycles, degrees: the mean yaw of the last cycle
+    minus that of the first steady cycle (the in-cycle oscillation averaged out).  NaN with fewer
+    than one steady cycle."""
+    yaw = per_cycle_mean_yaw(t, yaw_rad, frequency_hz)[skip_cycles:]
+    return float(np.degrees(yaw[-1] - yaw[0])) if len(yaw) else float("nan")
+
+
+def max_tilt_deg(roll_rad, pitch_rad) -> float:
+    """Largest chassis roll or pitch, degrees: a robot past 45 deg (the planner's bound) has
+    tumbled, whatever its other figures say."""
+    return float(np.degrees(max(np.abs(np.asarray(roll_rad, float)).max(), np.abs(np.asarray(pitch_rad, float)).max())))
+
+
 def mean_velocity_mm_per_cycle(t, x_mm, frequency_hz: float, skip_cycles: int = 0) -> float:
     """Mean forward velocity per cycle (mm/cycle) over the steady cycles: the first `skip_cycles`
     (the initial voltage ramp) are left out. NaN if no steady cycle was simulated."""
@@ -89,9 +137,23 @@ def tracking_errors(planned=None, true=None, estimated=None) -> dict:
     return out
 
 
-def drive_energy(t, u_V, i_A) -> float:
-    """Energy drawn from the drive, J: ∫ Σ_k u_k(t) i_k(t) dt (trapezoid rule), u in V, i in A."""
+def drive_energy(t, u_V, i_A, t0: float | None = None) -> float:
+    """Energy drawn from the drive, J: ∫ Σ_k u_k(t) i_k(t) dt (trapezoid rule), u in V, i in A,
+    from t0 (default: the first sample) to the end."""
     t = np.asarray(t, float)
     u, i = np.asarray(u_V, float), np.asarray(i_A, float)
     p = (u * i).reshape(len(t), -1).sum(axis=1)
+    if t0 is not None:
+        keep = t >= t0 - 1e-12
+        t, p = t[keep], p[keep]
     return float(np.sum(0.5 * (p[1:] + p[:-1]) * np.diff(t))) if len(t) > 1 else 0.0
+
+
+def average_input_power(t, u_V, i_A, t0: float | None = None) -> float:
+    """The paper's "average input power", W: the drive energy from t0 to the end over that time
+    (mean of Σ u·i; the charge the actuators' capacitance takes and returns each cycle cancels,
+    what stays is dissipated in the circuit and the mechanics or delivered as work)."""
+    t = np.asarray(t, float)
+    start = t[0] if t0 is None else max(t0, t[0])
+    span = t[-1] - start
+    return drive_energy(t, u_V, i_A, start) / span if span > 0 else float("nan")

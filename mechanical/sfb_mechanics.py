@@ -45,7 +45,10 @@ LEGS = ["FL", "RL", "FR", "RR"]
 
 
 def _softplus(x, width):
-    return width * ca.log1p(ca.exp(x / width))
+    """width log(1 + exp(x / width)), written so that it cannot overflow: exp(x / width) is inf
+    from x = 710 width (0.7 mm of penetration, or a fast impact in the damping factor), and the
+    naive form's derivative is then inf / inf = NaN, which stopped the Newton iteration."""
+    return ca.fmax(x, 0) + width * ca.log1p(ca.exp(-ca.fabs(x) / width))
 
 
 def contact_forces(kin, q2, v, p_contact):
@@ -74,38 +77,46 @@ def equations():
 
     # one variational step with compliant contact: r(z; par) = 0 in z = (q2, lambda)
     z = ca.SX.sym("z", n + n_c)
-    par = ca.SX.sym("par", 2 * n + 8 + 1 + 5)  # q0, q1, u, h (ms), contact parameters
-    q0, q1, u, h, p_contact = par[:n], par[n:2 * n], par[2 * n:2 * n + 8], par[2 * n + 8], par[2 * n + 9:]
+    par = ca.SX.sym("par", 2 * n + 8 + 1 + 5 + 1)  # q0, q1, u, h (ms), contact parameters, hold_chassis
+    q0, q1, u, h, p_contact = par[:n], par[n:2 * n], par[2 * n:2 * n + 8], par[2 * n + 8], par[2 * n + 9:2 * n + 14]
+    hold = par[2 * n + 14]
     q2, lam = z[:n], z[n:]
     f_n, f_t, _ = contact_forces(kin, q2, (q2 - q1) / h, p_contact)
-    r = ca.vertcat(var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h), c_fn(q2))
+    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h)
+    # a held chassis (a test mount): its six coordinates stay where they are instead of obeying
+    # their DEL rows (the reaction of the mount)
+    base = ca.if_else(hold > 0.5, q2[:6] - q1[:6], dynamics[:6])
+    r = ca.vertcat(base, dynamics[6:], c_fn(q2))
     imp_residual = ca.Function("imp_residual", [z, par], [r])
     imp_jacobian = ca.Function("imp_jacobian", [z, par], [ca.densify(ca.jacobian(r, z))])
 
     x = ca.SX.sym("x", 2 * n + 1)  # q, v, and the last step h (ms)
     u_in = ca.SX.sym("u_in", 8)
-    p = ca.SX.sym("p", 6)  # FMU real parameters: the contact parameters, initial_height_offset
+    # FMU real parameters, in declaration order: the contact parameters, initial_height_offset,
+    # start_q (38), start_v (38), hold_chassis
+    p = ca.SX.sym("p", 6 + 2 * n + 1)
     h_s = ca.SX.sym("h_s")  # step in s
     h_ms = h_s * 1e3
     q_now = x[:n]
     q_prev = q_now - h_ms * x[n:2 * n]
     imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s], [
         ca.vertcat(2 * q_now - q_prev, ca.DM.zeros(n_c)),  # constant-velocity predictor
-        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5]),
+        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5], p[6 + 2 * n]),
     ])
     imp_finish = ca.Function("imp_finish", [x, z, par], [
         ca.vertcat(z[:n], (z[:n] - par[n:2 * n]) / par[2 * n + 8], par[2 * n + 8])])
 
-    # initial state: the standing equilibrium raised by the drop height, at rest
-    standing = model.statics.standing_equilibrium.q
-    q_init = ca.DM(standing) + ca.vertcat(ca.DM.zeros(2), p[5], ca.DM.zeros(n - 3))
-    imp_x0 = ca.Function("imp_x0", [u_in, p], [ca.vertcat(q_init, ca.DM.zeros(n), 0.0)])
+    # initial state: start_q (default the standing equilibrium) raised by the drop height, moving
+    # with start_v (default at rest)
+    q_init = p[6:6 + n] + ca.vertcat(ca.DM.zeros(2), p[5], ca.DM.zeros(n - 3))
+    imp_x0 = ca.Function("imp_x0", [u_in, p], [ca.vertcat(q_init, p[6 + n:6 + 2 * n], 0.0)])
 
     # outputs
     q, v = x[:n], x[n:2 * n]
     f_n, f_t, delta = contact_forces(kin, q, v, p[:5])
     subs = lambda expr: ca.substitute(expr, kin.q, q)  # noqa: E731
     feet = subs(kin.feet_world)
+    markers = subs(kin.markers_world)
     legs = subs(kin.leg_position)
     act = model.dynamics.actuator_index
     # the discrete energy of the last step: T + V at its midpoint with its mean velocity (the
@@ -121,6 +132,7 @@ def equations():
         q[act], v[act],
         legs[0, :].T, legs[2, :].T,
         feet[0, :].T, feet[1, :].T, feet[2, :].T,
+        markers[0, :].T, markers[1, :].T, markers[2, :].T,
         f_n, f_t_xy[0, :].T, f_t_xy[1, :].T,
         ca.mmax(ca.fabs(subs(kin.constraints))),
         energy,
@@ -145,6 +157,8 @@ def variables() -> list[Variable]:
     out += vector("leg_z", 4, "output", "mm", description="leg z, body frame, from its neutral place", labels=LEGS)
     for a in "xyz":
         out += vector(f"foot_{a}", 4, "output", "mm", description=f"foot {a}, world", labels=LEGS)
+    for a in "xyz":
+        out += vector(f"marker_{a}", 4, "output", "mm", description=f"leg motion-capture marker {a}, world", labels=LEGS)
     out += vector("contact_fn", 4, "output", "N", description="normal ground force on the foot", labels=LEGS)
     out += vector("contact_fx", 4, "output", "N", description="friction force on the foot, world x", labels=LEGS)
     out += vector("contact_fy", 4, "output", "N", description="friction force on the foot, world y", labels=LEGS)
@@ -158,7 +172,19 @@ def variables() -> list[Variable]:
             value = getattr(contact, key).value * conversion_factor(getattr(contact, key).unit, unit)
         out.append(Variable(name, "parameter", unit, value, text))
     out.append(Variable("initial_height_offset", "parameter", "mm", 0.0,
-                        "start this far above the standing equilibrium (a drop test), at rest"))
+                        "start this far above start_q (a drop test)"))
+    # The initial state as parameters (FMI 2 has no other way to start a discrete CS model in a
+    # given state): a plan's first knot, to replay its inputs open loop (hamr_cosim.cosim.replay).
+    # start_q must close the loops (c(q) = 0); the mixed units of q (mm, rad) are "1" here.
+    model = load_model()
+    names = list(model.description.index)
+    out += vector("start_q", len(names), "parameter", "1", [float(v) for v in model.statics.standing_equilibrium.q],
+                  "initial configuration, model units (mm, rad; default: the standing equilibrium)", names)
+    out += vector("start_v", len(names), "parameter", "1", 0.0,
+                  "initial velocity, model units (mm/ms = m/s, rad/ms; default: at rest)", names)
+    out.append(Variable("hold_chassis", "parameter", "1", 0.0,
+                        "1: the chassis is held where it starts (a test mount: legs in the air with "
+                        "initial_height_offset), 0: free"))
     out.append(Variable("substeps", "parameter", start=SUBSTEPS, type="Integer",
                         description="variational steps per communication step (split further where Newton fails)"))
     out.append(Variable("newton_iterations", "local", "1", description="Newton iterations so far"))
@@ -177,7 +203,7 @@ def fmu_spec() -> FmuSpec:
         discrete_states=2 * 38 + 1,
         discrete=True,
         opt_level="-O1",  # -O2 runs 1.4x faster but compiles for 9 min instead of 1
-        defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": 2 * 38 + 8 + 1 + 5,
+        defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": 2 * 38 + 8 + 1 + 5 + 1,
                  "HAMR_NEWTON_TOL": NEWTON_TOLERANCE},
     )
 

@@ -31,9 +31,11 @@ def variant(tmp_path, name, circuit=None, cycles=None, held_drive=False):
     text = BASELINE.read_text()
     if held_drive:
         # as a plain third-party circuit sees the drive: held over each step (our circuits ramp it
-        # by default), and the encoder reads the controller's held value, not the circuit's u_drive
+        # by default), the tip velocity held too (it takes no input derivatives), and the encoder
+        # reads the controller's held value, not the circuit's u_drive
         text = text.replace('fmu = "fmus/build/piezo_lumped.fmu"',
                             'fmu = "fmus/build/piezo_lumped.fmu"\nparameters = { input_hold = 0 }')
+        text = text.replace('to = "piezo_drive.tip_velocity"\nextrapolate = true', 'to = "piezo_drive.tip_velocity"')
         text = text.replace('from = "piezo_drive.u_drive"\nto = "encoder.u_sig"',
                             'from = "controller.u_sig"\nto = "encoder.u_sig"\ndelay = true')
     if circuit is not None:

@@ -52,17 +52,18 @@ def _run(built_fmus, f, cycles, legs_of=None):
                 mocap.set_vector("leg_z", true_legs[1])
                 encoder.set_vector("leg_mocap_x", mocap.get_vector("mocap_leg_x", 4))
                 encoder.set_vector("leg_mocap_z", mocap.get_vector("mocap_leg_z", 4))
+                encoder.set("mocap_sample_time", mocap.get("sample_time"))
+            # the encoder's outputs of t follow from its inputs at t (direct feedthrough)
+            row = [t, *(v / X * 1e6), *encoder.get_vector("i_m", 8)]
+            if mocap:
+                row += [*legs_of(t)[0], *encoder.get_vector("leg_est_x", 4), *mocap.get_vector("mocap_leg_x", 4)]
+            rows.append(row)
             circuit.set_vector("u_sig", u, (u_next - u) / DT)
             circuit.set_vector("tip_velocity", v, (v_next - v) / DT)
             encoder.step(DT)
             circuit.step(DT)
             if mocap:
                 mocap.step(DT)
-            _, v_now = _tip(t, f)
-            row = [t, *(v_now / X * 1e6), *encoder.get_vector("i_m", 8)]
-            if mocap:
-                row += [*legs_of(t)[0], *encoder.get_vector("leg_est_x", 4), *mocap.get_vector("mocap_leg_x", 4)]
-            rows.append(row)
     finally:
         for h in (circuit, encoder, mocap):
             if h:

@@ -39,12 +39,37 @@ def test_every_variable_has_unit_and_description(built_fmus, name):
             assert float(unit.baseUnit.factor) == pytest.approx(UNITS[v.unit].factor)
 
 
-def test_no_fmu_feeds_an_input_straight_through(built_fmus):
-    """Circuits describe the end of the last step (input_hold), discrete models compute in the step:
-    so no loop of ours needs a delay to be well defined."""
+# the feedthrough our FMUs declare: the encoder and the controller compute the sample of t_k from
+# their inputs at t_k (one xPC tick); everything else describes the end of its last step
+FEEDTHROUGH = {
+    "encoder": {"leg_est_x[1]": {"u_sig", "u_act", "leg_mocap_x", "leg_mocap_z", "mocap_sample_time"},
+                "i_m[3]": {"u_sig", "u_act"}},
+    "controller": {"u_sig[5]": {"leg_est_x", "leg_est_z"}, "u_ff[5]": set(), "leg_des_z[2]": set()},
+}
+
+
+def test_only_the_encoder_and_the_controller_feed_inputs_through(built_fmus):
+    """Circuits describe the end of the last step (input_hold) and the mechanics and the mocap
+    compute in the step; the encoder and the controller declare what they feed through, so the
+    closed loop has no algebraic loop (the circuit breaks it) and no sample it does not need."""
     for name in DEFINITIONS:
         md = read_model_description(str(built_fmus[name]))
-        assert all(not u.dependencies for u in md.outputs), name
+        deps = {u.variable.name: {d.name.split("[")[0] for d in u.dependencies} for u in md.outputs}
+        expected = FEEDTHROUGH.get(name, {})
+        for output, inputs in deps.items():
+            if output in expected:
+                assert inputs == expected[output], (name, output)
+            elif name not in FEEDTHROUGH:
+                assert not inputs, (name, output)
+
+
+def test_declared_feedthrough_must_name_real_ports():
+    from hamr_cosim.fmu.build import FmuBuildError, direct_feedthrough, fmu_spec
+
+    spec = fmu_spec("controller")
+    spec.feedthrough = {"u_sig": ["leg_est_y"]}
+    with pytest.raises(FmuBuildError, match="leg_est_y"):
+        direct_feedthrough(spec)
 
 
 def test_feedthrough_is_read_off_the_equations():

@@ -28,6 +28,7 @@ def test_delay_is_exactly_11ms_at_500hz(built_fmus, dt):
                 continue
             sample_time = np.floor((t - 0.011) * 500 + 1e-6) / 500  # newest sample delivered by t
             assert value == pytest.approx(_signal(sample_time), abs=1e-12)
+        assert h.get("sample_time") == pytest.approx(np.floor((times[-1] - 0.011) * 500 + 1e-6) / 500, abs=1e-12)
         assert h.get_vector("mocap_leg_x", 4) == pytest.approx(np.full(4, out[-1]))
 
 
@@ -40,6 +41,18 @@ def test_at_the_control_rate_the_sample_appears_at_the_next_tick(built_fmus):
             h.step(4e-4)
             seen.setdefault(h.get("mocap_chassis_z"), round(h.time * 1e4))
         assert seen[20] == 132  # sampled at 2.0 ms, visible from 13.2 ms
+
+
+def test_each_sample_carries_the_time_it_was_taken(built_fmus):
+    """With a 2 ms step an 11 ms latency delivers at 12 ms: the time stamp tells the real age."""
+    with FmuHarness(built_fmus["mocap"]) as h:
+        for _ in range(20):
+            h.set("chassis_z", round(h.time * 1e4))
+            h.step(2e-3)
+            if h.get("sample_time") > 0:
+                # the value is the one sampled at the stamped instant
+                assert h.get("mocap_chassis_z") == round(h.get("sample_time") * 1e4)
+        assert h.time - h.get("sample_time") == pytest.approx(0.012)
 
 
 def test_noise_is_seeded(built_fmus):

@@ -9,7 +9,14 @@
  * dir = +-1 is the sign of d(leg position)/d(voltage) of each actuator (it differs between legs
  * because the benders are mounted in opposite orientations); it makes positive gains stabilising.
  * During the initial ramp the plan's voltages and desired leg positions are scaled from neutral.
- * The plan file format is in fmus/PORTS.md. */
+ * The plan file format is in fmus/PORTS.md.
+ *
+ * Timing, as in one tick of the paper's xPC target: the estimate sampled at t_k sets the drive
+ * output at t_k (direct feedthrough from leg_est to u_sig, declared in the ModelStructure), which
+ * the circuits ramp to over [t_k, t_k+1] (their input_hold, a DAC with a reconstruction filter).
+ * So the feedback acts one sample after its measurement, and the feed-forward part of u_sig(t_k)
+ * is the plan at t_k+1, the instant the ramp reaches it.  doStep commits the sample of t_k (the
+ * error that the next derivative differences against). */
 #include <errno.h>
 #include <math.h>
 #include <stdio.h>
@@ -28,7 +35,8 @@ typedef struct {
     int n_rows, periodic;
     double period;
     double *rows; /* n_rows x N_COLS */
-    double e_prev[N_ACT];
+    double e_prev[N_ACT]; /* the error of the last committed sample */
+    double t_prev;        /* its time */
     int have_prev;
 } Controller;
 
@@ -133,16 +141,23 @@ static void plan_at(const Controller *c, double t, double *out) {
     for (int j = 1; j < N_COLS; ++j) out[j - 1] = a[j] + s * (b[j] - a[j]);
 }
 
-static int compute(HamrInstance *inst, double t_plan, double t_input, double dt) {
+/* The drive of the sample at time t from the estimate at t; `commit` keeps its error for the
+ * next sample's derivative. */
+static int compute(HamrInstance *inst, double t, int commit) {
     Controller *c = (Controller *)inst->user;
-    double plan[N_COLS - 1];
-    plan_at(c, t_plan, plan);
-    double ramp = inst->r[VR_RAMP_TIME] > 0 ? fmin(1.0, fmax(0.0, t_plan / inst->r[VR_RAMP_TIME])) : 1.0;
+    double dt = c->have_prev ? t - c->t_prev : 0.0; /* the sample period */
+    double plan_now[N_COLS - 1], plan_next[N_COLS - 1];
+    plan_at(c, t, plan_now);
+    plan_at(c, t + dt, plan_next); /* the feed-forward the ramp reaches at t + dt */
+    double ramp_time = inst->r[VR_RAMP_TIME];
+    double ramp = ramp_time > 0 ? fmin(1.0, fmax(0.0, t / ramp_time)) : 1.0;
+    double ramp_next = ramp_time > 0 ? fmin(1.0, fmax(0.0, (t + dt) / ramp_time)) : 1.0;
+    double e_now[N_ACT];
     for (int k = 0; k < N_ACT; ++k) {
         int leg = k / 2, lift = k % 2;
-        double u0 = V_NEUTRAL + ramp * (plan[k] - V_NEUTRAL);
-        double desired = ramp * plan[N_ACT + 2 * leg + lift];
-        double estimate = hamr_input(inst, lift ? VR_LEG_EST_Z + leg : VR_LEG_EST_X + leg, t_input);
+        double u0 = V_NEUTRAL + ramp_next * (plan_next[k] - V_NEUTRAL);
+        double desired = ramp * plan_now[N_ACT + 2 * leg + lift];
+        double estimate = hamr_input(inst, lift ? VR_LEG_EST_Z + leg : VR_LEG_EST_X + leg, t);
         double e = desired - estimate;
         double de = (c->have_prev && dt > 0) ? (e - c->e_prev[k]) / dt : 0.0;
         double kf = lift ? inst->r[VR_KF_LIFT] : inst->r[VR_KF_SWING];
@@ -153,9 +168,13 @@ static int compute(HamrInstance *inst, double t_plan, double t_input, double dt)
         inst->r[VR_U_FF + k] = u0;
         if (lift) inst->r[VR_LEG_DES_Z + leg] = desired;
         else inst->r[VR_LEG_DES_X + leg] = desired;
-        c->e_prev[k] = e;
+        e_now[k] = e;
     }
-    c->have_prev = 1;
+    if (commit) {
+        memcpy(c->e_prev, e_now, sizeof e_now);
+        c->t_prev = t;
+        c->have_prev = 1;
+    }
     return 0;
 }
 
@@ -168,11 +187,20 @@ static int controller_initialize(HamrInstance *inst) {
     if (param && *param) snprintf(path, sizeof path, "%s", param);
     else snprintf(path, sizeof path, "%s/default.plan.csv", inst->resource_dir);
     if (parse_plan(inst, c, path)) return -1;
-    return compute(inst, inst->time, inst->time, 0.0);
+    return compute(inst, inst->time, 0);
 }
 
-/* Inputs measured at the start of the tick set the drive held over the next tick. */
-static int controller_step(HamrInstance *inst, double t, double dt) { return compute(inst, t + dt, t, dt); }
+/* Outputs of the sample at t from the inputs at t (direct feedthrough). */
+static int controller_outputs(HamrInstance *inst, double t, const double *x) {
+    (void)x;
+    return compute(inst, t, 0);
+}
+
+/* The step from t commits the sample of t: the drive of t is what was output at t. */
+static int controller_step(HamrInstance *inst, double t, double dt) {
+    (void)dt;
+    return compute(inst, t, 1);
+}
 
 static void controller_free(HamrInstance *inst) {
     Controller *c = (Controller *)inst->user;
@@ -184,6 +212,7 @@ static void controller_free(HamrInstance *inst) {
 const HamrModelInfo HAMR_MODEL = {
     HAMR_MODEL_COMMON,
     .initialize = controller_initialize,
+    .outputs = controller_outputs,
     .step = controller_step,
     .free_model = controller_free,
 };

@@ -67,4 +67,6 @@ def fmu_spec() -> FmuSpec:
         c_sources=[HERE / "controller.c"],
         resources={"default.plan.csv": default_plan_csv()},
         discrete=True,
+        # the estimate of t_k sets the drive of t_k, as in one xPC tick (controller.c)
+        feedthrough={"u_sig": ["leg_est_x", "leg_est_z"]},
     )

@@ -8,9 +8,14 @@
  *   v_leg[k] = H(x_hat[k-1], z_hat[k-1]) v_tip  (21; H bilinear in the 21 x 21 table of eq. 19)
  *   q_hat[k] = q_mocap + trapezoidal integral of v_leg over the age of the mocap sample      (20)
  *
- * The age of the mocap sample is `latency` when it arrives (its value changes) and grows by Ts
- * each tick until the next one arrives, so the integration window always reaches back to the
- * instant the sample was taken. */
+ * The age of the mocap sample is t minus its time stamp (`mocap_sample_time`, the instant the
+ * motion-capture frame was taken), so the integration window always reaches back to that instant,
+ * whatever the latency and however the frames fall between the ticks.
+ *
+ * Timing, as in one tick of the paper's xPC target: the outputs of the sample at t_k follow from
+ * the inputs at t_k (direct feedthrough, declared in the ModelStructure), so the controller acts
+ * on them in the same tick; doStep commits that sample (its velocity joins the history, its
+ * voltage is the next backward difference's previous one). */
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -26,11 +31,12 @@ typedef struct {
     int nx, nz;
     double *x, *z;   /* grid */
     double *h;       /* [leg][iz][ix][4]: H_x_swing, H_x_lift, H_z_swing, H_z_lift */
+    /* the last committed sample */
     double u_act_prev[N_ACT];
+    double t_prev;
+    int have_prev;
     double v_leg[HISTORY][2 * N_LEG]; /* ring buffer of leg velocity estimates (mm/ms) */
     int newest, filled;
-    double mocap_prev[2 * N_LEG];
-    double age;      /* s */
     double estimate[2 * N_LEG];
 } Encoder;
 
@@ -109,10 +115,10 @@ static void read_mocap(HamrInstance *inst, double t, double *mocap) {
     }
 }
 
-static void write_outputs(HamrInstance *inst, Encoder *e) {
+static void write_estimate(HamrInstance *inst, const double *estimate) {
     for (int l = 0; l < N_LEG; ++l) {
-        inst->r[VR_LEG_EST_X + l] = e->estimate[2 * l];
-        inst->r[VR_LEG_EST_Z + l] = e->estimate[2 * l + 1];
+        inst->r[VR_LEG_EST_X + l] = estimate[2 * l];
+        inst->r[VR_LEG_EST_Z + l] = estimate[2 * l + 1];
     }
 }
 
@@ -122,59 +128,78 @@ static int encoder_initialize(HamrInstance *inst) {
     inst->user = e;
     if (load_table(inst, e)) return -1;
     for (int k = 0; k < N_ACT; ++k) e->u_act_prev[k] = hamr_input(inst, VR_U_ACT + k, inst->time);
-    read_mocap(inst, inst->time, e->mocap_prev);
-    memcpy(e->estimate, e->mocap_prev, sizeof e->estimate);
-    e->age = inst->r[VR_LATENCY];
-    e->newest = 0;
-    e->filled = 1; /* one zero-velocity entry: at rest before the trial */
-    write_outputs(inst, e);
+    read_mocap(inst, inst->time, e->estimate);
+    e->newest = HISTORY - 1;
+    e->filled = 0;
+    write_estimate(inst, e->estimate);
     return 0;
 }
 
-static int encoder_step(HamrInstance *inst, double t, double dt) {
+/* The sample at time t from the inputs at t: writes the outputs; `commit` makes it the last
+ * sample (the next one differences against it and integrates over it). */
+static int sample(HamrInstance *inst, double t, int commit) {
     Encoder *e = (Encoder *)inst->user;
     double cap = inst->r[VR_ZETA] * inst->r[VR_C] * 1e-9, rs = inst->r[VR_RS], res = inst->r[VR_R] * 1e6;
-    double v_tip[N_ACT];
+    double dt = e->have_prev ? t - e->t_prev : 0.0; /* the sample period (0: the first sample) */
+    double v_tip[N_ACT], u_act_now[N_ACT];
     for (int k = 0; k < N_ACT; ++k) {
         double u_sig = hamr_input(inst, VR_U_SIG + k, t), u_act = hamr_input(inst, VR_U_ACT + k, t);
-        double i_m = (u_sig - u_act) / rs - cap * (u_act - e->u_act_prev[k]) / dt - u_act / res; /* A */
-        e->u_act_prev[k] = u_act;
+        double charging = dt > 0 ? cap * (u_act - e->u_act_prev[k]) / dt : 0.0;
+        double i_m = (u_sig - u_act) / rs - charging - u_act / res; /* A */
+        u_act_now[k] = u_act;
         inst->r[VR_I_M + k] = i_m * 1e6;
         v_tip[k] = (k % 2 ? inst->r[VR_X_LIFT] : inst->r[VR_X_SWING]) * i_m; /* m/s = mm/ms */
         inst->r[VR_TIP_VELOCITY_EST + k] = v_tip[k];
     }
     /* leg velocities from the previous estimate's operating point (eq. 21) */
-    int slot = (e->newest + 1) % HISTORY;
+    double v_new[2 * N_LEG];
     for (int l = 0; l < N_LEG; ++l) {
         double h[4];
         table_lookup(e, l, e->estimate[2 * l], e->estimate[2 * l + 1], h);
-        e->v_leg[slot][2 * l] = h[0] * v_tip[2 * l] + h[1] * v_tip[2 * l + 1];
-        e->v_leg[slot][2 * l + 1] = h[2] * v_tip[2 * l] + h[3] * v_tip[2 * l + 1];
+        v_new[2 * l] = h[0] * v_tip[2 * l] + h[1] * v_tip[2 * l + 1];
+        v_new[2 * l + 1] = h[2] * v_tip[2 * l] + h[3] * v_tip[2 * l + 1];
     }
-    e->newest = slot;
-    if (e->filled < HISTORY) e->filled++;
-    /* mocap: a changed value is a new sample, taken `latency` ago */
+    /* the mocap sample and its age */
     double mocap[2 * N_LEG];
     read_mocap(inst, t, mocap);
-    if (memcmp(mocap, e->mocap_prev, sizeof mocap) != 0) {
-        e->age = inst->r[VR_LATENCY];
-        memcpy(e->mocap_prev, mocap, sizeof mocap);
-    } else {
-        e->age += dt;
-    }
-    /* eq. 20: trapezoidal integral of the velocity over the sample's age (dt in s -> ms) */
-    int n = (int)floor(e->age / dt + 0.5);
-    if (n >= e->filled) n = e->filled - 1;
+    double age = t - hamr_input(inst, VR_MOCAP_SAMPLE_TIME, t);
+    if (age < 0) age = 0;
+    /* eq. 20: trapezoidal integral of the velocity over the sample's age, newest entry first */
+    int n = dt > 0 ? (int)floor(age / dt + 0.5) : 0;
+    if (n > e->filled) n = e->filled; /* the history holds `filled` entries before this one */
+    double estimate[2 * N_LEG];
     for (int j = 0; j < 2 * N_LEG; ++j) {
-        double sum = 0;
+        double sum = 0, newer = v_new[j];
         for (int m = 0; m < n; ++m) {
-            int a = (e->newest - m + HISTORY) % HISTORY, b = (e->newest - m - 1 + HISTORY) % HISTORY;
-            sum += 0.5 * (e->v_leg[a][j] + e->v_leg[b][j]);
+            double older = e->v_leg[(e->newest - m + HISTORY) % HISTORY][j];
+            sum += 0.5 * (newer + older);
+            newer = older;
         }
-        e->estimate[j] = mocap[j] + sum * dt * 1e3;
+        estimate[j] = mocap[j] + sum * dt * 1e3;
     }
-    write_outputs(inst, e);
+    write_estimate(inst, estimate);
+    if (commit) {
+        e->newest = (e->newest + 1) % HISTORY;
+        memcpy(e->v_leg[e->newest], v_new, sizeof v_new);
+        if (e->filled < HISTORY - 1) e->filled++;
+        memcpy(e->u_act_prev, u_act_now, sizeof u_act_now);
+        memcpy(e->estimate, estimate, sizeof estimate);
+        e->t_prev = t;
+        e->have_prev = 1;
+    }
     return 0;
+}
+
+/* Outputs of the sample at t from the inputs at t (direct feedthrough). */
+static int encoder_outputs(HamrInstance *inst, double t, const double *x) {
+    (void)x;
+    return sample(inst, t, 0);
+}
+
+/* The step from t commits the sample of t. */
+static int encoder_step(HamrInstance *inst, double t, double dt) {
+    (void)dt;
+    return sample(inst, t, 1);
 }
 
 static void encoder_free(HamrInstance *inst) {
@@ -191,6 +216,7 @@ static void encoder_free(HamrInstance *inst) {
 const HamrModelInfo HAMR_MODEL = {
     HAMR_MODEL_COMMON,
     .initialize = encoder_initialize,
+    .outputs = encoder_outputs,
     .step = encoder_step,
     .free_model = encoder_free,
 };

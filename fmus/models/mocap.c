@@ -2,7 +2,10 @@
  * and delivers each sample `latency` later (paper Sec. IV-A: 500 Hz, 11 ms), optionally with
  * Gaussian noise.  Samples are taken at t0 + n/rate; a sample taken at ts appears at the outputs
  * from the first communication point >= ts + latency.  Before the first delivery the outputs
- * hold the sample taken at t0 (the robot was at rest before the trial). */
+ * hold the sample taken at t0 (the robot was at rest before the trial).  Each delivered sample
+ * carries the time it was taken (`sample_time`, as a Vicon frame carries its time stamp): with a
+ * 2 ms communication step an 11 ms latency delivers at 12 ms, and an estimator that assumed
+ * 11 ms would integrate over a window 1 ms short. */
 #include <math.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -16,6 +19,7 @@
 
 typedef struct {
     double release[QUEUE];
+    double taken[QUEUE];
     double value[QUEUE][HAMR_N_INPUTS];
     int head, count;
     double t0, next_sample;
@@ -47,13 +51,16 @@ static int sample(HamrInstance *inst, Mocap *m, double ts) {
         m->value[slot][k] = hamr_input(inst, HAMR_INPUT_VR[k], ts) + (sigma > 0 ? sigma * gaussian(m) : 0.0);
     }
     m->release[slot] = ts + inst->r[VR_LATENCY];
+    m->taken[slot] = ts;
     m->count++;
     return 0;
 }
 
-static void deliver(HamrInstance *inst, Mocap *m, const double *value) {
-    (void)m;
-    for (int k = 0; k < HAMR_N_OUTPUTS; ++k) inst->r[HAMR_OUTPUT_VR[k]] = value[k];
+/* the queued sample in `slot` to the outputs: the measured values (declared in the inputs'
+ * order), then its time stamp */
+static void deliver(HamrInstance *inst, Mocap *m, int slot) {
+    for (int k = 0; k < HAMR_N_INPUTS; ++k) inst->r[HAMR_OUTPUT_VR[k]] = m->value[slot][k];
+    inst->r[VR_SAMPLE_TIME] = m->taken[slot];
 }
 
 static int mocap_initialize(HamrInstance *inst) {
@@ -68,7 +75,7 @@ static int mocap_initialize(HamrInstance *inst) {
     if (!m->rng) m->rng = 1;
     m->t0 = inst->time;
     if (sample(inst, m, m->t0)) return -1;
-    deliver(inst, m, m->value[m->head]); /* pre-history */
+    deliver(inst, m, m->head); /* pre-history */
     m->next_sample = m->t0 + 1.0 / inst->r[VR_RATE];
     return 0;
 }
@@ -81,7 +88,7 @@ static int mocap_step(HamrInstance *inst, double t, double dt) {
         m->next_sample = m->t0 + period * (round((m->next_sample - m->t0) / period) + 1.0);
     }
     while (m->count && m->release[m->head] <= t + dt + EPS_T) {
-        deliver(inst, m, m->value[m->head]);
+        deliver(inst, m, m->head);
         m->head = (m->head + 1) % QUEUE;
         m->count--;
     }

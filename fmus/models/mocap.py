@@ -29,6 +29,7 @@ def fmu_spec() -> FmuSpec:
     variables = [
         *measured("", "input", "true"),
         *measured("mocap_", "output", "measured (delayed)"),
+        Variable("sample_time", "output", "s", description="when the delivered sample was taken (its time stamp)"),
         Variable("rate", "parameter", "Hz", rate, "sample rate"),
         Variable("latency", "parameter", "s", latency, "delay from sampling to delivery"),
         Variable("noise_position", "parameter", "mm", 0.0, "standard deviation of the position noise"),

@@ -145,6 +145,10 @@ class CoSim2(RunningFMU):
     def _raw_set(self, vr, n, buf) -> None:
         self.fmu.fmi2SetReal(self.fmu.component, vr, n, buf)
 
+    def set_input_derivatives(self, vrs, slopes) -> None:
+        """First derivatives (per s) of Real inputs for the next step (canInterpolateInputs)."""
+        self.fmu.setRealInputDerivatives(list(vrs), [1] * len(vrs), [float(v) for v in slopes])
+
     def _raw_get(self, vr, n, buf) -> None:
         self.fmu.fmi2GetReal(self.fmu.component, vr, n, buf)
 

@@ -64,6 +64,7 @@ class RunResult:
     metrics: dict
     failure: dict | None = None
     files: dict = field(default_factory=dict)
+    notes: list = field(default_factory=list)  # System.notes: what the run did differently from what was asked
 
 
 def validate_scenario(path: str | Path) -> System:
@@ -165,13 +166,39 @@ class _InterruptFlag:
 class _Slot:
     """One FMU in the loop with its exchange index arrays."""
 
-    def __init__(self, role, fmu, in_vrs, src_idx, delayed, factor, out_vrs, out_slice):
+    def __init__(self, role, fmu, in_vrs, src_idx, delayed, factor, out_vrs, out_slice, extrapolated=None,
+                 src_ratio=None):
         self.role, self.fmu = role, fmu
         self.in_vrs, self.src_idx, self.delayed, self.factor = in_vrs, src_idx, delayed, factor
         self.out_vrs, self.out_slice = out_vrs, out_slice
         self.any_delayed = bool(delayed.any()) if len(delayed) else False
         self.feedthrough = any(role.feedthrough.get(n) for n in role.outputs)
         self.step_wall = 0.0  # wall time inside doStep (benchmarks: the master's own share is the rest)
+        # extrapolated inputs: their slope from the source's last two communication points
+        ext = np.zeros(len(in_vrs), bool) if extrapolated is None else np.asarray(extrapolated, bool)
+        self.ext_pos = np.flatnonzero(ext)
+        self.ext_vrs = [in_vrs[i] for i in self.ext_pos]
+        self.ext_ratio = (np.ones(len(self.ext_pos), int) if src_ratio is None
+                          else np.asarray(src_ratio, int)[self.ext_pos])
+        self.ext_value = np.zeros(len(self.ext_pos))  # at the source's last communication point
+        self.ext_time = np.full(len(self.ext_pos), np.nan)
+        self.ext_slope = np.zeros(len(self.ext_pos))
+
+    def extrapolate(self, k: int, t: float) -> None:
+        """Before the inputs are sent: the slopes of the extrapolated inputs from their sources'
+        last two communication points; a source that has not published since holds its value,
+        so the input starts from its extrapolation to t."""
+        fresh = (k % self.ext_ratio) == 0  # the source published a new value at t
+        values = self.fmu.in_values[self.ext_pos]
+        known = fresh & np.isfinite(self.ext_time) & (t > self.ext_time)
+        self.ext_slope[known] = (values[known] - self.ext_value[known]) / (t - self.ext_time[known])
+        self.ext_value[fresh], self.ext_time[fresh] = values[fresh], t
+        stale = ~fresh & np.isfinite(self.ext_time)
+        self.fmu.in_values[self.ext_pos[stale]] = values[stale] + self.ext_slope[stale] * (t - self.ext_time[stale])
+
+    def send_slopes(self) -> None:
+        """After the inputs are sent (a new value resets its slope): the slopes for this step."""
+        self.fmu.set_input_derivatives(self.ext_vrs, self.ext_slope)
 
 
 class Master:
@@ -248,6 +275,8 @@ class Master:
                     delayed=np.array([ln.delay for ln, _ in slot_inputs], dtype=bool),
                     factor=np.array([ln.factor for ln, _ in slot_inputs]),
                     out_vrs=[role.vr(n) for n in out_names], out_slice=sl,
+                    extrapolated=[ln.extrapolate for ln, _ in slot_inputs],
+                    src_ratio=[sysm.roles[ln.src_role].ratio for ln, _ in slot_inputs],
                 )
                 slots.append(slot)
                 try:
@@ -283,7 +312,11 @@ class Master:
                                 np.multiply(np.where(s.delayed, y_prev[s.src_idx], y[s.src_idx]), s.factor, out=s.fmu.in_values)
                             else:
                                 np.multiply(y[s.src_idx], s.factor, out=s.fmu.in_values)
+                            if len(s.ext_pos):
+                                s.extrapolate(k, t)
                             s.fmu.push_inputs()
+                            if len(s.ext_pos):
+                                s.send_slopes()
                             if s.feedthrough and s.out_vrs:
                                 y[s.out_slice] = s.fmu.pull_outputs()
                     except Exception as err:  # noqa: BLE001
@@ -361,9 +394,10 @@ class Master:
                          "step_wall_s": next((s.step_wall for s in slots if s.role.name == n), 0.0)}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,
+            "notes": list(sysm.notes),
         }
         self._write_metrics(files["metrics"], doc)
-        return RunResult(status, self.out, sim_end - t0, wall, metrics, failure, files)
+        return RunResult(status, self.out, sim_end - t0, wall, metrics, failure, files, list(sysm.notes))
 
     def _failure(self, slot: _Slot, t: float, err: Exception) -> RunFailure:
         msg = str(err) or type(err).__name__

@@ -65,6 +65,7 @@ class Link:
     factor: float  # v_dst = factor * v_src
     delay: bool
     key: str  # scenario key of the connection, for messages
+    extrapolate: bool = False  # the master also sets the input's first derivative (FMI 2 CS)
 
 
 @dataclass
@@ -74,6 +75,7 @@ class System:
     links: list[Link]
     order: list[str]  # exchange order: upstream of every direct-feedthrough path first
     recorded: list[tuple[str, str]]  # (role, output) columns of the results
+    notes: list[str] = field(default_factory=list)  # what the run does differently from what was asked, and why
 
 
 def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
@@ -84,7 +86,8 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
     for name, rs in spec.fmus.items():
         roles[name] = _read_role(sc, name)
 
-    links = _links(sc, roles)
+    notes: list[str] = []
+    links = _links(sc, roles, notes)
     fed = {(ln.dst_role, ln.dst) for ln in links}
 
     # Parameters: the role's table, then the scenario-level conveniences (surface, gains, plan).
@@ -129,7 +132,7 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
 
     order = _exchange_order(file, roles, links)
     recorded = _recorded(sc, roles, links)
-    return System(sc, roles, links, order, recorded)
+    return System(sc, roles, links, order, recorded, notes)
 
 
 def _read_role(sc: LoadedScenario, name: str) -> Role:
@@ -215,7 +218,7 @@ def _expand(file: Path, role: Role, name: str, key: str, want: str) -> list[str]
                         f"{hint}its {want}s are: {listing or 'none'}.")
 
 
-def _links(sc: LoadedScenario, roles: dict[str, Role]) -> list[Link]:
+def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list[Link]:
     file = sc.file
     links: list[Link] = []
     seen: dict[tuple[str, str], str] = {}
@@ -261,8 +264,23 @@ def _links(sc: LoadedScenario, roles: dict[str, Role]) -> list[Link]:
                     raise ScenarioError(file, tkey, f"input '{dst_role_name}.{d}' is already fed by {seen[(dst_role_name, d)]}.",
                                         "feed each input from one connection only.")
                 seen[(dst_role_name, d)] = key
-                links.append(Link(src_role_name, s, dst_role_name, d, factor, c.delay, key))
+                extrapolate = c.extrapolate
+                if extrapolate and not _interpolates_inputs(dst_role):
+                    # an FMU swapped in for ours may not take input derivatives: it holds the input
+                    # over its step, as FMI says, and the run says so
+                    extrapolate = False
+                    note = (f"{key}: {dst_role.path.name} cannot take input derivatives (no FMI 2 Co-Simulation "
+                            f"canInterpolateInputs), so '{target}' is held over each step, not extrapolated")
+                    if note not in notes:
+                        notes.append(note)
+                links.append(Link(src_role_name, s, dst_role_name, d, factor, c.delay, key, extrapolate))
     return links
+
+
+def _interpolates_inputs(role: Role) -> bool:
+    """FMI 2 Co-Simulation with canInterpolateInputs: the FMU takes input derivatives."""
+    cs = getattr(role.md, "coSimulation", None)
+    return role.fmi_major == 2 and role.interface == "cs" and bool(cs is not None and cs.canInterpolateInputs)
 
 
 def _type_kind(fmi_type: str) -> str:

@@ -14,6 +14,10 @@ from hamr_cosim.cosim.results import Results
 from hamr_cosim.scenario.loader import LoadedScenario
 
 
+# past this chassis roll or pitch the robot has tumbled (the planner keeps |roll|, |pitch| < 45 deg)
+UPRIGHT_LIMIT_DEG = 45.0
+
+
 def _signal(res: Results, name: str, si_to: float) -> np.ndarray | None:
     v = res.vector(name)
     if v is None:
@@ -29,7 +33,10 @@ def trial_metrics(res: Results, sc: LoadedScenario) -> dict:
         out["unavailable"].append("all (fewer than two samples)")
         return out
     f = sc.spec.plan.frequency_hz
-    mm, volt, amp = 1e-3, 1.0, 1.0
+    mm, volt, amp, rad = 1e-3, 1.0, 1.0, 1.0
+    t_steady = t[0] + (cfg.skip_cycles / f if f else 0.0)
+    if f:
+        out["skip_cycles"] = cfg.skip_cycles
     body_x = _signal(res, cfg.body_x, mm)
     if body_x is not None:
         x = body_x[:, 0]
@@ -41,14 +48,29 @@ def trial_metrics(res: Results, sc: LoadedScenario) -> dict:
             out["per_cycle_mm"] = cycles.tolist()
             out["steady_cycles"] = int(max(len(cycles) - cfg.skip_cycles, 0))
             out["mean_velocity_mm_per_cycle"] = m.mean_velocity_mm_per_cycle(t, x, f, cfg.skip_cycles)
-        feet = _signal(res, cfg.foot_x, mm)
-        if feet is not None:
-            t_start = t[0] + (cfg.skip_cycles / f if f else 0.0)
-            out["slip"] = m.normalised_slip(t, feet, x, t0=t_start)
-        else:
-            out["unavailable"].append("slip")
+        for name, signal in (("slip", cfg.foot_x), ("slip_marker", cfg.marker_x)):
+            feet = _signal(res, signal, mm)
+            if feet is not None:
+                out[name] = m.normalised_slip(t, feet, x, t0=t_steady)
+            else:
+                out["unavailable"].append(name)
     else:
         out["unavailable"].append("velocity")
+    body_y, yaw = _signal(res, cfg.body_y, mm), _signal(res, cfg.yaw, rad)
+    if f and body_x is not None and body_y is not None and yaw is not None:
+        heading = m.per_cycle_heading_displacement(t, body_x[:, 0], body_y[:, 0], yaw[:, 0], f)
+        out["per_cycle_heading_mm"] = heading.tolist()
+        steady = heading[cfg.skip_cycles:]
+        out["heading_velocity_mm_per_cycle"] = float(steady.mean()) if len(steady) else float("nan")
+        out["yaw_drift_deg"] = m.yaw_drift_deg(t, yaw[:, 0], f, cfg.skip_cycles)
+    elif f:
+        out["unavailable"].append("heading")
+    roll, pitch = _signal(res, cfg.roll, rad), _signal(res, cfg.pitch, rad)
+    if roll is not None and pitch is not None:
+        out["max_tilt_deg"] = m.max_tilt_deg(roll[:, 0], pitch[:, 0])
+        out["upright"] = bool(out["max_tilt_deg"] < UPRIGHT_LIMIT_DEG)
+    else:
+        out["unavailable"].append("tilt")
     body_z = _signal(res, cfg.body_z, mm)
     if body_z is not None:
         out["body_height_mm"] = float(np.mean(body_z[:, 0]))
@@ -72,6 +94,7 @@ def trial_metrics(res: Results, sc: LoadedScenario) -> dict:
     if u is not None and i is not None and u.shape == i.shape:
         out["drive_energy_J"] = m.drive_energy(t, u, i)
         out["drive_power_W"] = out["drive_energy_J"] / (t[-1] - t[0])
+        out["average_input_power_W"] = m.average_input_power(t, u, i, t_steady)
     else:
         out["unavailable"].append("drive_energy")
     return out

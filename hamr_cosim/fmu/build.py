@@ -144,9 +144,17 @@ def direct_feedthrough(spec: FmuSpec) -> dict[str, list[str]]:
     """Inputs each output depends on directly (within a communication point).
 
     For CasADi models, read off the sparsity of d(output function)/d(inputs); models written in C
-    compute their outputs in the step from the inputs at its start, so they have none."""
+    declare theirs (`FmuSpec.feedthrough`), or compute their outputs in the step from the inputs at
+    its start and have none."""
     inputs = [v.name for v in spec.all_variables if v.causality == "input" and v.type == "Real"]
     outputs = [v.name for v in spec.all_variables if v.causality == "output" and v.type == "Real"]
+    if spec.feedthrough:
+        base = lambda name: name.split("[", 1)[0]  # noqa: E731 - vector element -> vector name
+        unknown = {n for n in spec.feedthrough if n not in {base(o) for o in outputs}}
+        unknown |= {n for deps in spec.feedthrough.values() for n in deps if n not in {base(i) for i in inputs}}
+        if unknown:
+            raise FmuBuildError(f"FMU {spec.name}: feedthrough names {sorted(unknown)} are not its outputs/inputs")
+        return {o: [i for i in inputs if base(i) in spec.feedthrough.get(base(o), [])] for o in outputs}
     fn = next((f for f in spec.casadi_functions if f.name() in ("ode_out", "disc_out")), None)
     if fn is None or spec.input_hold:
         return {}

@@ -67,6 +67,10 @@ class FmuSpec:
     discrete: bool = False  # outputs change only at communication points
     opt_level: str = "-O2"  # large generated models compile much faster at -O1
     defines: dict[str, int | float] = field(default_factory=dict)  # extra C macros for the model's hooks
+    # Direct feedthrough of a model written in C (CasADi models have theirs read off their output
+    # function): output base name -> the input base names it depends on within a communication
+    # point; the model then implements the `outputs` hook, which the wrapper calls when inputs change.
+    feedthrough: dict[str, list[str]] = field(default_factory=dict)
     # Offer the `input_hold` parameter (default 1: first-order hold from the previous sample, so a
     # sampled drive becomes continuous, one step late). Outputs then describe the end of the last
     # step and have no direct feedthrough.

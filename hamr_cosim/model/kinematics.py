@@ -157,6 +157,17 @@ class Kinematics:
         return self.base_position + self.base_rotation @ self.feet_relative
 
     @cached_property
+    def markers_world(self) -> ca.SX:
+        """The motion-capture marker of each leg (`[legs] marker_point` in the foot link, mirrored
+        per leg), world frame, 3 x 4: the point whose motion the paper's slip (eq. 23) measured."""
+        marker = self.description.sidecar.legs.marker_point.array()
+        cols = []
+        for leg in self.description.leg_names:
+            r, p = self.relative_pose[self._foot_link(leg)]
+            cols.append(p + r @ ca.DM(self.description.mirror(leg) * marker))
+        return self.base_position + self.base_rotation @ ca.horzcat(*cols)
+
+    @cached_property
     def neutral_feet(self) -> np.ndarray:
         """Foot points in the chassis frame at q = 0, 3 x 4."""
         return np.asarray(ca.Function("f", [self.q], [self.feet_relative])(np.zeros(self.n_q)))
@@ -227,6 +238,7 @@ class Kinematics:
             "c": ca.Function("c", [q], [self.constraints], ["q"], ["c"]),
             "C": ca.Function("C", [q], [ca.jacobian(self.constraints, q)], ["q"], ["C"]),
             "feet": ca.Function("feet", [q], [self.feet_world], ["q"], ["feet"]),
+            "markers": ca.Function("markers", [q], [self.markers_world], ["q"], ["markers"]),
             "phi": ca.Function("phi", [q], [self.contact_distance], ["q"], ["phi"]),
             "N": ca.Function("N", [q], [ca.jacobian(self.contact_distance, q)], ["q"], ["N"]),
             "D": ca.Function("D", [q], [self.tangential_jacobian], ["q"], ["D"]),

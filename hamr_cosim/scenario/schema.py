@@ -47,6 +47,15 @@ class Connection(_Strict):
     source: str = Field(alias="from", min_length=1)
     to: str | list[str]
     delay: bool = Field(False, description="Feed the value of the previous communication point (breaks an algebraic loop).")
+    extrapolate: bool = Field(
+        False, description="Also hand the input its slope, extrapolated from the source's last two communication points "
+                           "(FMI 2 input derivatives), so the FMU ramps it over its step instead of holding it.")
+
+    @model_validator(mode="after")
+    def _delay_or_extrapolate(self) -> "Connection":
+        if self.delay and self.extrapolate:
+            raise ValueError("a connection is either delayed or extrapolated, not both: remove one of the two keys")
+        return self
 
     @property
     def targets(self) -> list[str]:
@@ -82,6 +91,9 @@ class Plan(_Strict):
     goal_mm: float | None = None
     apex_mm: float | None = None
     duration_s: float | None = None
+    symmetry: str | None = None
+    clearance_mm: float | None = None
+    clearance_load_mN: float | None = None
     weights: dict[str, float] | None = None
     solver: dict[str, float | int] | None = None
 
@@ -109,7 +121,8 @@ class Plan(_Strict):
         return table
 
 
-PLANNER_KEYS = ("behaviour", "knots", "goal_mm", "apex_mm", "duration_s", "weights", "solver")
+PLANNER_KEYS = ("behaviour", "knots", "goal_mm", "apex_mm", "duration_s", "symmetry", "clearance_mm",
+                "clearance_load_mN", "weights", "solver")
 
 
 class Gains(_Strict):
@@ -139,8 +152,13 @@ class MetricSignals(_Strict):
 
     skip_cycles: int = Field(2, ge=0, description="Initial (ramp) cycles left out of the steady-state figures.")
     body_x: str = "mechanics.com_x"
+    body_y: str = "mechanics.com_y"
     body_z: str = "mechanics.com_z"
+    roll: str = "mechanics.chassis_roll"
+    pitch: str = "mechanics.chassis_pitch"
+    yaw: str = "mechanics.chassis_yaw"
     foot_x: str = "mechanics.foot_x"
+    marker_x: str = "mechanics.marker_x"
     leg_planned_x: str = "controller.leg_des_x"
     leg_planned_z: str = "controller.leg_des_z"
     leg_true_x: str = "mechanics.leg_x"
