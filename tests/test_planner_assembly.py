@@ -129,31 +129,38 @@ def test_non_affine_input_map_is_refused():
         SeparableNLP(x, ca.SX.sym("p", 0), ca.sumsqr(x), [group], n_g=2)
 
 
-@pytest.mark.parametrize("layout", ["periodic", "aperiodic"])
+@pytest.mark.parametrize("layout", ["periodic", "trot", "aperiodic"])
 def test_planner_derivatives_equal_casadi_ad_of_the_knot_equations(model, layout):
     """The planner's compiled, assembled g, Jacobian and Lagrangian Hessian against CasADi's AD of
     the knot function (the per-knot equations written out whole, as the contact stepper uses
-    them), on a 4-interval gait (periodic wrap) and a 4-interval jump (rest start)."""
+    them) plus the swing clearance rows, on a 4-interval gait (periodic wrap, the whole cycle and
+    the trot's half cycle with its mirrored wrap) and a 4-interval jump (rest start)."""
     from hamr_cosim.planner.assembly import SeparableNLP
     from hamr_cosim.planner.contact import knot_function
     from hamr_cosim.planner.jump import jump_setup
-    from hamr_cosim.planner.nlp import _u_normalisation, transcribe
+    from hamr_cosim.planner.nlp import clearance_parameters, transcribe
     from hamr_cosim.planner.periodic import gait_setup
 
-    setup = gait_setup(model, 10, 0.51, n_intervals=4) if layout == "periodic" else jump_setup(model, 0.51, n_intervals=4)
+    if layout == "aperiodic":
+        setup = jump_setup(model, 0.51, n_intervals=4)
+    else:
+        setup = gait_setup(model, 10, 0.51, n_intervals=4, symmetry="trot" if layout == "trot" else "none")
+        setup.clearance_mm, setup.clearance_load_mN = 0.5, 1.0
     nlp = transcribe(model, setup)
-    m, Q, N = nlp.blocks.matrices, nlp.Q, setup.n_intervals
-    centre, half = _u_normalisation(model)
-    u_volts = centre + half * nlp.U
+    m, Q = nlp.blocks.matrices, nlp.Q
+    d, slope = clearance_parameters(setup)
     knot = knot_function(model)
     rows = [[], [], []]
     for i, k in enumerate(nlp.knots):
-        out = knot(Q[:, k - 1], Q[:, k], Q[:, k + 1], u_volts[:, k - 1], u_volts[:, k % N], m["lam"][:, i],
-                   m["gamma"][:, i], m["beta"][:, i], m["psi"][:, i], m["eta"][:, i], m["s"][:, i], m["h"], nlp.p[0])
-        for part, value in zip(rows, out):
+        eq, ineq, comp = knot(Q[:, k - 1], Q[:, k], Q[:, k + 1], nlp.u_intervals[k - 1], nlp.u_intervals[k],
+                              m["lam"][:, i], m["gamma"][:, i], m["beta"][:, i], m["psi"][:, i], m["eta"][:, i],
+                              m["s"][:, i], m["h"], nlp.p[0])
+        clearance = model.kinematics.functions["phi"](Q[:, k + 1]) + nlp.p[3] * m["gamma"][:, i] - nlp.p[2]
+        for part, value in zip(rows, (eq, ca.vertcat(ineq, clearance), comp)):
             part.append(value)
     g_ref = ca.vertcat(*[ca.vertcat(*part) for part in rows])
     assert g_ref.numel() == nlp.n_g
+    assert list(nlp.p_value[2:4]) == [d, slope]
 
     rng = np.random.default_rng(5)
     x0 = np.clip(np.concatenate(nlp.blocks.x0), np.concatenate(nlp.blocks.lb), np.concatenate(nlp.blocks.ub))

@@ -81,8 +81,11 @@ def test_second_request_is_served_from_the_cache(coarse, model):
 
 
 def test_resimulated_inputs_reproduce_the_planned_chassis(coarse, model):
+    """The contact time-stepper, each step started at the plan's knot (on so coarse a plan the
+    feet jump by the swing clearance between knots; from a constant-velocity guess the stepper
+    does not find that step's contact solution), follows the planned chassis."""
     _, plan, _, _ = coarse
-    result = resimulate_plan(model, plan, cycles=1)
+    result = resimulate_plan(model, plan, cycles=1, guess_from_plan=True)
     assert result["failed_steps"] == 0
     print(f"re-simulation error over one cycle: {result['max_position_error_mm']:.2e} mm, "
           f"{result['max_orientation_error_rad']:.2e} rad")

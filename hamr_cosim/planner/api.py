@@ -30,13 +30,16 @@ def setup_for(model, scenario: PlanScenario):
     if spec.behaviour == "gait":
         from hamr_cosim.planner.periodic import gait_setup
 
-        return gait_setup(model, spec.frequency_hz, scenario.surface.mu, n_intervals=spec.knots, goal_mm=spec.goal_mm,
-                          Q11=w.Q11, c1=w.c1, alpha=w.alpha, ipopt=ipopt)
-    from hamr_cosim.planner.jump import jump_setup
+        setup = gait_setup(model, spec.frequency_hz, scenario.surface.mu, n_intervals=spec.knots, goal_mm=spec.goal_mm,
+                           Q11=w.Q11, c1=w.c1, alpha=w.alpha, ipopt=ipopt, symmetry=spec.gait_symmetry)
+    else:
+        from hamr_cosim.planner.jump import jump_setup
 
-    return jump_setup(model, scenario.surface.mu, n_intervals=spec.knots, duration_s=spec.duration_s,
-                      apex_mm=spec.apex_mm, apex_weight=w.apex, swing_input_weight=w.swing_input, alpha=w.alpha,
-                      ipopt=ipopt)
+        setup = jump_setup(model, scenario.surface.mu, n_intervals=spec.knots, duration_s=spec.duration_s,
+                           apex_mm=spec.apex_mm, apex_weight=w.apex, swing_input_weight=w.swing_input, alpha=w.alpha,
+                           ipopt=ipopt)
+    setup.clearance_mm, setup.clearance_load_mN = spec.swing_clearance_mm, spec.clearance_load_mN
+    return setup
 
 
 def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan:
@@ -80,7 +83,7 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
         solver={"name": "ipopt", "linear_solver": "mumps", "status": sol.status, "success": sol.success,
                 "objective": sol.objective, "iterations": sol.iterations, "solve_time_s": sol.solve_time_s,
                 "build_time_s": sol.build_time_s, "setup_time_s": setup_time, "n_variables": sol.n_variables,
-                "n_constraints": sol.n_constraints},
+                "n_constraints": sol.n_constraints, "stages": sol.stages, "symmetry": setup.symmetry},
         metadata={"model_hash": model_hash(model), "code_hash": code_hash(), "cache_key": plan_key(model, scenario),
                   "casadi": ca.__version__, "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                   "scenario": scenario_dump, "units": {"q": "mm, rad", "u": "V", "forces": "N", "h_ms": "ms",

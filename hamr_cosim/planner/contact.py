@@ -14,6 +14,18 @@ tangential force is b = [β1 - β3, β2 - β4], and the maximum-dissipation cond
 exact, β is non-zero only in the direction most opposed to the sliding velocity and then
 Σβ = μγ: Coulomb friction with maximum dissipation.
 
+Swing clearance (a planning requirement, not physics: the planner's elements carry it, the
+contact time-stepper does not).  Rigid contact lets a foot skim the ground at zero load, a motion
+no compliant ground, and no real robot, can follow: it loads and drags the foot.  So every foot,
+at every knot, is either carrying at least γ_min or at least d above the ground:
+
+    clearance = φ_j + κ γ_j - d ≥ 0,   κ = d / γ_min
+
+(φ in mm, γ in mN).  With the normal complementarity γ φ ≈ 0 this leaves the two ends, a loaded
+foot on the ground or an unloaded one d above it; which foot is where, and when, is still the
+optimiser's choice (contact-implicit: nothing is scheduled).  d = 0 (or a negative d) switches it
+off.
+
 Scaling (what the NLP sees; the planner converts back to model units): forces in mN (the robot
 weighs 14.5 mN), velocities in mm/ms, the DEL rows divided by h and in mN, so every row and
 variable is of order one.  Complementarity products are therefore in mN·mm and mN·mm/ms.
@@ -51,6 +63,10 @@ class KnotLayout:
     @property
     def n_inequalities(self) -> int:  # phi >= 0, g2 >= 0
         return 2 * self.n_contacts
+
+    @property
+    def n_clearance(self) -> int:  # the planner's swing clearance, one row per foot
+        return self.n_contacts
 
     @property
     def n_complementarities(self) -> int:  # gamma.phi, psi.g2, beta.eta  (each <= s)
@@ -104,15 +120,18 @@ def _contact_rows(model, q, q_next, gam, beta, psi, eta, s, h, mu):
 
 
 def contact_element(model) -> ca.Function:
-    """C(z, mu) -> [DEL share (38); c (24); g1 (16); phi (4); g2 (4); comp (24)] of knot k,
-    z = [q_k; q_k+1; gamma; beta; psi; eta; s; h] (the knot's contact acts at q_k+1)."""
+    """C(z, p) -> [DEL share (38); c (24); g1 (16); phi (4); g2 (4); clearance (4); comp (24)] of
+    knot k, z = [q_k; q_k+1; gamma; beta; psi; eta; s; h] (the knot's contact acts at q_k+1),
+    p = [mu; d (mm); κ (mm/mN)] (the swing clearance, module docstring)."""
     lay, S = KnotLayout(), ca.SX.sym
     q, q_next = S("q", lay.n_q), S("q_next", lay.n_q)
     gam, beta, psi, eta = S("gamma", lay.n_contacts), S("beta", lay.n_beta), S("psi", lay.n_contacts), S("eta", lay.n_beta)
-    s, h, mu = S("s"), S("h"), S("mu")
-    rows = _contact_rows(model, q, q_next, gam, beta, psi, eta, s, h, mu)
+    s, h, p = S("s"), S("h"), S("p", 3)
+    mu, clearance, slope = p[0], p[1], p[2]
+    del_share, loops, g1, phi, g2, comp = _contact_rows(model, q, q_next, gam, beta, psi, eta, s, h, mu)
+    clear = phi + slope * gam - clearance
     z = ca.vertcat(q, q_next, gam, beta, psi, eta, s, h)
-    return ca.Function("contact", [z, mu], [ca.vertcat(*rows)], ["z", "mu"], ["y"])
+    return ca.Function("contact", [z, p], [ca.vertcat(del_share, loops, g1, phi, g2, clear, comp)], ["z", "p"], ["y"])
 
 
 def knot_function(model) -> ca.Function:

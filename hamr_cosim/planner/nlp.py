@@ -8,10 +8,17 @@ complementarity (eqs. 11-12), the maximum-dissipation friction conditions (eq. 1
 complementarity relaxed to product ≤ s_k with one slack per knot; the cost adds α·Σ s_k (exact
 penalty).  Bounds: 0..225 V, flexure angles ±π/4, actuator deflections ±0.3 mm (the URDF's limits).
 
-Two layouts:
+Three layouts:
 - periodic: free q_0 … q_{N-1} and the per-cycle advance dx; q_N = q_0 + dx·e_x and
   q_{N+1} = q_1 + dx·e_x, inputs cyclic (u_N = u_0), DEL at knots 1 … N.  So every position and
   velocity, and the inputs, are periodic except the chassis x, which advances by dx per cycle.
+- periodic with the trot's symmetry (a glide reflection, `model.symmetry`): half a period later
+  the other diagonal pair does what the first did, mirrored in the sagittal plane, and the chassis
+  has advanced dx/2.  Free q_0 … q_{M-1} (M = N/2) and dx; q_M = S q_0 + dx/2·e_x,
+  q_{M+1} = S q_1 + dx/2·e_x, u_M = P u_0, DEL at knots 1 … M: half the problem.  The other half
+  of the cycle is the mirror image (`unfold`), so the cost and the slack penalty are those of the
+  whole cycle.  Every half-cycle of the plan then carries the same chassis y, roll and yaw with the
+  opposite sign: the plan cannot turn or drift sideways.
 - aperiodic: q_0 = q_1 fixed (the robot at rest), free q_2 … q_N, DEL at knots 1 … N-1.
 
 The constraints are assembled from two kinds of element (`contact.py`): one per interval (its
@@ -24,7 +31,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable
 
 import casadi as ca
@@ -34,6 +41,9 @@ from hamr_cosim.planner.assembly import ElementGroup, SeparableNLP, compiled_ele
 from hamr_cosim.planner.contact import FORCE_SCALE, KnotLayout, contact_element, interval_element
 
 LAYOUT = KnotLayout()
+# "trot": the half-cycle layout; "trot_inputs": the whole cycle with the second half's inputs the
+# mirror of the first's (the polish of a trot plan, `build_and_solve`)
+SYMMETRIES = ("none", "trot", "trot_inputs")
 
 # MUMPS' BLAS (CasADi's OpenBLAS, loaded with the IPOPT plugin) reads this when it loads: threaded
 # BLAS reductions make IPOPT's path, and so the plan, differ run to run (measured: 456 vs 547
@@ -82,6 +92,9 @@ class ProblemSetup:
     # 1e-5 mN·mm is far below the 1e-4 acceptance of a plan
     s_min: float = 1e-5
     ipopt: dict = field(default_factory=dict)
+    symmetry: str = "none"  # "trot": the glide-reflection layout (periodic only, N even)
+    clearance_mm: float = 0.0  # swing clearance d (contact.py); <= 0: off
+    clearance_load_mN: float = 1.0  # gamma_min: the load above which a foot may stay on the ground
 
 
 @dataclass
@@ -106,6 +119,7 @@ class Solution:
     n_variables: int
     n_constraints: int
     knots: list[int]  # DEL knot indices k (contact at q_{k+1})
+    stages: dict = field(default_factory=dict)  # trot symmetry: the half-cycle solve and the polish
 
 
 class _Blocks:
@@ -161,39 +175,42 @@ def planner_elements(model, verbose: bool = False):
     return compiled_elements({"interval": interval_element(model), "contact": contact_element(model)}, verbose=verbose)
 
 
-def _element_groups(model, Q, u_volts, h, lam, gam, beta, psi, eta, s, mu, knots: list[int], N: int,
+def _element_groups(model, Q, u_of_interval, h, lam, gam, beta, psi, eta, s, contact_p, knots: list[int],
                     verbose: bool = False):
-    """The NLP's constraints as element instances.  Row layout of g (as the knot function's):
-    for each DEL knot its [DEL 38, loops 24, g1 16] rows, then each knot's [phi 4, g2 4], then each
-    knot's 24 complementarities."""
+    """The NLP's constraints as element instances.  Row layout of g: for each DEL knot its [DEL 38,
+    loops 24, g1 16] rows, then each knot's [phi 4, g2 4, clearance 4], then each knot's 24
+    complementarities.  u_of_interval(a): the input (V) of interval q_a -> q_a+1; contact_p: the
+    contact element's parameters [mu, d, κ]."""
     lay, n = LAYOUT, LAYOUT.n_q
+    n_in = lay.n_inequalities + lay.n_clearance
     K = len(knots)
     slot = {k: i for i, k in enumerate(knots)}  # DEL knot k -> its column in lam, gamma, ...
     elements = planner_elements(model, verbose)
     eq_rows = lambda i, a, b: np.arange(i * lay.n_equalities + a, i * lay.n_equalities + b)  # noqa: E731
     dropped = np.full(n, -1)
 
-    # interval q_a -> q_a+1 (its input u_a, u_N = u_0 in the periodic layout) feeds knots a and a+1
+    # interval q_a -> q_a+1 feeds knots a and a+1
     intervals = [a for a in range(Q.shape[1] - 1) if a in slot or a + 1 in slot]
     zero_lam = ca.SX.zeros(lay.n_lambda)
     z_int, rows_int = [], []
     for a in intervals:
         lam_a = lam[:, slot[a]] if a in slot else zero_lam
         lam_b = lam[:, slot[a + 1]] if a + 1 in slot else zero_lam
-        z_int.append(ca.vertcat(Q[:, a], Q[:, a + 1], u_volts[:, a % N], h, lam_a, lam_b))
+        z_int.append(ca.vertcat(Q[:, a], Q[:, a + 1], u_of_interval(a), h, lam_a, lam_b))
         rows_int.append(np.concatenate([eq_rows(slot[a], 0, n) if a in slot else dropped,
                                         eq_rows(slot[a + 1], 0, n) if a + 1 in slot else dropped]))
 
-    # contact of knot k (acting at q_k+1): DEL share, loops, g1; phi, g2; complementarities
+    # contact of knot k (acting at q_k+1): DEL share, loops, g1; phi, g2, clearance; complementarities
     z_con, rows_con = [], []
     for i, k in enumerate(knots):
         z_con.append(ca.vertcat(Q[:, k], Q[:, k + 1], gam[:, i], beta[:, i], psi[:, i], eta[:, i], s[:, i], h))
-        ineq = K * lay.n_equalities + i * lay.n_inequalities + np.arange(lay.n_inequalities)
-        comp = K * (lay.n_equalities + lay.n_inequalities) + i * lay.n_complementarities + np.arange(lay.n_complementarities)
+        ineq = K * lay.n_equalities + i * n_in + np.arange(n_in)
+        comp = K * (lay.n_equalities + n_in) + i * lay.n_complementarities + np.arange(lay.n_complementarities)
         rows_con.append(np.concatenate([eq_rows(i, 0, lay.n_equalities), ineq, comp]))
     groups = [ElementGroup(elements["interval"], ca.horzcat(*z_int), np.stack(rows_int, axis=1)),
-              ElementGroup(elements["contact"], ca.horzcat(*z_con), np.stack(rows_con, axis=1), p=ca.repmat(mu, 1, K))]
-    return groups, K * (lay.n_equalities + lay.n_inequalities + lay.n_complementarities)
+              ElementGroup(elements["contact"], ca.horzcat(*z_con), np.stack(rows_con, axis=1),
+                           p=ca.repmat(contact_p, 1, K))]
+    return groups, K * (lay.n_equalities + n_in + lay.n_complementarities)
 
 
 @dataclass
@@ -209,63 +226,176 @@ class Transcription:
     lbg: np.ndarray
     ubg: np.ndarray
     blocks: _Blocks
-    Q: ca.SX  # all knot configurations (38 x M), affine in x
-    U: ca.SX  # normalised inputs (8 x N)
+    Q: ca.SX  # the knot configurations the DEL knots see (38 x M), affine in x
+    U: ca.SX  # normalised inputs of the free intervals (8 x N, or N/2 with the trot symmetry)
+    u_intervals: list  # input (V) of each interval q_a -> q_a+1 that the elements see, a = 0 … M-2
     knots: list[int]
     p_value: np.ndarray
+    Q_cycle: ca.SX  # the whole plan's configurations (periodic: q_0 … q_N+1), unfolded by symmetry
+    U_cycle: ca.SX  # the whole plan's normalised inputs (8 x N)
+    mirror: object | None = None  # model.symmetry.Mirror of the trot layout
+
+
+def _layout(model, setup: ProblemSetup, var: _Blocks, q_lb, q_ub, centre: float, half: float):
+    """Decision variables of the configurations and inputs: (Q, U, u_intervals, knots, dx,
+    Q_cycle, U_cycle, mirror) of the setup's layout (module docstring)."""
+    n, N, g = LAYOUT.n_q, setup.n_intervals, setup.guess
+    e_x = lambda value: ca.vertcat(value, ca.SX.zeros(n - 1, 1))  # noqa: E731
+    if not setup.periodic:
+        if setup.q_start is None:
+            raise PlannerError("an aperiodic plan needs q_start (the configuration at rest)")
+        q_lb_all, q_ub_all = np.tile(q_lb[:, None], (1, N + 1)), np.tile(q_ub[:, None], (1, N + 1))
+        q_lb_all[:, :2] = q_ub_all[:, :2] = setup.q_start[:, None]
+        Q = var.add("q", (n, N + 1), q_lb_all, q_ub_all, g.q[: N + 1].T)
+        U = var.add("u", (LAYOUT.n_u, N), -1.0, 1.0, (np.asarray(g.u) - centre).T / half)
+        u_volts = centre + half * U
+        return Q, U, [u_volts[:, a] for a in range(N)], list(range(1, N)), ca.SX(0), Q, U, None
+    if setup.symmetry not in SYMMETRIES:
+        raise PlannerError(f"unknown symmetry {setup.symmetry!r}: use one of {SYMMETRIES}")
+    trot = setup.symmetry == "trot"
+    if setup.symmetry != "none" and N % 2:
+        raise PlannerError(f"the trot symmetry needs an even number of knots per cycle, got {N}")
+    n_free = N // 2 if trot else N
+    q_lb_free, q_ub_free = np.tile(q_lb[:, None], (1, n_free)), np.tile(q_ub[:, None], (1, n_free))
+    q_lb_free[0, 0] = q_ub_free[0, 0] = 0.0  # translation gauge: the cycle starts at x = 0
+    if setup.symmetry == "trot_inputs":
+        # the lateral gauge: the dynamics do not care where in y the robot walks; the half-cycle
+        # solution's place (the gait centred on y = 0) is kept
+        q_lb_free[1, 0] = q_ub_free[1, 0] = g.q[0, 1]
+    Qf = var.add("q", (n, n_free), q_lb_free, q_ub_free, g.q[:n_free].T)
+    dx = var.add("dx", (1, 1), -np.inf, np.inf, g.dx)
+    n_u = N if setup.symmetry == "none" else N // 2
+    U = var.add("u", (LAYOUT.n_u, n_u), -1.0, 1.0, (np.asarray(g.u[:n_u]) - centre).T / half)
+    if setup.symmetry == "none":
+        Q = ca.horzcat(Qf, Qf[:, 0] + e_x(dx), Qf[:, 1] + e_x(dx))
+        u_volts = centre + half * U
+        return Q, U, [u_volts[:, a % N] for a in range(N + 1)], list(range(1, N + 1)), dx, Q, U, None
+    from hamr_cosim.model.symmetry import mirror
+
+    m = mirror(model)
+    P = ca.DM(m.matrix(m.u_perm))
+    U_mirrored = P @ U
+    if setup.symmetry == "trot_inputs":
+        # the whole cycle's configurations, the inputs of its second half mirrored from the first
+        Q = ca.horzcat(Qf, Qf[:, 0] + e_x(dx), Qf[:, 1] + e_x(dx))
+        U_cycle = ca.horzcat(U, U_mirrored)
+        u_volts = centre + half * U_cycle
+        return Q, U, [u_volts[:, a % N] for a in range(N + 1)], list(range(1, N + 1)), dx, Q, U_cycle, None
+    S = ca.DM(m.matrix(m.q_perm, m.q_sign))
+    M = n_free
+    Q = ca.horzcat(Qf, S @ Qf[:, 0] + e_x(dx / 2), S @ Qf[:, 1] + e_x(dx / 2))
+    u_volts = centre + half * U
+    u_intervals = [u_volts[:, a] for a in range(M)] + [centre + half * U_mirrored[:, 0]]
+    Q_cycle = ca.horzcat(Qf, S @ Qf + ca.repmat(e_x(dx / 2), 1, M), Qf[:, 0] + e_x(dx), Qf[:, 1] + e_x(dx))
+    return Q, U, u_intervals, list(range(1, M + 1)), dx, Q_cycle, ca.horzcat(U, U_mirrored), m
 
 
 def transcribe(model, setup: ProblemSetup, verbose: bool = False) -> Transcription:
     lay = LAYOUT
-    n, N = lay.n_q, setup.n_intervals
     g = setup.guess
     centre, half = _u_normalisation(model)
     q_lb, q_ub = _q_bounds(model)
     var = _Blocks()
 
     h = var.add("h", (1, 1), setup.h_bounds[0], setup.h_bounds[1], g.h)
-    if setup.periodic:
-        n_free = N
-        q_lb_free, q_ub_free = np.tile(q_lb[:, None], (1, n_free)), np.tile(q_ub[:, None], (1, n_free))
-        q_lb_free[0, 0] = q_ub_free[0, 0] = 0.0  # translation gauge: the cycle starts at x = 0
-        Qf = var.add("q", (n, n_free), q_lb_free, q_ub_free, g.q[:n_free].T)
-        dx = var.add("dx", (1, 1), -np.inf, np.inf, g.dx)
-        shift = ca.vertcat(dx, ca.SX.zeros(n - 1, 1))
-        Q = ca.horzcat(Qf, Qf[:, 0] + shift, Qf[:, 1] + shift)
-        knots = list(range(1, N + 1))
-    else:
-        if setup.q_start is None:
-            raise PlannerError("an aperiodic plan needs q_start (the configuration at rest)")
-        q_lb_all, q_ub_all = np.tile(q_lb[:, None], (1, N + 1)), np.tile(q_ub[:, None], (1, N + 1))
-        q_lb_all[:, :2] = q_ub_all[:, :2] = setup.q_start[:, None]
-        Q = var.add("q", (n, N + 1), q_lb_all, q_ub_all, g.q[: N + 1].T)
-        dx = ca.SX(0)
-        knots = list(range(1, N))
+    Q, U, u_intervals, knots, dx, Q_cycle, U_cycle, sym = _layout(model, setup, var, q_lb, q_ub, centre, half)
     K = len(knots)
-    U = var.add("u", (lay.n_u, N), -1.0, 1.0, (np.asarray(g.u) - centre).T / half)
-    lam = var.add("lam", (lay.n_lambda, K), -np.inf, np.inf, g.lam.T * FORCE_SCALE)
-    gam = var.add("gamma", (lay.n_contacts, K), 0.0, np.inf, g.gamma.T * FORCE_SCALE)
-    beta = var.add("beta", (lay.n_beta, K), 0.0, np.inf, g.beta.T * FORCE_SCALE)
-    psi = var.add("psi", (lay.n_contacts, K), 0.0, np.inf, g.psi.T)
-    eta = var.add("eta", (lay.n_beta, K), 0.0, np.inf, g.eta.T)
-    s = var.add("s", (1, K), setup.s_min, np.inf, np.maximum(g.s, setup.s_min)[None, :])
+    lam = var.add("lam", (lay.n_lambda, K), -np.inf, np.inf, g.lam[:K].T * FORCE_SCALE)
+    gam = var.add("gamma", (lay.n_contacts, K), 0.0, np.inf, g.gamma[:K].T * FORCE_SCALE)
+    beta = var.add("beta", (lay.n_beta, K), 0.0, np.inf, g.beta[:K].T * FORCE_SCALE)
+    psi = var.add("psi", (lay.n_contacts, K), 0.0, np.inf, g.psi[:K].T)
+    eta = var.add("eta", (lay.n_beta, K), 0.0, np.inf, g.eta[:K].T)
+    s = var.add("s", (1, K), setup.s_min, np.inf, np.maximum(g.s[:K], setup.s_min)[None, :])
 
-    u_volts = centre + half * U
     n_cost = len(setup.cost_parameters)
-    p = ca.SX.sym("p", 2 + n_cost)  # mu, alpha, cost parameters
-    mu_p, alpha_p, cost_p = p[0], p[1], p[2:]
-    groups, n_g = _element_groups(model, Q, u_volts, h, lam, gam, beta, psi, eta, s, mu_p, knots, N, verbose)
-    objective = setup.cost(Q, u_volts, U, h, dx, cost_p) + alpha_p * ca.sum2(s)
+    p = ca.SX.sym("p", 4 + n_cost)  # mu, alpha, clearance d, clearance slope κ, cost parameters
+    mu_p, alpha_p, contact_p, cost_p = p[0], p[1], ca.vertcat(p[0], p[2], p[3]), p[4:]
+    groups, n_g = _element_groups(model, Q, lambda a: u_intervals[a], h, lam, gam, beta, psi, eta, s, contact_p,
+                                  knots, verbose)
+    # the paper's cost of the whole cycle; with the trot symmetry the mirrored half's slacks equal
+    # the planned half's
+    slack_share = 2.0 if sym is not None else 1.0
+    objective = (setup.cost(Q_cycle, centre + half * U_cycle, U_cycle, h, dx, cost_p)
+                 + slack_share * alpha_p * ca.sum2(s))
     x = ca.vertcat(*var.syms)
-    K_eq, K_in, K_comp = LAYOUT.n_equalities * K, LAYOUT.n_inequalities * K, LAYOUT.n_complementarities * K
+    K_eq, K_in, K_comp = lay.n_equalities * K, (lay.n_inequalities + lay.n_clearance) * K, lay.n_complementarities * K
     lbg = np.concatenate([np.zeros(K_eq), np.zeros(K_in), np.full(K_comp, -np.inf)])
     ubg = np.concatenate([np.zeros(K_eq), np.full(K_in, np.inf), np.zeros(K_comp)])
-    p_value = np.concatenate([[setup.mu, setup.alpha], setup.cost_parameters])
+    p_value = np.concatenate([[setup.mu, setup.alpha], clearance_parameters(setup), setup.cost_parameters])
     return Transcription(x=x, p=p, objective=objective, groups=groups, n_g=n_g, lbg=lbg, ubg=ubg, blocks=var, Q=Q, U=U,
-                         knots=knots, p_value=p_value)
+                         u_intervals=u_intervals, knots=knots, p_value=p_value, Q_cycle=Q_cycle, U_cycle=U_cycle,
+                         mirror=sym)
+
+
+# the clearance row of a setup without one: phi + 0 gamma + 1 mm >= 0, never active (phi >= 0)
+_NO_CLEARANCE = (-1.0, 0.0)
+
+
+def clearance_parameters(setup: ProblemSetup) -> tuple[float, float]:
+    """(d mm, κ mm/mN) of the contact element's clearance row (contact.py)."""
+    if setup.clearance_mm <= 0:
+        return _NO_CLEARANCE
+    if not setup.clearance_load_mN > 0:
+        raise PlannerError(f"clearance_load_mN must be positive, got {setup.clearance_load_mN}")
+    return setup.clearance_mm, setup.clearance_mm / setup.clearance_load_mN
+
+
+# The polish of a trot-symmetric plan starts at the unfolded half-cycle solution, so IPOPT starts
+# close to its barrier's end and keeps the point (bounds not pushed away, a small barrier parameter)
+POLISH_IPOPT = {"mu_init": 1e-6, "bound_push": 1e-10, "bound_frac": 1e-10, "slack_bound_push": 1e-10,
+                "slack_bound_frac": 1e-10}
+
+
+def projection_cost(n_q: int, n_knots: int, n_u: int, n_intervals: int):
+    """The polish's cost: the squared distance of the configurations (mm, rad) and normalised
+    inputs from the unfolded half-cycle solution's, which are its parameters."""
+    def cost(Q, u_volts, u_norm, h, dx, p):
+        q0 = ca.reshape(p[: n_q * n_knots], n_q, n_knots)
+        u0 = ca.reshape(p[n_q * n_knots:], n_u, n_intervals)
+        return ca.sumsqr(Q - q0) + ca.sumsqr(u_norm - u0)
+    return cost
 
 
 def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
+    """Solve a setup.  With the trot symmetry the half-cycle problem finds the gait; the whole
+    cycle is its mirror image, which the robot's dynamics satisfy to the chassis' products of
+    inertia only (they break the mirror symmetry by ~1e-5 of its kinetic energy, `model.symmetry`,
+    and leave the mirrored half's DEL rows at ~1e-5 N ms).  A polish then projects it onto the
+    exact dynamics: the nearest whole-cycle trajectory (configurations and inputs) that satisfies
+    every constraint, with the slack penalty kept.  (Minimising eq. 16 again over the whole cycle
+    instead leaves the symmetric gait, a saddle of the whole-cycle problem, for a lopsided one: 16 %
+    lower cost, 28 deg of turning in closed loop, measured at 10 Hz on card-stock; so does keeping
+    the inputs mirrored, through the lateral sway.)"""
+    sol = _solve(model, setup, verbose)
+    if setup.symmetry != "trot" or not sol.success:
+        return sol
+    centre, half = _u_normalisation(model)
+    N = setup.n_intervals
+    guess = Guess(q=sol.q, u=sol.u, lam=sol.lam, gamma=sol.gamma, beta=sol.beta, psi=sol.psi, eta=sol.eta,
+                  s=np.maximum(sol.s, setup.s_min), h=sol.h, dx=sol.dx)
+    target = np.concatenate([sol.q.T.reshape(-1, order="F"), ((sol.u - centre) / half).T.reshape(-1, order="F")])
+    polish = replace(setup, symmetry="none", guess=guess, ipopt={**setup.ipopt, **POLISH_IPOPT},
+                     cost=projection_cost(LAYOUT.n_q, len(sol.q), LAYOUT.n_u, N), cost_key="projection",
+                     cost_parameters=target)
+    polished = _solve(model, polish, verbose)
+    if not polished.success:
+        sol.status = f"{sol.status}; polish: {polished.status}"
+        sol.success = False
+        return sol
+    polished.stages = {
+        "half_cycle": {"iterations": sol.iterations, "status": sol.status, "objective": sol.objective},
+        "polish": {"iterations": polished.iterations, "status": polished.status,
+                   "distance": float(np.sqrt(max(polished.objective - setup.alpha * np.sum(polished.s), 0.0))),
+                   "max_configuration_change": float(np.abs(polished.q - sol.q).max())},
+    }
+    polished.objective = sol.objective  # eq. 16 of the gait (the polish moves it by ~1e-5)
+    polished.iterations += sol.iterations
+    polished.solve_time_s += sol.solve_time_s
+    polished.build_time_s += sol.build_time_s
+    return polished
+
+
+def _solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
     t_build = time.perf_counter()
     N = setup.n_intervals
     centre, half = _u_normalisation(model)
@@ -297,13 +427,13 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         "print_time": False,
     }
     options.update({f"ipopt.{k}" if not k.startswith("ipopt.") else k: v for k, v in setup.ipopt.items()})
-    key = (id(model), setup.periodic, N, setup.cost_key, len(nlp.p_value),
+    key = (id(model), setup.periodic, setup.symmetry, N, setup.cost_key, len(nlp.p_value),
            tuple(sorted((k, str(v)) for k, v in options.items())))
     if key not in _SOLVERS:
         problem = SeparableNLP(x, nlp.p, nlp.objective, nlp.groups, nlp.n_g)
         _SOLVERS[key] = (ca.nlpsol("contact_implicit_plan", "ipopt", problem.nlp(), {**options, **problem.solver_options()}),
-                         ca.Function("Q", [x], [nlp.Q]))
-    solver, q_of_x = _SOLVERS[key]
+                         ca.Function("cycle", [x], [nlp.Q_cycle, nlp.U_cycle]))
+    solver, cycle_of_x = _SOLVERS[key]
     build_time = time.perf_counter() - t_build
 
     x0 = np.concatenate(var.x0)
@@ -315,19 +445,27 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
     stats = solver.stats()
     xs = np.asarray(sol["x"]).ravel()
 
-    q_all = np.asarray(q_of_x(xs)).T
-    beta_n = var.get(xs, "beta").T / FORCE_SCALE
+    q_cycle, u_cycle = (np.asarray(a).T for a in cycle_of_x(xs))
+    knot_values = {
+        "lam": var.get(xs, "lam").T / FORCE_SCALE, "gamma": var.get(xs, "gamma").T / FORCE_SCALE,
+        "beta": var.get(xs, "beta").T / FORCE_SCALE, "psi": var.get(xs, "psi").T, "eta": var.get(xs, "eta").T,
+        "s": var.get(xs, "s").reshape(-1, 1),
+    }
+    if nlp.mirror is not None:
+        knot_values = unfold_knots(nlp.mirror, knot_values)
+        knots = list(range(1, N + 1))
+    beta_n = knot_values["beta"]
     b = np.stack([np.concatenate([[bj[0] - bj[2], bj[1] - bj[3]] for bj in row.reshape(4, 4)]) for row in beta_n])
     return Solution(
-        q=q_all,
-        u=(centre + half * var.get(xs, "u")).T,
-        lam=var.get(xs, "lam").T / FORCE_SCALE,
-        gamma=var.get(xs, "gamma").T / FORCE_SCALE,
+        q=q_cycle,
+        u=centre + half * u_cycle,
+        lam=knot_values["lam"],
+        gamma=knot_values["gamma"],
         beta=beta_n,
         b=b,
-        psi=var.get(xs, "psi").T,
-        eta=var.get(xs, "eta").T,
-        s=var.get(xs, "s").ravel(),
+        psi=knot_values["psi"],
+        eta=knot_values["eta"],
+        s=knot_values["s"].ravel(),
         h=float(var.get(xs, "h").ravel()[0]),
         dx=float(var.get(xs, "dx").ravel()[0]) if setup.periodic else 0.0,
         objective=float(sol["f"]),
@@ -340,3 +478,12 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         n_constraints=len(lbg),
         knots=knots,
     )
+
+
+def unfold_knots(mirror, values: dict) -> dict:
+    """The trot layout's knot values (knots 1 … M, rows) completed to the whole cycle: knot M + j
+    is the mirror image of knot j (loop forces by the loop rows' signs, contact per foot with the
+    y directions swapped)."""
+    maps = {"lam": mirror.lam, "gamma": mirror.feet, "psi": mirror.feet, "beta": mirror.directions,
+            "eta": mirror.directions, "s": lambda v: v}
+    return {name: np.vstack([rows, maps[name](rows)]) for name, rows in values.items()}

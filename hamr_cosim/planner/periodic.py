@@ -24,7 +24,7 @@ from hamr_cosim.planner.nlp import Guess, ProblemSetup
 
 def gait_setup(model, frequency_hz: float, mu: float, n_intervals: int = 30, goal_mm: float = 10.0,
                Q11: float = 20.0, c1: float = 20.0, alpha: float = 100.0, guess_advance_mm: float | None = None,
-               ipopt: dict | None = None) -> ProblemSetup:
+               ipopt: dict | None = None, symmetry: str = "trot") -> ProblemSetup:
     period_ms = 1e3 / frequency_hz
     h = period_ms / n_intervals
     trot = heuristic_trot(frequency_hz, knots_per_cycle=n_intervals, model=model)
@@ -64,4 +64,5 @@ def gait_setup(model, frequency_hz: float, mu: float, n_intervals: int = 30, goa
 
     parameters = np.concatenate([[goal_mm, Q11, c1], final_q, final_qd])
     return ProblemSetup(periodic=True, n_intervals=n_intervals, mu=mu, h=h, h_bounds=(h, h), alpha=alpha,
-                        cost=cost, guess=guess, ipopt=ipopt or {}, cost_key="gait-eq16", cost_parameters=parameters)
+                        cost=cost, guess=guess, ipopt=ipopt or {}, cost_key="gait-eq16", cost_parameters=parameters,
+                        symmetry=symmetry)

@@ -89,11 +89,34 @@ class ContactStepper:
         return Resimulation(np.asarray(qs), np.asarray(gammas), np.asarray(slacks), failures)
 
 
-def resimulate_plan(model, plan, cycles: int = 1, stepper: ContactStepper | None = None) -> dict:
+def plan_step_guesses(plan, steps: int) -> np.ndarray:
+    """Each step's unknowns (q_k+1, λ, γ, β, ψ, η in the NLP's mN, s) as the plan has them: a
+    starting point for the stepper at each step (it still solves the exact complementarity step;
+    a plan whose feet jump between knots, as the swing clearance makes them, is not found from a
+    constant-velocity guess)."""
+    q, n = plan.array("q"), len(plan.u)
+    blocks = [plan.array(k) * (FORCE_SCALE if k in ("lam", "gamma", "beta") else 1.0)
+              for k in ("lam", "gamma", "beta", "psi", "eta")]
+    slacks = plan.array("s")
+    dx = q[n, 0] - q[0, 0] if plan.periodic else 0.0
+    out = []
+    for k in range(1, steps + 1):
+        j = (k - 1) % len(blocks[0])  # DEL knot k (1-based) is row k-1; periodic plans wrap
+        cycle = (k + 1) // n if plan.periodic else 0
+        q_next = q[(k + 1) % n if plan.periodic else min(k + 1, len(q) - 1)].copy()
+        q_next[0] += dx * cycle
+        out.append(np.concatenate([q_next, *[b[j] for b in blocks], [max(slacks[j], 1e-3)]]))
+    return np.asarray(out)
+
+
+def resimulate_plan(model, plan, cycles: int = 1, stepper: ContactStepper | None = None,
+                    guess_from_plan: bool = False) -> dict:
     """Re-simulate a plan's inputs from its first two knots; compare the chassis with the plan.
 
     Periodic plans repeat their inputs for `cycles` cycles (the planned chassis shifted by the
-    planned advance per cycle); jumps run their horizon once.  Returns the errors and the trajectory.
+    planned advance per cycle); jumps run their horizon once.  Each step starts from the previous
+    step's solution, or with `guess_from_plan` from the plan's own knot (`plan_step_guesses`).
+    Returns the errors and the trajectory.
     """
     stepper = stepper or ContactStepper(model)
     q_plan = plan.array("q")
@@ -108,7 +131,8 @@ def resimulate_plan(model, plan, cycles: int = 1, stepper: ContactStepper | None
         steps = n - 1
         u_seq = u
         reference = list(q_plan[: n + 1])
-    sim = stepper.simulate(q_plan[0], q_plan[1], u_seq, plan.h_ms, plan.mu)
+    guesses = plan_step_guesses(plan, len(u_seq) - 1) if guess_from_plan else None
+    sim = stepper.simulate(q_plan[0], q_plan[1], u_seq, plan.h_ms, plan.mu, guesses)
     reference = np.asarray(reference)[: len(sim.q)]
     err = sim.q[:, :6] - reference[:, :6]
     per_cycle = []

@@ -28,6 +28,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 # Bounds that keep a plan meaningful: h = 1/(f·knots) between 0.1 ms and 50 ms (the model's fastest
 # modes are ~1 kHz flexure modes, the slowest gait the paper plans is 2 Hz).
 MIN_STEP_MS, MAX_STEP_MS = 0.1, 50.0
+# Swing clearance of the gaits: well above the closed loop's leg-z tracking error (0.2-0.6 mm RMS
+# measured with the first gains), well below the lift range (leg z -1.9 ... +3.3 mm)
+DEFAULT_GAIT_CLEARANCE_MM = 0.5
 
 
 class ScenarioError(ValueError):
@@ -63,6 +66,12 @@ class PlanSpec(_Strict):
     goal_mm: float = Field(10.0, description="gait: chassis advance per cycle of the goal state x_g")
     apex_mm: float = Field(24.0, gt=0.0, description="jump: COM apex height of the goal state")
     duration_s: float = Field(0.09, gt=0.0, le=1.0, description="jump: horizon (initial; h is a decision variable)")
+    symmetry: Literal["trot", "none"] | None = Field(
+        None, description="gait: 'trot' plans half a cycle, the other half its mirror image (default); 'none' the whole cycle")
+    clearance_mm: float | None = Field(
+        None, ge=0.0, le=5.0, description="swing clearance d: an unloaded foot is at least this high (gait default 0.5; 0: off)")
+    clearance_load_mN: float = Field(
+        1.0, gt=0.0, le=14.0, description="a foot carrying at least this normal force may stay on the ground")
     weights: Weights = Field(default_factory=Weights)
     solver: SolverSpec = Field(default_factory=SolverSpec)
 
@@ -78,9 +87,29 @@ class PlanSpec(_Strict):
                     f"{step_ms:.3g} ms, outside {MIN_STEP_MS}..{MAX_STEP_MS} ms; choose a frequency between "
                     f"{1e3 / (MAX_STEP_MS * self.knots):.3g} and {1e3 / (MIN_STEP_MS * self.knots):.3g} Hz or change plan.knots"
                 )
-        elif self.frequency_hz is not None:
-            raise ValueError("plan.frequency_hz: a jump has no stride frequency; remove the key (set plan.duration_s instead)")
+            if self.gait_symmetry == "trot" and self.knots % 2:
+                raise ValueError(f"plan.knots: the trot symmetry plans half a cycle, so knots must be even (got "
+                                 f"{self.knots}); use {self.knots + 1}, or set plan.symmetry = \"none\"")
+        else:
+            if self.frequency_hz is not None:
+                raise ValueError("plan.frequency_hz: a jump has no stride frequency; remove the key (set plan.duration_s instead)")
+            if self.symmetry == "trot":
+                raise ValueError("plan.symmetry: the trot symmetry is a gait's; remove the key for a jump")
         return self
+
+    @property
+    def gait_symmetry(self) -> str:
+        """The layout's symmetry: a gait's default is the trot's glide reflection."""
+        if self.behaviour != "gait":
+            return "none"
+        return self.symmetry or "trot"
+
+    @property
+    def swing_clearance_mm(self) -> float:
+        """d of the clearance condition: 0.5 mm for gaits unless set, off for the jump unless set."""
+        if self.clearance_mm is not None:
+            return self.clearance_mm
+        return DEFAULT_GAIT_CLEARANCE_MM if self.behaviour == "gait" else 0.0
 
 
 class PlanScenario(BaseModel):
