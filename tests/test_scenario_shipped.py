@@ -13,7 +13,10 @@ from hamr_cosim.scenario.loader import ENDPOINT
 SHIPPED = sorted(SCENARIO_DIR.glob("*.toml"))
 # the open-loop baselines; the paper's gaits and the jump extend the baseline with a plan (below)
 OPEN_LOOP = [p for p in SHIPPED if "extends" not in tomllib.loads(p.read_text())]
-PLANNED = [p for p in SHIPPED if p not in OPEN_LOOP]
+# the paper's "manually tuned" comparison: the heuristic trot at each gait's frequency and surface
+HEURISTIC = [p for p in SHIPPED if p.stem.startswith("heuristic-")]
+PLANNED = [p for p in SHIPPED if p not in OPEN_LOOP and p not in HEURISTIC]
+SURFACES = {"teflon": 0.29, "cardstock": 0.51, "sandpaper": 1.02}
 
 
 def test_the_baseline_and_one_scenario_per_circuit_model_ship():
@@ -44,6 +47,21 @@ def test_swapping_the_circuit_model_is_one_line():
         assert len(body) == 2 and all("fmu = \"fmus/build/" in ln for ln in body), changed
 
 
+@pytest.mark.parametrize("path", HEURISTIC, ids=[p.stem for p in HEURISTIC])
+def test_each_paper_gait_has_its_heuristic_baseline(path):
+    from hamr_cosim.scenario.loader import read_scenario_document
+
+    spec = Scenario.model_validate(read_scenario_document(path))
+    _, frequency, surface = path.stem.split("-")
+    assert spec.name == path.stem and (SCENARIO_DIR / f"gait-{frequency}-{surface}.toml").is_file()
+    assert spec.plan.source == "heuristic" and spec.plan.frequency_hz == float(frequency.removesuffix("hz"))
+    assert spec.surface.mu == pytest.approx(SURFACES[surface])
+    assert spec.gains.Kp_swing == spec.gains.Kp_lift == spec.gains.Kd_swing == spec.gains.Kd_lift == 0.0
+    assert spec.duration_cycles == 15
+    # the ramp's two cycles are left out, as in the gait it is compared with
+    assert spec.gains.ramp_time * spec.plan.frequency_hz == pytest.approx(2.0) and spec.metrics.skip_cycles == 2
+
+
 @pytest.mark.parametrize("path", PLANNED, ids=[p.stem for p in PLANNED])
 def test_paper_gaits_extend_the_baseline_with_their_plan_surface_and_gains(path):
     from hamr_cosim.scenario.loader import read_scenario_document
@@ -53,7 +71,7 @@ def test_paper_gaits_extend_the_baseline_with_their_plan_surface_and_gains(path)
     assert set(spec.fmus) == {"controller", "piezo_drive", "mechanics", "mocap", "encoder"}
     assert spec.plan.source == "planned"
     assert spec.gains.Kp_swing > 0 and spec.gains.Kd_lift > 0  # closed loop (eq. 22)
-    surface = {"teflon": 0.29, "cardstock": 0.51, "sandpaper": 1.02}[path.stem.split("-")[-1]]
+    surface = SURFACES[path.stem.split("-")[-1]]
     assert spec.surface.mu == pytest.approx(surface)
     if spec.plan.behaviour == "gait":
         assert spec.plan.frequency_hz == float(path.stem.split("-")[1].removesuffix("hz"))
