@@ -56,32 +56,44 @@ def main() -> None:
 
 
 def table(names, cycles: int) -> None:
-    """Gait table of the committed plans (scenarios/plans/), with the contact time-stepper's
-    re-simulation error of the chassis position (first cycle, and the last of `cycles`)."""
+    """Markdown table of the committed plans (scenarios/plans/): advance, slip at the foot tip and
+    at the marker, the lowest foot's swing height, solve figures, the contact time-stepper's
+    re-simulation error of the chassis (first cycle and the last of `cycles`, each step started at
+    the plan's knot), and one cycle replayed open loop in the mechanics FMU (advance ratio,
+    largest chassis error)."""
+    from hamr_cosim.cosim.replay import replay_plan
+    from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR
     from hamr_cosim.model import load_model
     from hamr_cosim.planner.plan import Plan
     from hamr_cosim.planner.resimulate import ContactStepper, resimulate_plan
 
     model = load_model()
     stepper = ContactStepper(model)
-    print(f"{'plan':22s} {'mm/cycle':>8s} {'slip':>6s} {'solve s':>7s} {'iter':>5s} {'vars':>6s} {'cons':>6s} "
-          f"{'resim 1st':>9s} {'resim last':>10s}  status")
+    mechanics = DEFAULT_BUILD_DIR / "sfb_mechanics.fmu"
+    print("| plan | knots (h ms) | mm/cycle | slip tip / marker | min swing mm | solve s | iterations | variables / constraints "
+          "| re-sim 1st / last cycle (mm) | FMU replay, 1 cycle: advance, chassis mm |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in names:
         path = SCENARIO_DIR / "plans" / f"{name}.plan.json"
         if not path.is_file():
-            print(f"{name:22s} (no committed plan)")
+            print(f"| {name} | (no committed plan) |")
             continue
         plan = Plan.read(path)
-        sim = resimulate_plan(model, plan, cycles=cycles if plan.periodic else 1, stepper=stepper)
+        sim = resimulate_plan(model, plan, cycles=cycles if plan.periodic else 1, stepper=stepper, guess_from_plan=True)
+        replay = replay_plan(plan, mechanics, cycles=1.0, input_mode="midpoint").summary()
         s, m = plan.solver, plan.metrics
+        knots = f"{len(plan.u)} ({plan.h_ms:.3g})"
         if plan.periodic:
-            figures = f"{m['mean_velocity_mm_per_cycle']:8.2f} {m['slip']:6.3f}"
-            errors = f"{sim['per_cycle_position_error_mm'][0]:9.2e} {sim['per_cycle_position_error_mm'][-1]:10.2e}"
+            figures = (f"{m['mean_velocity_mm_per_cycle']:.2f} | {m['slip']:.3f} / {m['slip_marker']:.3f} | "
+                       f"{m['min_swing_height_mm']:.2f}")
+            errors = f"{sim['per_cycle_position_error_mm'][0]:.2g} / {sim['per_cycle_position_error_mm'][-1]:.2g}"
+            fmu = f"{replay['advance_ratio']:.2f}, {replay['chassis_mm']:.2f}"
         else:
-            figures = f"apex {m['apex_com_mm']:.2f} mm ({m['apex_ratio']:.2f}x)"
-            errors = f"{sim['max_position_error_mm']:9.2e} {'':10s}"
-        print(f"{name:22s} {figures} {s['solve_time_s']:7.0f} {s['iterations']:5d} {s['n_variables']:6d} "
-              f"{s['n_constraints']:6d} {errors}  {s['status']}", flush=True)
+            figures = f"COM apex {m['apex_com_mm']:.2f} mm ({m['apex_ratio']:.2f} x standing) | | "
+            errors = f"{sim['max_position_error_mm']:.2g}"
+            fmu = f"chassis {replay['chassis_mm']:.2f}"
+        print(f"| {name} | {knots} | {figures} | {s['solve_time_s']:.0f} | {s['iterations']} | "
+              f"{s['n_variables']} / {s['n_constraints']} | {errors} | {fmu} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -183,8 +183,14 @@ def plan_command(
     """Plan a gait or the jump with the variational contact-implicit optimiser (cached by content hash)."""
     from hamr_cosim.planner import plan_scenario
 
-    with _scenario_errors_exit_2():
-        plan, path = plan_scenario(scenario, out=out, use_cache=not no_cache, verbose=verbose)
+    from hamr_cosim.planner.nlp import PlannerError
+
+    try:
+        with _scenario_errors_exit_2():
+            plan, path = plan_scenario(scenario, out=out, use_cache=not no_cache, verbose=verbose)
+    except (PlannerError, RuntimeError) as err:  # the solver's own errors: one message, no traceback
+        typer.echo(f"error: planning {scenario} failed: {str(err).strip().splitlines()[-1]}", err=True)
+        raise typer.Exit(1) from None
     s = plan.solver
     typer.echo(f"{plan.name}: {s['status']} after {s['iterations']} iterations, {s['solve_time_s']:.1f} s "
                f"({s['n_variables']} variables, {s['n_constraints']} constraints)")

@@ -26,3 +26,28 @@ def test_model_info_with_a_broken_sidecar_names_it(tmp_path):
     result = subprocess.run([*CLI, "model", "info", "--sidecar", str(bad)], capture_output=True, text=True)
     assert result.returncode == 2
     assert str(bad) in result.stderr and "Traceback" not in result.stderr
+
+
+def test_tune_prints_the_gains_and_writes_the_plots(tmp_path):
+    """`hamr-cosim tune SCENARIO --out DIR`: gains and margins for the scenario's frequency and
+    surface, gains.json and the PNG plots; the shipped 10 Hz gait uses those gains."""
+    import tomllib
+
+    from hamr_cosim.paths import SCENARIO_DIR
+
+    scenario = SCENARIO_DIR / "gait-10hz-cardstock.toml"
+    result = subprocess.run([*CLI, "tune", str(scenario), "--out", str(tmp_path)], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "Kp =" in result.stdout and "phase margin" in result.stdout and "10 Hz" in result.stdout
+    gains = json.loads((tmp_path / "gains.json").read_text())["gains"]
+    for name in ("bode.png", "step.png"):
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    shipped = tomllib.loads(scenario.read_text())["gains"]
+    for dof in ("swing", "lift"):
+        assert shipped[f"Kp_{dof}"] == pytest.approx(gains[dof]["Kp_V_per_mm"], rel=1e-3)
+        assert shipped[f"Kd_{dof}"] == pytest.approx(gains[dof]["Kd_V_s_per_mm"], rel=1e-3)
+
+
+def test_tune_refuses_to_verify_without_a_folder():
+    result = subprocess.run([*CLI, "tune", "--verify"], capture_output=True, text=True)
+    assert result.returncode == 2 and "--out" in result.stderr and "Traceback" not in result.stderr

@@ -301,3 +301,53 @@ def test_results_io_leaves_ctrl_c_to_python(tmp_path):
         done.set()
         watcher.join()
     assert seen == {before}
+
+
+class _InputsRecorder:
+    """Stands in for a running FMU: the inputs the master fills, the slopes it hands over."""
+
+    def __init__(self, n):
+        self.in_values = np.zeros(n)
+        self.slopes = []
+
+    def set_input_derivatives(self, vrs, slopes):
+        self.slopes.append((list(vrs), list(slopes)))
+
+
+def test_extrapolated_inputs_get_their_sources_slope_and_a_stale_source_is_extrapolated():
+    """Input 0 from a source of the master's rate (v = 2 t), input 1 held as FMI says, input 2 from
+    a source publishing every 5th step (v = 3 t at its points): each extrapolated input gets the
+    slope of its source's last two publications, and between them starts from the extrapolation."""
+    from types import SimpleNamespace
+
+    from hamr_cosim.cosim.master import _Slot
+
+    fmu = _InputsRecorder(3)
+    role = SimpleNamespace(feedthrough={}, outputs=[])
+    slot = _Slot(role, fmu, in_vrs=[10, 11, 12], src_idx=np.arange(3), delayed=np.zeros(3, bool), factor=np.ones(3),
+                 out_vrs=[], out_slice=slice(0, 0), extrapolated=[True, False, True], src_ratio=[1, 1, 5])
+    H = 0.001
+    seen = []
+    for k in range(16):
+        t = k * H
+        published = 3.0 * (t // (5 * H)) * 5 * H  # the slow source's value, held between its points
+        fmu.in_values[:] = [2.0 * t, 7.0, published]
+        slot.extrapolate(k, t)
+        seen.append(fmu.in_values.copy())
+        slot.send_slopes()
+    assert fmu.slopes[0] == ([10, 12], [0.0, 0.0])  # no history yet: held
+    assert fmu.slopes[3][1][0] == pytest.approx(2.0)
+    assert all(s[0] == [10, 12] for s in fmu.slopes)  # input 1 is never given a slope
+    assert fmu.slopes[12][1][1] == pytest.approx(3.0)  # after the slow source's second publication
+    assert seen[12][2] == pytest.approx(3.0 * 12 * H)  # from 11 ms: between publications, extrapolated
+    assert seen[10][2] == pytest.approx(3.0 * 10 * H) and seen[12][1] == 7.0
+
+
+def test_a_connection_is_delayed_or_extrapolated_not_both(test_fmus, tmp_path):
+    from hamr_cosim.scenario import ScenarioError
+
+    text = toy_loop_toml(test_fmus).replace('to = "piezo_drive.tip_velocity"',
+                                            'to = "piezo_drive.tip_velocity"\ndelay = true\nextrapolate = true', 1)
+    assert "extrapolate = true" in text
+    with pytest.raises(ScenarioError, match="delayed or extrapolated"):
+        validate_scenario(write(tmp_path / "both.toml", text))

@@ -100,5 +100,8 @@ def test_estimator_removes_the_mocap_latency(model, built_fmus):
     true, estimate, delayed = steady[:, 17:21], steady[:, 21:25], steady[:, 25:29]
     estimate_error = np.sqrt(np.mean((estimate - true) ** 2))
     delayed_error = np.sqrt(np.mean((delayed - true) ** 2))
+    print(f"estimate {estimate_error:.4f} mm RMS, delayed mocap {delayed_error:.3f} mm RMS")
     assert delayed_error > 0.5  # mm: 11 ms is a tenth of the 10 Hz cycle
-    assert estimate_error < 0.1 * delayed_error, (estimate_error, delayed_error)
+    # the window reaches back to the frame's time stamp (11.2 ms here, the mocap stepped at 0.4 ms):
+    # what is left is the trapezoid rule's and H's interpolation error
+    assert estimate_error < 0.005 * delayed_error, (estimate_error, delayed_error)  # measured 0.0015

@@ -69,3 +69,55 @@ def test_bad_parameter_is_an_error_not_a_crash(built_fmus):
 
     with pytest.raises(FMICallException):
         FmuHarness(built_fmus["sfb_mechanics"], {"substeps": 0})
+
+
+def test_a_held_chassis_stays_put_while_its_legs_move(model, built_fmus):
+    """hold_chassis: the test mount of the gain verification. Feet 5 mm up, +20 V on the FL swing
+    actuator against a run at neutral drive: the chassis does not move, the leg moves by the
+    model's static gain (0.0294 mm/V, tests/test_tuning.py)."""
+    def run(volts):
+        with FmuHarness(built_fmus["sfb_mechanics"], {"hold_chassis": 1.0, "initial_height_offset": 5.0}) as h:
+            start = [h.get(f"chassis_{a}") for a in ("x", "y", "z", "roll", "pitch", "yaw")]
+            u = np.full(8, 112.5)
+            u[0] = volts
+            h.set_vector("u_act", u)
+            legs = []
+            for k in range(750):  # 0.3 s; the last 0.1 s averaged (the modes near 85 and 112 Hz ring down slowly)
+                h.step(DT)
+                if k >= 500:
+                    legs.append(h.get_vector("leg_x", 4))
+            pose = [h.get(f"chassis_{a}") for a in ("x", "y", "z", "roll", "pitch", "yaw")]
+            return start, pose, np.mean(legs, axis=0)
+
+    start, pose, legs_step = run(132.5)
+    np.testing.assert_allclose(pose, start, atol=1e-12)
+    _, _, legs_neutral = run(112.5)
+    assert abs(legs_step[0] - legs_neutral[0]) == pytest.approx(20 * 0.0294, rel=0.05)
+    np.testing.assert_allclose(legs_step[1:], legs_neutral[1:], atol=1e-6)  # the other legs are on the mount
+
+
+def test_a_start_deep_in_the_ground_does_not_break_the_newton_iteration(built_fmus, model):
+    """0.8 mm of penetration: exp(delta / width) overflowed in the contact's softplus (0.7 mm at
+    the 1 um width) and Newton stopped on NaN; it must push the robot out instead."""
+    q = model.statics.standing_equilibrium.q.copy()
+    q[2] -= 0.8
+    params = {f"start_q[{k + 1}]": float(v) for k, v in enumerate(q)}
+    with FmuHarness(built_fmus["sfb_mechanics"], params) as h:
+        for _ in range(100):
+            h.step(DT)
+        assert np.isfinite(h.get("com_z")) and h.get_vector("foot_z", 4).min() > -0.8
+        splits = h.fmu.getReal([h.vars["step_splits"].valueReference])[0]
+    assert splits >= 0
+
+
+def test_start_state_parameters_set_the_initial_configuration_and_velocity(built_fmus, model):
+    q = model.statics.standing_equilibrium.q.copy()
+    q[0] += 3.0
+    v = np.zeros(38)
+    v[0] = 0.05  # mm/ms = 50 mm/s forward
+    params = {**{f"start_q[{k + 1}]": float(x) for k, x in enumerate(q)},
+              **{f"start_v[{k + 1}]": float(x) for k, x in enumerate(v)}, "initial_height_offset": 20.0}
+    with FmuHarness(built_fmus["sfb_mechanics"], params) as h:
+        assert h.get("chassis_x") == pytest.approx(3.0)
+        h.step(DT)
+        assert h.get("chassis_x") == pytest.approx(3.0 + 0.05 * 0.4, rel=1e-3)  # in the air: it coasts

@@ -67,3 +67,38 @@ def test_drive_energy_is_the_integral_of_u_times_i():
     w = 2 * np.pi * 10
     u1, i1 = 200 * np.sin(w * t), 2e-3 * np.sin(w * t)  # in phase: mean power U I / 2
     assert m.drive_energy(t, u1, i1) == pytest.approx(200 * 2e-3 / 2 * 2.0, rel=1e-4)
+
+
+def test_velocity_along_the_heading_of_a_robot_walking_at_an_angle():
+    """A robot walking straight at 30 deg to world x, 6 mm per cycle along its heading, with a
+    +-5 deg yaw wiggle each cycle: world x shows 6 cos 30 = 5.196, the heading 6 exactly."""
+    f, T = 10.0, 0.1
+    t = np.arange(0, 1.0 + 1e-12, 0.0002)
+    heading = np.radians(30.0)
+    s = 6.0 * t / T
+    x, y = s * np.cos(heading), s * np.sin(heading)
+    yaw = heading + np.radians(5.0) * np.sin(2 * np.pi * t / T)
+    along = m.per_cycle_heading_displacement(t, x, y, yaw, f)
+    assert along == pytest.approx(6.0, abs=1e-3)
+    assert m.per_cycle_displacement(t, x, f) == pytest.approx(6.0 * np.cos(heading), abs=1e-9)
+    assert m.yaw_drift_deg(t, yaw, f) == pytest.approx(0.0, abs=1e-6)  # the wiggle is not drift
+
+
+def test_yaw_drift_is_the_turn_of_the_cycle_mean_heading():
+    f, T = 10.0, 0.1
+    t = np.arange(0, 1.5 + 1e-12, 0.0004)
+    yaw = np.radians(2.0) * t / T + np.radians(3.0) * np.sin(2 * np.pi * t / T)  # 2 deg per cycle
+    assert m.yaw_drift_deg(t, yaw, f, skip_cycles=2) == pytest.approx(2.0 * 12, abs=1e-6)  # cycles 3 .. 15
+    wrapped = np.angle(np.exp(1j * (np.pi - 0.1 + np.radians(2.0) * t / T)))  # crosses +-180 deg
+    assert m.yaw_drift_deg(t, wrapped, f) == pytest.approx(2.0 * 14, abs=1e-6)
+    assert np.isnan(m.yaw_drift_deg(t, yaw, f, skip_cycles=40))
+
+
+def test_tilt_and_average_input_power():
+    t = np.linspace(0, 1.0, 2001)
+    roll, pitch = np.radians(10.0) * np.sin(t), np.radians(-50.0) * t
+    assert m.max_tilt_deg(roll, pitch) == pytest.approx(50.0)
+    u = np.full((len(t), 8), 100.0)
+    i = np.where(t[:, None] < 0.5, 0.0, 1e-3) * np.ones((1, 8))  # the drive draws power only from 0.5 s
+    assert m.average_input_power(t, u, i, t0=0.5) == pytest.approx(8 * 100 * 1e-3, rel=1e-3)
+    assert m.average_input_power(t, u, i) == pytest.approx(8 * 100 * 1e-3 / 2, rel=2e-3)

@@ -145,7 +145,7 @@ def test_planner_derivatives_equal_casadi_ad_of_the_knot_equations(model, layout
         setup = jump_setup(model, 0.51, n_intervals=4)
     else:
         setup = gait_setup(model, 10, 0.51, n_intervals=4, symmetry="trot" if layout == "trot" else "none")
-        setup.clearance_mm, setup.clearance_load_mN = 0.5, 1.0
+        setup.clearance_mm, setup.clearance_load_mN, setup.lift_mm = 0.5, 1.0, 0.2
     nlp = transcribe(model, setup)
     m, Q = nlp.blocks.matrices, nlp.Q
     d, slope = clearance_parameters(setup)
@@ -159,6 +159,11 @@ def test_planner_derivatives_equal_casadi_ad_of_the_knot_equations(model, layout
         for part, value in zip(rows, (eq, ca.vertcat(ineq, clearance), comp)):
             part.append(value)
     g_ref = ca.vertcat(*[ca.vertcat(*part) for part in rows])
+    if layout != "aperiodic":  # the lift rows: each foot's heights over one cycle (a pair's with the symmetry)
+        phi = [model.kinematics.functions["phi"](Q[:, k + 1]) for k in nlp.knots]
+        total = sum(phi[1:], phi[0])
+        g_ref = ca.vertcat(g_ref, ca.vertcat(total[0] + total[2], total[1] + total[3]) if layout == "trot" else total)
+        assert np.all(nlp.lbg[-(2 if layout == "trot" else 4):] == pytest.approx(4 * 0.2))
     assert g_ref.numel() == nlp.n_g
     assert list(nlp.p_value[2:4]) == [d, slope]
 

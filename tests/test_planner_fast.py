@@ -7,6 +7,8 @@ import json
 import numpy as np
 import pytest
 
+from test_planner_plans import check_playback_rows
+
 from hamr_cosim.gaits import read_plan_csv
 from hamr_cosim.planner import plan_scenario
 from hamr_cosim.planner.checks import residuals
@@ -63,9 +65,8 @@ def test_plan_files_follow_the_playback_contract(coarse):
         assert key in data["solver"]
     csv = read_plan_csv(path.with_name("coarse.plan.csv"))
     assert csv["periodic"] and csv["period_s"] == pytest.approx(0.1)
-    assert len(csv["times_s"]) == 6 and csv["times_s"][-1] < csv["period_s"]
-    assert np.allclose(csv["u"], plan.array("u"), atol=1e-6)
-    assert np.allclose(csv["leg_z"], plan.array("leg_z")[:6], atol=1e-8)
+    assert len(csv["times_s"]) == 12 and csv["times_s"][-1] < csv["period_s"]  # knots and interval midpoints
+    check_playback_rows(plan, csv)
     assert Plan.read(path).metrics == plan.metrics
 
 

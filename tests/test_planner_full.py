@@ -30,10 +30,9 @@ def test_gait_converges_and_walks(name, model, tmp_path):
     velocity = plan.metrics["mean_velocity_mm_per_cycle"]
     print(f"{name}: {velocity:.2f} mm/cycle, slip {plan.metrics['slip']:.3f}, "
           f"{plan.solver['iterations']} iterations, {plan.solver['solve_time_s']:.0f} s")
-    if not name.startswith("gait-30hz"):
-        assert velocity == pytest.approx(10.0, rel=0.10)
-    else:
-        assert velocity > 0.0
+    assert velocity == pytest.approx(12.0, rel=0.02)  # goal_mm = 12: the paper's "twice the swing" rule
+    assert plan.metrics["min_swing_height_mm"] >= 0.5 - 1e-6  # both diagonal pairs lift
+    assert plan.solver["stages"]["polish"]["max_configuration_change"] < 1e-3
 
 
 @pytest.mark.slow

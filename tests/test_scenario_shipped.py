@@ -76,3 +76,35 @@ def test_paper_gaits_extend_the_baseline_with_their_plan_surface_and_gains(path)
     if spec.plan.behaviour == "gait":
         assert spec.plan.frequency_hz == float(path.stem.split("-")[1].removesuffix("hz"))
         assert spec.duration_cycles == 15
+
+
+GAITS = [p for p in PLANNED if p.stem.startswith("gait-")]
+
+
+def test_the_paper_gaits_plan_the_papers_advance_and_leave_the_ramp_out():
+    gains = {}
+    for path in GAITS:
+        from hamr_cosim.scenario.loader import read_scenario_document
+
+        spec = Scenario.model_validate(read_scenario_document(path))
+        assert spec.plan.goal_mm == 12.0  # "slightly less than twice the maximum swing displacement"
+        assert spec.metrics.skip_cycles == 2 and spec.gains.ramp_time * spec.plan.frequency_hz == pytest.approx(2.0)
+        key = spec.plan.frequency_hz
+        values = spec.gains.as_parameters()
+        values.pop("ramp_time")
+        gains.setdefault(key, values)
+        assert values == gains[key], path.name  # one design per frequency, whatever the surface
+    assert gains[2.0] == gains[10.0] and gains[30.0] != gains[10.0]
+
+
+@pytest.mark.slow
+def test_the_shipped_gains_are_the_design_for_each_frequency(model):
+    from hamr_cosim.scenario.loader import read_scenario_document
+    from hamr_cosim.tuning import design_gains
+
+    for frequency in (2, 10, 30):
+        spec = Scenario.model_validate(read_scenario_document(SCENARIO_DIR / f"gait-{frequency}hz-cardstock.toml"))
+        designs = design_gains(model, float(frequency), spec.surface.mu)
+        for dof, d in designs.items():
+            assert getattr(spec.gains, f"Kp_{dof}") == pytest.approx(d.kp, rel=1e-3)
+            assert getattr(spec.gains, f"Kd_{dof}") == pytest.approx(d.kd, rel=1e-3)

@@ -91,8 +91,24 @@ def plan_normal_force(plan, k: int) -> np.ndarray:
     return gamma[index[knot]] if knot in index else np.zeros(gamma.shape[1])
 
 
+def plan_input(plan, t_s: float, mode: str = "hold") -> np.ndarray:
+    """The plan's drive at time t: "hold" u_k over [t_k, t_k+1), as the plan's dynamics take it;
+    "midpoint" linear through u_k at the interval midpoints t_k + h/2 (smooth, with the interval
+    means of u_k to second order)."""
+    u = plan.array("u")
+    n, h = len(u), plan.h_ms * 1e-3
+    if mode == "hold":
+        k = int(np.floor(t_s / h + 1e-9))
+        return u[k % n] if plan.periodic else u[min(k, n - 1)]
+    s = t_s / h - 0.5
+    k = int(np.floor(s))
+    w = s - k
+    pick = (lambda j: u[j % n]) if plan.periodic else (lambda j: u[min(max(j, 0), n - 1)])
+    return (1 - w) * pick(k) + w * pick(k + 1)
+
+
 def replay_plan(plan, mechanics_fmu: Path | str, cycles: float = 1.0, step_s: float = 4e-4,
-                parameters: dict | None = None) -> Replay:
+                parameters: dict | None = None, input_mode: str = "hold") -> Replay:
     """Drive the mechanics FMU open loop with the plan's inputs from the plan's first knot.
     `parameters`: extra FMU parameters by name (mu defaults to the plan's surface)."""
     from hamr_cosim.model import load_model
@@ -127,8 +143,8 @@ def replay_plan(plan, mechanics_fmu: Path | str, cycles: float = 1.0, step_s: fl
             samples.append(fmu.get_real(out_vr))
             for i in range(n_steps):
                 t = i * step_s
-                k = int(np.floor((t + 1e-9) / h_s))
-                fmu.set_real(u_vr, list(u[k % n_u] if plan.periodic else u[min(k, n_u - 1)]))
+                # the drive over [t, t + step]: its value at the step's middle
+                fmu.set_real(u_vr, list(plan_input(plan, t + 0.5 * step_s if input_mode != "hold" else t, input_mode)))
                 fmu.step(t, step_s)
                 samples.append(fmu.get_real(out_vr))
         finally:

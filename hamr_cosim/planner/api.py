@@ -39,6 +39,7 @@ def setup_for(model, scenario: PlanScenario):
                            apex_mm=spec.apex_mm, apex_weight=w.apex, swing_input_weight=w.swing_input, alpha=w.alpha,
                            ipopt=ipopt)
     setup.clearance_mm, setup.clearance_load_mN = spec.swing_clearance_mm, spec.clearance_load_mN
+    setup.friction_margin, setup.slide_weight, setup.lift_mm = spec.friction_margin, w.slide, spec.mean_lift_mm
     return setup
 
 
@@ -64,6 +65,10 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
         metrics["mean_velocity_mm_per_cycle"] = float(com[N, 0] - com[0, 0])  # periodic: the cycle's COM advance
         metrics["mean_velocity_mm_per_s"] = metrics["mean_velocity_mm_per_cycle"] / period_s
         metrics["slip"] = checks.slip(model, q[: N + 1], sol.h)
+        metrics["slip_marker"] = checks.slip(model, q[: N + 1], sol.h, point="markers")
+        heights = checks.swing_heights(model, q[:N])
+        metrics["swing_height_mm"] = heights.tolist()  # per leg FL, RL, FR, RR
+        metrics["min_swing_height_mm"] = float(heights.min())  # both diagonal pairs lift by at least this
     else:
         period_s = None
         standing = float(model.statics.standing_equilibrium.com[2])

@@ -66,10 +66,11 @@ def residuals(model, sol) -> dict:
     }
 
 
-def slip(model, q: np.ndarray, h: float) -> float:
+def slip(model, q: np.ndarray, h: float, point: str = "feet") -> float:
     """Normalised slip s̄ (eq. 23) over the knots q: the mean over the legs of the backward world-x
-    travel of the foot, divided by the forward travel of the COM."""
-    feet = np.asarray([np.asarray(model.kinematics.functions["feet"](qk))[0] for qk in q])  # (M, 4) world x
+    travel of the foot ("feet", the contact point) or of the leg's motion-capture marker
+    ("markers", what the paper measured), divided by the forward travel of the COM."""
+    feet = np.asarray([np.asarray(model.kinematics.functions[point](qk))[0] for qk in q])  # (M, 4) world x
     com_x = com_trajectory(model, q)[:, 0]
     backward = -np.minimum(np.diff(feet, axis=0), 0.0).sum(axis=0)
     forward = com_x[-1] - com_x[0]
@@ -78,3 +79,9 @@ def slip(model, q: np.ndarray, h: float) -> float:
 
 def com_trajectory(model, q: np.ndarray) -> np.ndarray:
     return np.asarray([np.asarray(model.kinematics.functions["com"](qk)).ravel() for qk in q])
+
+
+def swing_heights(model, q: np.ndarray) -> np.ndarray:
+    """Each foot's highest point over the knots q (mm): a foot that never lifts shuffles."""
+    phi = np.asarray([np.asarray(model.kinematics.functions["phi"](qk)).ravel() for qk in q])
+    return phi.max(axis=0)

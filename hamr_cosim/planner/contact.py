@@ -24,7 +24,10 @@ at every knot, is either carrying at least γ_min or at least d above the ground
 (φ in mm, γ in mN).  With the normal complementarity γ φ ≈ 0 this leaves the two ends, a loaded
 foot on the ground or an unloaded one d above it; which foot is where, and when, is still the
 optimiser's choice (contact-implicit: nothing is scheduled).  d = 0 (or a negative d) switches it
-off.
+off.  A foot that stays loaded all cycle also meets it: the shuffle of all four feet that the
+optimiser finds on Teflon at 30 Hz.  So each foot also lifts, on average over the cycle, by at
+least `lift` (the planner's lift rows: Σ_k φ_j(q_k) >= N lift; with the trot symmetry the two feet
+of a front or rear pair share a row, as the mirror makes one foot's second half the other's first).
 
 Scaling (what the NLP sees; the planner converts back to model units): forces in mN (the robot
 weighs 14.5 mN), velocities in mm/ms, the DEL rows divided by h and in mN, so every row and
@@ -132,6 +135,12 @@ def contact_element(model) -> ca.Function:
     clear = phi + slope * gam - clearance
     z = ca.vertcat(q, q_next, gam, beta, psi, eta, s, h)
     return ca.Function("contact", [z, p], [ca.vertcat(del_share, loops, g1, phi, g2, clear, comp)], ["z", "p"], ["y"])
+
+
+def lift_element(model) -> ca.Function:
+    """F(q) -> φ(q) (4): the feet's heights, summed over a cycle's knots into the lift rows."""
+    q = ca.SX.sym("q", KnotLayout().n_q)
+    return ca.Function("lift", [q], [model.kinematics.functions["phi"](q)], ["z"], ["y"])
 
 
 def knot_function(model) -> ca.Function:

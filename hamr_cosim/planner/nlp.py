@@ -38,7 +38,7 @@ import casadi as ca
 import numpy as np
 
 from hamr_cosim.planner.assembly import ElementGroup, SeparableNLP, compiled_elements
-from hamr_cosim.planner.contact import FORCE_SCALE, KnotLayout, contact_element, interval_element
+from hamr_cosim.planner.contact import FORCE_SCALE, KnotLayout, contact_element, interval_element, lift_element
 
 LAYOUT = KnotLayout()
 # "trot": the half-cycle layout; "trot_inputs": the whole cycle with the second half's inputs the
@@ -95,6 +95,9 @@ class ProblemSetup:
     symmetry: str = "none"  # "trot": the glide-reflection layout (periodic only, N even)
     clearance_mm: float = 0.0  # swing clearance d (contact.py); <= 0: off
     clearance_load_mN: float = 1.0  # gamma_min: the load above which a foot may stay on the ground
+    friction_margin: float = 1.0  # the plan uses friction up to this fraction of mu
+    lift_mm: float = 0.0  # each foot's mean height over the cycle at least this (contact.py); 0: off
+    slide_weight: float = 0.0  # cost per mm of foot sliding over the cycle (summed over the feet)
 
 
 @dataclass
@@ -172,7 +175,8 @@ _SOLVERS: dict = {}
 
 def planner_elements(model, verbose: bool = False):
     """The interval and contact elements' compiled derivatives (built once per robot and source)."""
-    return compiled_elements({"interval": interval_element(model), "contact": contact_element(model)}, verbose=verbose)
+    return compiled_elements({"interval": interval_element(model), "contact": contact_element(model),
+                              "lift": lift_element(model)}, verbose=verbose)
 
 
 def _element_groups(model, Q, u_of_interval, h, lam, gam, beta, psi, eta, s, contact_p, knots: list[int],
@@ -211,6 +215,19 @@ def _element_groups(model, Q, u_of_interval, h, lam, gam, beta, psi, eta, s, con
               ElementGroup(elements["contact"], ca.horzcat(*z_con), np.stack(rows_con, axis=1),
                            p=ca.repmat(contact_p, 1, K))]
     return groups, K * (lay.n_equalities + n_in + lay.n_complementarities)
+
+
+def _lift_group(model, Q, knots, first_row: int, trot: bool, total_mm: float, verbose: bool):
+    """The lift rows: each foot's heights summed over one cycle's configurations, >= total_mm.
+    Periodic layouts: the configurations the DEL knots' contacts act at (q_2 … q_K+1, which wrap
+    to the cycle's); with the trot symmetry a pair's two feet share a row (foot FL's second half
+    is FR's first)."""
+    configurations = [k + 1 for k in knots]
+    per_foot = np.array([0, 1, 0, 1]) if trot else np.arange(4)  # FL, RL, FR, RR -> row
+    n_rows = int(per_foot.max()) + 1
+    rows = np.tile((first_row + per_foot)[:, None], (1, len(configurations)))
+    group = ElementGroup(planner_elements(model, verbose)["lift"], ca.horzcat(*[Q[:, k] for k in configurations]), rows)
+    return group, np.full(n_rows, total_mm)
 
 
 @dataclass
@@ -308,20 +325,30 @@ def transcribe(model, setup: ProblemSetup, verbose: bool = False) -> Transcripti
     s = var.add("s", (1, K), setup.s_min, np.inf, np.maximum(g.s[:K], setup.s_min)[None, :])
 
     n_cost = len(setup.cost_parameters)
-    p = ca.SX.sym("p", 4 + n_cost)  # mu, alpha, clearance d, clearance slope κ, cost parameters
-    mu_p, alpha_p, contact_p, cost_p = p[0], p[1], ca.vertcat(p[0], p[2], p[3]), p[4:]
+    # the contact's mu (the surface's times the friction margin), alpha, clearance d, clearance
+    # slope κ, the sliding weight, the cost's parameters
+    p = ca.SX.sym("p", 5 + n_cost)
+    alpha_p, contact_p, slide_p, cost_p = p[1], ca.vertcat(p[0], p[2], p[3]), p[4], p[5:]
     groups, n_g = _element_groups(model, Q, lambda a: u_intervals[a], h, lam, gam, beta, psi, eta, s, contact_p,
                                   knots, verbose)
+    lift_bounds = np.zeros(0)
+    if setup.periodic and setup.lift_mm > 0:
+        group, lift_bounds = _lift_group(model, Q, knots, n_g, sym is not None, setup.n_intervals * setup.lift_mm, verbose)
+        groups.append(group)
+        n_g += len(lift_bounds)
     # the paper's cost of the whole cycle; with the trot symmetry the mirrored half's slacks equal
     # the planned half's
     slack_share = 2.0 if sym is not None else 1.0
+    # the feet's sliding distance over the cycle, Σ ψ h (ψ: each foot's sliding speed, eq. 13), mm
+    sliding = slack_share * h * ca.sum1(ca.sum2(psi))
     objective = (setup.cost(Q_cycle, centre + half * U_cycle, U_cycle, h, dx, cost_p)
-                 + slack_share * alpha_p * ca.sum2(s))
+                 + slack_share * alpha_p * ca.sum2(s) + slide_p * sliding)
     x = ca.vertcat(*var.syms)
     K_eq, K_in, K_comp = lay.n_equalities * K, (lay.n_inequalities + lay.n_clearance) * K, lay.n_complementarities * K
-    lbg = np.concatenate([np.zeros(K_eq), np.zeros(K_in), np.full(K_comp, -np.inf)])
-    ubg = np.concatenate([np.zeros(K_eq), np.full(K_in, np.inf), np.zeros(K_comp)])
-    p_value = np.concatenate([[setup.mu, setup.alpha], clearance_parameters(setup), setup.cost_parameters])
+    lbg = np.concatenate([np.zeros(K_eq), np.zeros(K_in), np.full(K_comp, -np.inf), lift_bounds])
+    ubg = np.concatenate([np.zeros(K_eq), np.full(K_in, np.inf), np.zeros(K_comp), np.full(len(lift_bounds), np.inf)])
+    p_value = np.concatenate([[setup.mu * setup.friction_margin, setup.alpha], clearance_parameters(setup),
+                              [setup.slide_weight], setup.cost_parameters])
     return Transcription(x=x, p=p, objective=objective, groups=groups, n_g=n_g, lbg=lbg, ubg=ubg, blocks=var, Q=Q, U=U,
                          u_intervals=u_intervals, knots=knots, p_value=p_value, Q_cycle=Q_cycle, U_cycle=U_cycle,
                          mirror=sym)
@@ -361,12 +388,13 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
     cycle is its mirror image, which the robot's dynamics satisfy to the chassis' products of
     inertia only (they break the mirror symmetry by ~1e-5 of its kinetic energy, `model.symmetry`,
     and leave the mirrored half's DEL rows at ~1e-5 N ms).  A polish then projects it onto the
-    exact dynamics: the nearest whole-cycle trajectory (configurations and inputs) that satisfies
-    every constraint, with the slack penalty kept.  (Minimising eq. 16 again over the whole cycle
-    instead leaves the symmetric gait, a saddle of the whole-cycle problem, for a lopsided one: 16 %
-    lower cost, 28 deg of turning in closed loop, measured at 10 Hz on card-stock; so does keeping
-    the inputs mirrored, through the lateral sway.)"""
-    sol = _solve(model, setup, verbose)
+    exact dynamics: the nearest whole-cycle trajectory that satisfies every constraint, with the
+    slack penalty kept and the inputs of the second half still the mirror of the first's (the
+    configurations move by ~1e-5 mm).  Free inputs let the projection wander (2 Hz sandpaper: 0.27
+    mm and 40 V away, 184 iterations, against 7e-6 mm in 67); and minimising eq. 16 again over the
+    whole cycle leaves the symmetric gait, a saddle of the whole-cycle problem, for a lopsided one
+    (16 % lower cost, 28 deg of turning in closed loop, measured at 10 Hz on card-stock)."""
+    sol = _solve_lifting(model, setup, verbose)
     if setup.symmetry != "trot" or not sol.success:
         return sol
     centre, half = _u_normalisation(model)
@@ -374,7 +402,8 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
     guess = Guess(q=sol.q, u=sol.u, lam=sol.lam, gamma=sol.gamma, beta=sol.beta, psi=sol.psi, eta=sol.eta,
                   s=np.maximum(sol.s, setup.s_min), h=sol.h, dx=sol.dx)
     target = np.concatenate([sol.q.T.reshape(-1, order="F"), ((sol.u - centre) / half).T.reshape(-1, order="F")])
-    polish = replace(setup, symmetry="none", guess=guess, ipopt={**setup.ipopt, **POLISH_IPOPT},
+    polish = replace(setup, symmetry="trot_inputs", guess=guess, ipopt={**setup.ipopt, **POLISH_IPOPT},
+                     lift_mm=setup.lift_mm if sol.stages.get("lift") == "added" else 0.0,
                      cost=projection_cost(LAYOUT.n_q, len(sol.q), LAYOUT.n_u, N), cost_key="projection",
                      cost_parameters=target)
     polished = _solve(model, polish, verbose)
@@ -383,6 +412,7 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
         sol.success = False
         return sol
     polished.stages = {
+        "lift": sol.stages.get("lift", "off"),
         "half_cycle": {"iterations": sol.iterations, "status": sol.status, "objective": sol.objective},
         "polish": {"iterations": polished.iterations, "status": polished.status,
                    "distance": float(np.sqrt(max(polished.objective - setup.alpha * np.sum(polished.s), 0.0))),
@@ -393,6 +423,32 @@ def build_and_solve(model, setup: ProblemSetup, verbose: bool = False) -> Soluti
     polished.solve_time_s += sol.solve_time_s
     polished.build_time_s += sol.build_time_s
     return polished
+
+
+def mean_foot_heights(model, q: np.ndarray, n_intervals: int) -> np.ndarray:
+    """Each foot's height averaged over one cycle's configurations (mm)."""
+    phi = model.kinematics.functions["phi"]
+    return np.mean([np.asarray(phi(qk)).ravel() for qk in q[:n_intervals]], axis=0)
+
+
+def _solve_lifting(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
+    """The lift requirement as an outer step: solved without the lift rows first; only if a foot
+    then stays too low on average (a shuffle) solved again, from the same initial guess, with
+    them.  A gait that lifts its feet anyway is the same solution either way, and IPOPT's path,
+    which any added row changes, stays the one without (contact.py, "lift")."""
+    if not setup.periodic or setup.lift_mm <= 0:
+        return _solve(model, setup, verbose)
+    sol = _solve(model, replace(setup, lift_mm=0.0), verbose)
+    heights = mean_foot_heights(model, sol.q, setup.n_intervals)
+    if heights.min() >= setup.lift_mm - 1e-9:
+        sol.stages = {"lift": "not needed"}
+        return sol
+    lifted = _solve(model, setup, verbose)
+    lifted.iterations += sol.iterations
+    lifted.solve_time_s += sol.solve_time_s
+    lifted.build_time_s += sol.build_time_s
+    lifted.stages = {"lift": "added", "without_lift_mean_heights_mm": heights.tolist()}
+    return lifted
 
 
 def _solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
@@ -427,7 +483,7 @@ def _solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
         "print_time": False,
     }
     options.update({f"ipopt.{k}" if not k.startswith("ipopt.") else k: v for k, v in setup.ipopt.items()})
-    key = (id(model), setup.periodic, setup.symmetry, N, setup.cost_key, len(nlp.p_value),
+    key = (id(model), setup.periodic, setup.symmetry, N, setup.cost_key, len(nlp.p_value), nlp.n_g,
            tuple(sorted((k, str(v)) for k, v in options.items())))
     if key not in _SOLVERS:
         problem = SeparableNLP(x, nlp.p, nlp.objective, nlp.groups, nlp.n_g)

@@ -47,13 +47,37 @@ class Plan:
 
     # ----- files -----
     def playback_rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(times_s, u, leg_x, leg_z) for the playback CSV: periodic plans one row per knot over
-        [0, period); aperiodic plans one row per knot to the end (the last input held)."""
+        """(times_s, u, leg_x, leg_z) for the playback CSV, which the controller interpolates
+        linearly.  The plan's input u_k acts on [t_k, t_k+1) (the midpoint rule's discrete force),
+        so its voltages are placed at the interval midpoints t_k + h/2, and the knots get the mean
+        of the two intervals they join: the drive is smooth and each interval's mean is u_k to
+        second order (u_k held as steps rings the legs' 85-400 Hz modes; u_k at t_k would play
+        the drive half a knot early).  The leg positions are the knots' (halfway at the
+        midpoints).  Periodic plans: rows over [0, period); aperiodic: to the last knot, the first
+        interval's drive from the start, the last one's held at the end."""
         u = self.array("u")
         n = len(u)
-        rows = n if self.periodic else n + 1
-        u_rows = u if self.periodic else np.vstack([u, u[-1]])
-        return self.array("times_s")[:rows], u_rows, self.array("leg_x")[:rows], self.array("leg_z")[:rows]
+        legs_x, legs_z = self.array("leg_x"), self.array("leg_z")
+        t = self.array("times_s")
+        h = t[1] - t[0]
+        if self.periodic:
+            u_knot = 0.5 * (np.roll(u, 1, axis=0) + u)  # knot k joins intervals k-1 and k
+            knots = np.arange(n)
+        else:
+            u_knot = np.vstack([u[:1], 0.5 * (u[:-1] + u[1:]), u[-1:]])
+            knots = np.arange(n + 1)
+        rows_t, rows_u, rows_x, rows_z = [], [], [], []
+        for k in knots:
+            rows_t.append(t[k])
+            rows_u.append(u_knot[k])
+            rows_x.append(legs_x[k])
+            rows_z.append(legs_z[k])
+            if k < n:  # the interval's midpoint
+                rows_t.append(t[k] + 0.5 * h)
+                rows_u.append(u[k])
+                rows_x.append(0.5 * (legs_x[k] + legs_x[k + 1]))
+                rows_z.append(0.5 * (legs_z[k] + legs_z[k + 1]))
+        return np.asarray(rows_t), np.asarray(rows_u), np.asarray(rows_x), np.asarray(rows_z)
 
     def write(self, json_path: Path | str) -> tuple[Path, Path]:
         json_path = Path(json_path)

@@ -31,6 +31,10 @@ MIN_STEP_MS, MAX_STEP_MS = 0.1, 50.0
 # Swing clearance of the gaits: well above the closed loop's leg-z tracking error (0.2-0.6 mm RMS
 # measured with the first gains), well below the lift range (leg z -1.9 ... +3.3 mm)
 DEFAULT_GAIT_CLEARANCE_MM = 0.5
+# Each foot's mean height over a gait cycle: without it the optimiser finds shuffles with every foot
+# loaded all cycle (30 Hz on Teflon, the front pair at 30 Hz on card-stock); the trots it finds
+# otherwise lift their feet 0.29-0.69 mm on average
+DEFAULT_GAIT_LIFT_MM = 0.2
 
 
 class ScenarioError(ValueError):
@@ -52,6 +56,7 @@ class Weights(_Strict):
     alpha: float = Field(100.0, gt=0.0, description="exact penalty on the complementarity slacks (paper: ~1e2)")
     apex: float = Field(10.0, gt=0.0, description="jump: terminal weight on the COM height and vertical velocity")
     swing_input: float = Field(1.0, ge=0.0, description="jump: R, input cost on the swing actuators (normalised drive)")
+    slide: float = Field(0.0, ge=0.0, description="cost per mm the feet slide over a cycle (0: the paper's cost only)")
 
 
 class SolverSpec(_Strict):
@@ -72,6 +77,9 @@ class PlanSpec(_Strict):
         None, ge=0.0, le=5.0, description="swing clearance d: an unloaded foot is at least this high (gait default 0.5; 0: off)")
     clearance_load_mN: float = Field(
         1.0, gt=0.0, le=14.0, description="a foot carrying at least this normal force may stay on the ground")
+    friction_margin: float = Field(1.0, gt=0.0, le=1.0, description="the plan uses friction up to this fraction of mu")
+    lift_mm: float | None = Field(
+        None, ge=0.0, le=5.0, description="each foot's height averaged over the cycle at least this (gait default 0.2; 0: off)")
     weights: Weights = Field(default_factory=Weights)
     solver: SolverSpec = Field(default_factory=SolverSpec)
 
@@ -103,6 +111,14 @@ class PlanSpec(_Strict):
         if self.behaviour != "gait":
             return "none"
         return self.symmetry or "trot"
+
+    @property
+    def mean_lift_mm(self) -> float:
+        """The lift requirement: 0.2 mm for gaits unless set (a foot in the air a quarter of the
+        cycle at the clearance height meets it twice over), off for the jump."""
+        if self.lift_mm is not None:
+            return self.lift_mm
+        return DEFAULT_GAIT_LIFT_MM if self.behaviour == "gait" else 0.0
 
     @property
     def swing_clearance_mm(self) -> float:

@@ -94,6 +94,8 @@ class Plan(_Strict):
     symmetry: str | None = None
     clearance_mm: float | None = None
     clearance_load_mN: float | None = None
+    friction_margin: float | None = None
+    lift_mm: float | None = None
     weights: dict[str, float] | None = None
     solver: dict[str, float | int] | None = None
 
@@ -122,7 +124,7 @@ class Plan(_Strict):
 
 
 PLANNER_KEYS = ("behaviour", "knots", "goal_mm", "apex_mm", "duration_s", "symmetry", "clearance_mm",
-                "clearance_load_mN", "weights", "solver")
+                "clearance_load_mN", "friction_margin", "lift_mm", "weights", "solver")
 
 
 class Gains(_Strict):

@@ -52,12 +52,14 @@ def write_design(model, designs: dict[str, DofDesign], gait_hz: float, mu: float
             L = c * loop.path_response(f)
             label = f"{loop.leg} {loop.mode}"
             axes[0, col].semilogx(f, 20 * np.log10(np.abs(L)), label=label)
-            axes[1, col].semilogx(f, np.degrees(np.unwrap(np.angle(L))), label=label)
+            phase = np.degrees(np.angle(L))  # wrapped to (-360, 0]: the mocap window's delay winds it
+            axes[1, col].semilogx(f, np.where(phase > 0, phase - 360.0, phase), ".", ms=1.5, label=label)
         axes[0, col].axhline(0.0, color="k", lw=0.5)
         axes[0, col].set_title(f"{dof}: L = C(z) G(z), Kp {d.kp:.3g} V/mm, Kd {d.kd:.3g} V s/mm")
         axes[0, col].set_ylabel("|L| (dB)")
         axes[1, col].axhline(-180.0, color="k", lw=0.5)
-        axes[1, col].set_ylabel("phase (deg)")
+        axes[1, col].set_ylabel("phase (deg, wrapped)")
+        axes[1, col].set_ylim(-360, 0)
         axes[1, col].set_xlabel("frequency (Hz)")
         axes[0, col].legend(fontsize=8)
     fig.tight_layout()

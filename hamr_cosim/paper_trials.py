@@ -1,0 +1,189 @@
+"""The paper's closed-loop comparison (Sec. V-A, Fig. 7a) on our FMUs: each optimised gait
+(`scenarios/gait-<f>hz-<surface>.toml`, its committed plan tracked with eq. 22) against the
+heuristic trot at the same frequency and surface (`scenarios/heuristic-<f>hz-<surface>.toml`),
+once at its full amplitude and once scaled to the optimised gait's average input power, as the
+paper compares; and the jump.
+
+    rows = run_paper_trials(out_dir)          # every condition; or conditions=[(10, "cardstock")]
+    markdown_table(rows)                      # the README's table
+
+A trial that fails (an FMU error) is a row with its status, never the end of the comparison.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from hamr_cosim.gaits.heuristic import LIFT_AMPLITUDE_MM, SWING_AMPLITUDE_MM
+from hamr_cosim.paths import SCENARIO_DIR
+
+FREQUENCIES = (2, 10, 30)
+SURFACES = ("teflon", "cardstock", "sandpaper")
+# the paper's hardware figures per frequency, mean of the three surfaces (Sec. V-A, VI-B)
+PAPER = {2: {"closed_loop": 9.77, "manual": 7.71}, 10: {"closed_loop": 8.98, "card_stock": 10.87},
+         30: {"closed_loop": 4.24}}
+PAPER_SLIP = {"plan": (0.10, 0.06), "closed_loop": (0.24, 0.14)}
+METRIC_KEYS = ("mean_velocity_mm_per_cycle", "heading_velocity_mm_per_cycle", "yaw_drift_deg", "slip", "slip_marker",
+               "average_input_power_W", "max_tilt_deg", "upright", "skip_cycles", "steady_cycles")
+POWER_TOLERANCE = 0.03  # the equal-power heuristic is within 3 % of the gait's average input power
+
+
+@dataclass
+class Trial:
+    scenario: str
+    status: str
+    metrics: dict
+    failure: str | None = None
+    amplitude_scale: float = 1.0
+
+
+@dataclass
+class Condition:
+    frequency_hz: float
+    surface: str
+    plan: dict  # the committed plan's advance, slip and clearance
+    gait: Trial
+    heuristic: Trial
+    heuristic_equal_power: Trial | None = None
+    notes: list = field(default_factory=list)
+
+    def ratio(self, other: Trial | None, key: str = "mean_velocity_mm_per_cycle") -> float:
+        a = self.gait.metrics.get(key)
+        b = other.metrics.get(key) if other is not None else None
+        return float(a / b) if isinstance(a, float) and isinstance(b, float) and b > 0 else float("nan")
+
+
+def _write_variant(base: Path, out: Path, name: str, plan_options: dict) -> Path:
+    """A scenario that extends `base` with its own name and heuristic-gait options."""
+    options = ", ".join(f"{k} = {v!r}" for k, v in plan_options.items())
+    base_doc = base.read_text()
+    import tomllib
+
+    frequency = tomllib.loads(base_doc)["plan"]["frequency_hz"]
+    out.write_text(f'extends = "{base.resolve().as_posix()}"\nname = "{name}"\n[plan]\nsource = "heuristic"\n'
+                   f"frequency_hz = {frequency!r}\noptions = {{ {options} }}\n")
+    return out
+
+
+def _trial(path: Path, run_dir: Path, scale: float = 1.0) -> Trial:
+    from hamr_cosim.cosim import run_scenario
+
+    try:
+        result = run_scenario(path, run_dir)
+    except Exception as err:  # noqa: BLE001 - a broken condition is a row, not the end of the table
+        return Trial(path.stem, "error", {}, f"{type(err).__name__}: {err}", scale)
+    metrics = {k: result.metrics[k] for k in METRIC_KEYS if k in result.metrics}
+    failure = None
+    if result.failure:
+        failure = f"{result.failure.get('fmu')} at t = {result.failure.get('time')}: {result.failure.get('message')}"
+    return Trial(path.stem, result.status, metrics, failure, scale)
+
+
+def _equal_power(gait: Trial, heuristic: Trial, base: Path, out_dir: Path, iterations: int = 3) -> Trial | None:
+    """The heuristic with its amplitudes scaled until its average input power is the gait's
+    (power grows about with the square of the amplitude: secant steps on log P against log scale)."""
+    target = gait.metrics.get("average_input_power_W")
+    p1 = heuristic.metrics.get("average_input_power_W")
+    if not (isinstance(target, float) and isinstance(p1, float) and target > 0 and p1 > 0):
+        return None
+    points = [(1.0, p1)]
+    scale = math.sqrt(target / p1)
+    trial = heuristic
+    for k in range(iterations):
+        name = f"{base.stem}-equal-power-{k}"
+        path = _write_variant(base, out_dir / f"{name}.toml", name,
+                              {"swing_amplitude_mm": SWING_AMPLITUDE_MM * scale, "lift_amplitude_mm": LIFT_AMPLITUDE_MM * scale})
+        trial = _trial(path, out_dir / name, scale)
+        power = trial.metrics.get("average_input_power_W")
+        if not isinstance(power, float) or power <= 0:
+            return trial
+        if abs(power / target - 1.0) <= POWER_TOLERANCE:
+            return trial
+        points.append((scale, power))
+        (s0, q0), (s1, q1) = points[-2], points[-1]
+        slope = (math.log(q1) - math.log(q0)) / (math.log(s1) - math.log(s0)) if s1 != s0 else 2.0
+        scale = math.exp(math.log(s1) + (math.log(target) - math.log(q1)) / (slope if slope > 0.1 else 2.0))
+    return trial
+
+
+def run_condition(frequency_hz: float, surface: str, out_dir: Path | str, equal_power: bool = True) -> Condition:
+    """One frequency and surface: the gait, its heuristic, and the heuristic at equal power."""
+    from hamr_cosim.planner.plan import Plan
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    tag = f"{frequency_hz:g}hz-{surface}"
+    gait_file, heuristic_file = SCENARIO_DIR / f"gait-{tag}.toml", SCENARIO_DIR / f"heuristic-{tag}.toml"
+    plan_file = SCENARIO_DIR / "plans" / f"gait-{tag}.plan.json"
+    plan = {}
+    if plan_file.is_file():
+        p = Plan.read(plan_file)
+        plan = {"advance_mm_per_cycle": p.metrics.get("advance_mm_per_cycle"), "slip": p.metrics.get("slip"),
+                "slip_marker": p.metrics.get("slip_marker"), "min_swing_height_mm": p.metrics.get("min_swing_height_mm")}
+    gait = _trial(gait_file, out_dir / f"gait-{tag}")
+    heuristic = _trial(heuristic_file, out_dir / f"heuristic-{tag}")
+    condition = Condition(frequency_hz, surface, plan, gait, heuristic)
+    if equal_power and gait.status == "ok" and heuristic.status == "ok":
+        condition.heuristic_equal_power = _equal_power(gait, heuristic, heuristic_file, out_dir)
+    return condition
+
+
+def run_paper_trials(out_dir: Path | str, conditions=None, equal_power: bool = True, progress=None) -> list[Condition]:
+    out_dir = Path(out_dir)
+    conditions = conditions or [(f, s) for f in FREQUENCIES for s in SURFACES]
+    rows = []
+    for f, s in conditions:
+        rows.append(run_condition(f, s, out_dir, equal_power))
+        if progress:
+            progress(rows[-1])
+    (out_dir / "paper_trials.json").write_text(json.dumps([asdict(r) for r in rows], indent=1, default=float))
+    return rows
+
+
+def _fmt(value, digits: int = 2) -> str:
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, (int, float)) and math.isfinite(value):
+        return f"{value:.{digits}f}"
+    return "—"
+
+
+def markdown_table(rows: list[Condition]) -> str:
+    """The closed-loop table: per condition the plan, the tracked gait (world x and along its
+    heading, yaw drift, slip at the foot tip and at the mocap marker, power), the heuristic at
+    full amplitude and at equal power, and the ratios."""
+    head = ("| condition | plan mm/cycle | gait mm/cycle (x / heading) | % of plan | yaw drift ° | slip tip / marker "
+            "| power mW | heuristic mm/cycle (yaw °) | ratio | heuristic at equal power: mm/cycle (scale) | ratio |")
+    lines = [head, "|" + "|".join(["---"] * (head.count("|") - 1)) + "|"]
+    for r in rows:
+        g, h, e = r.gait.metrics, r.heuristic.metrics, (r.heuristic_equal_power.metrics if r.heuristic_equal_power else {})
+        plan_v = r.plan.get("advance_mm_per_cycle")
+        v = g.get("mean_velocity_mm_per_cycle")
+        pct = 100 * v / plan_v if isinstance(v, float) and isinstance(plan_v, float) and plan_v else float("nan")
+        gait_cell = (f"{_fmt(v)} / {_fmt(g.get('heading_velocity_mm_per_cycle'))}" if r.gait.status == "ok"
+                     else f"{r.gait.status}")
+        if r.gait.status == "ok" and g.get("upright") is False:
+            gait_cell += " (tumbled)"
+        heur_cell = f"{_fmt(h.get('mean_velocity_mm_per_cycle'))} ({_fmt(h.get('yaw_drift_deg'), 0)})"
+        if r.heuristic.status != "ok":
+            heur_cell = r.heuristic.status
+        elif h.get("upright") is False:
+            heur_cell += " tumbled"
+        eq_cell = "—"
+        if r.heuristic_equal_power is not None:
+            eq_cell = f"{_fmt(e.get('mean_velocity_mm_per_cycle'))} ({_fmt(r.heuristic_equal_power.amplitude_scale)})"
+            if e.get("upright") is False:
+                eq_cell += " tumbled"
+        power = g.get("average_input_power_W")
+        lines.append(
+            f"| {r.frequency_hz:g} Hz {r.surface} | {_fmt(plan_v)} | {gait_cell} | {_fmt(pct, 0)} | "
+            f"{_fmt(g.get('yaw_drift_deg'), 1)} | {_fmt(g.get('slip'))} / {_fmt(g.get('slip_marker'))} | "
+            f"{_fmt(power * 1e3 if isinstance(power, float) else None)} | {heur_cell} | {_fmt(r.ratio(r.heuristic))} | "
+            f"{eq_cell} | {_fmt(r.ratio(r.heuristic_equal_power))} |")
+    return "\n".join(lines)
+
+
+__all__ = ["Condition", "Trial", "run_condition", "run_paper_trials", "markdown_table", "PAPER", "PAPER_SLIP"]
