@@ -188,6 +188,8 @@ def plan_command(
     try:
         with _scenario_errors_exit_2():
             plan, path = plan_scenario(scenario, out=out, use_cache=not no_cache, verbose=verbose)
+    except typer.Exit:
+        raise
     except (PlannerError, RuntimeError) as err:  # the solver's own errors: one message, no traceback
         typer.echo(f"error: planning {scenario} failed: {str(err).strip().splitlines()[-1]}", err=True)
         raise typer.Exit(1) from None

@@ -28,7 +28,7 @@ def test_model_info_with_a_broken_sidecar_names_it(tmp_path):
     assert str(bad) in result.stderr and "Traceback" not in result.stderr
 
 
-def test_tune_prints_the_gains_and_writes_the_plots(tmp_path):
+def test_tune_prints_the_gains_and_writes_the_plots(tmp_path, built_fmus):
     """`hamr-cosim tune SCENARIO --out DIR`: gains and margins for the scenario's frequency and
     surface, gains.json and the PNG plots; the shipped 10 Hz gait uses those gains."""
     import tomllib
