@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -73,17 +74,46 @@ def build_fmus_command(
         typer.echo(f"{name:18s} {path}")
 
 
-def main() -> None:  # pragma: no cover - console entry
-    app()
+def run_app() -> int:
+    """The command line (entered through `hamr_cosim.entry`, which has made the signals stop
+    requests): a stop request ends a command with 128 + the signal's number and one line, an
+    unexpected error with one line and exit code 1 (HAMR_COSIM_DEBUG=1: the traceback)."""
+    import os
+
+    from hamr_cosim import stop
+
+    try:
+        stop.check()  # a Ctrl-C during the start-up's imports
+        with stop.raising():  # commands that never look at the flag stop at once; `run` looks
+            app()
+    except stop.Interrupted as err:
+        typer.echo(f"interrupted ({err.name})", err=True)
+        return err.exit_code
+    except Exception as err:  # noqa: BLE001 - no traceback reaches a user
+        if os.environ.get("HAMR_COSIM_DEBUG"):
+            raise
+        typer.echo(f"internal error: {type(err).__name__}: {err}\n(a bug in hamr-cosim: please report it with "
+                   "the command; HAMR_COSIM_DEBUG=1 shows the traceback)", err=True)
+        return 1
+    return 0
+
+
+def main() -> None:  # pragma: no cover - console entry without the early signal set-up
+    raise SystemExit(run_app())
 
 
 # -- co-simulation: `validate` and `run` (thin wrappers over hamr_cosim.cosim) -----------------
 
 
 @app.command("validate")
-def validate_command(scenario: Path = typer.Argument(..., help="Scenario TOML file.")) -> None:
+def validate_command(
+    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    out: Path = typer.Option(None, "--out", help="Its run folder (default runs/<scenario name>): a run left "
+                                                 "\"running\" there by a killed process is marked \"killed\"."),
+) -> None:
     """Check a scenario (schema, files, FMU ports, units, loops) without running it."""
     from hamr_cosim.cosim import validate_scenario
+    from hamr_cosim.cosim.master import settle_run_folder
 
     with _scenario_errors_exit_2():
         system = validate_scenario(scenario)
@@ -92,6 +122,12 @@ def validate_command(scenario: Path = typer.Argument(..., help="Scenario TOML fi
                f"{sc.duration:g} s in {sc.n_steps} steps of {sc.spec.master.step:g} s")
     for note in system.notes:
         typer.echo(f"note: {note}")
+    killed = settle_run_folder(sc, out)
+    if killed is not None:
+        t = killed.get("sim_time_s")
+        typer.echo(f"note: the run in {out or 'runs/' + sc.spec.name} was killed"
+                   + (f" at t = {t:.4g} s" if t is not None else "") + f"; its results keep {killed['rows']} rows "
+                   "(metrics.json now says \"killed\")")
 
 
 @app.command("run")
@@ -107,7 +143,8 @@ def run_command(
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
 ) -> None:
     """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
-    cleanly and keeps what was recorded. Exit code 0 ok, 1 the run failed, 2 bad scenario, 130 interrupted."""
+    cleanly and keeps what was recorded, as do SIGTERM and SIGHUP. Exit code 0 ok, 1 the run failed, 2 bad
+    scenario, 130 / 143 / 129 interrupted by SIGINT / SIGTERM / SIGHUP."""
     from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
     from hamr_cosim.cosim import run_scenario
@@ -122,18 +159,21 @@ def run_command(
             bar.start()
         bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
 
-    try:
-        import os
+    from hamr_cosim import stop
 
-        if pose_hz is not None:  # read by hamr_cosim.viz.recorder.VizOptions.from_env
-            os.environ["HAMR_COSIM_VIZ_POSE_HZ"] = str(pose_hz)
-        if plan_ghost is not None:
-            os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
-        live = (connect or True) if (not headless or connect) else False
-        with _scenario_errors_exit_2():
-            result = run_scenario(scenario, out, live=live, progress=progress)
-    finally:
-        bar.stop()
+    with stop.stop_signals():  # the run looks at the stop flag between steps
+        try:
+            import os
+
+            if pose_hz is not None:  # read by hamr_cosim.viz.recorder.VizOptions.from_env
+                os.environ["HAMR_COSIM_VIZ_POSE_HZ"] = str(pose_hz)
+            if plan_ghost is not None:
+                os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
+            live = (connect or True) if (not headless or connect) else False
+            with _scenario_errors_exit_2():
+                result = run_scenario(scenario, out, live=live, progress=progress)
+        finally:
+            bar.stop()
     m = result.metrics
     summary = {k: m[k] for k in ("mean_velocity_mm_per_cycle", "slip", "drive_energy_J") if k in m}
     typer.echo(f"{result.status}: {result.sim_time:.4g} s simulated in {result.wall_time:.3g} s -> {result.out_dir}")
@@ -143,11 +183,17 @@ def run_command(
         typer.echo("  " + ", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in summary.items()))
     if result.status == "failed":
         f = result.failure
-        typer.echo(f"error: FMU '{f['fmu']}' ({f.get('fmu_file')}) failed at t = {f['time']:.6g} s: {f['message']}", err=True)
+        when = f" at t = {f['time']:.6g} s" if f.get("time") is not None else ""
+        if f.get("fmu"):
+            typer.echo(f"error: FMU '{f['fmu']}' ({f.get('fmu_file')}) failed{when}: {f['message']}", err=True)
+        else:
+            typer.echo(f"error: the run failed{when}: {f['message']}", err=True)
         raise typer.Exit(1)
     if result.status == "interrupted":
-        typer.echo(f"interrupted at t = {result.sim_time:.4g} s; results kept in {result.out_dir}", err=True)
-        raise typer.Exit(130)
+        f = result.failure or {}
+        typer.echo(f"interrupted ({f.get('signal', 'SIGINT')}) at t = {result.sim_time:.4g} s; results kept in "
+                   f"{result.out_dir}", err=True)
+        raise typer.Exit(128 + signal.Signals[f.get("signal", "SIGINT")].value)
 
 
 @app.command("compare")

@@ -6,9 +6,10 @@ compiled with gcc and zipped with a modelDescription.xml generated from the vari
 are loaded by the master through fmpy exactly like third-party FMUs; nothing of the FMI layer is
 mocked.
 
-Every test FMU has two extra parameters used by the failure tests: `fail_at` (s; doStep returns
-fmi2Error from that communication point on; < 0: never) and `nan_at` (s; the first output becomes
-NaN from that time on; < 0: never).
+Every test FMU has extra parameters used by the failure tests: `fail_at` (s; doStep returns
+fmi2Error from that communication point on; < 0: never), `nan_at` (s; the first output becomes
+NaN from that time on; < 0: never) and, in the FMI 2.0 runtime, `crash_at` (s; < 0: never) with
+`crash_mode` (what its doStep then does: 1 segfault, 2 abort(), 3 exit(3), 4 hang forever).
 
 C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` is `VEC(u_sig, 3)`;
 states are `X[i]`, derivatives `DX[i]`, time `TIME`.
@@ -82,9 +83,11 @@ static void outputs(Inst* m) {
 
 FMI2_RUNTIME = r"""
 #include <math.h>
+#include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <unistd.h>
 typedef void* fmi2Component; typedef unsigned int fmi2ValueReference; typedef double fmi2Real;
 typedef int fmi2Integer; typedef int fmi2Boolean; typedef const char* fmi2String;
 typedef struct { void (*logger)(void*, fmi2String, int, fmi2String, fmi2String, ...);
@@ -129,6 +132,13 @@ static void rhs(Inst* m, const double* x, double* k) {
   model_derivatives(m); memcpy(k, m->dx, sizeof save); memcpy(m->x, save, sizeof save); }
 int fmi2DoStep(void* c, double t, double h, int noSet) {
   Inst* m = c;
+  if (V(crash_at) >= 0 && t >= V(crash_at) - 1e-12) {
+    switch ((int)V(crash_mode)) {
+      case 1: raise(SIGSEGV); break;
+      case 2: abort();
+      case 3: exit(3);
+      case 4: for (;;) sleep(1);
+    } }
   if (V(fail_at) >= 0 && t >= V(fail_at) - 1e-12) {
     if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logError", "failing as asked at t = %g", t);
     return 3; }
@@ -213,7 +223,8 @@ def build_test_fmu(
     interfaces: tuple[str, ...] = ("cs", "me"),
 ) -> Path:
     """Compile the model into `out_dir/<model_id>.fmu` and return its path."""
-    variables = [*variables, Var("fail_at", "parameter", "s", -1.0), Var("nan_at", "parameter", "s", -1.0)]
+    variables = [*variables, Var("fail_at", "parameter", "s", -1.0), Var("nan_at", "parameter", "s", -1.0),
+                 Var("crash_at", "parameter", "s", -1.0), Var("crash_mode", "parameter", "1", 0.0)]
     build = out_dir / f"{model_id}_src"
     build.mkdir(parents=True, exist_ok=True)
     index = {v.name: i for i, v in enumerate(variables)}

@@ -92,26 +92,35 @@ def test_compare_reports_the_difference_in_mean_velocity(test_fmus, tmp_path):
     assert "mean_velocity_mm_per_cycle" in text
 
 
-def test_the_ctrl_c_flag_restores_the_previous_handler_and_respects_an_ignored_sigint():
-    from hamr_cosim.cosim.master import _InterruptFlag
+def test_the_stop_flag_restores_the_previous_handlers_and_respects_an_ignored_sigint():
+    from hamr_cosim import stop
 
     def mine(signum, frame):
         pass
 
-    previous = signal.signal(signal.SIGINT, mine)
+    previous = {sig: signal.signal(sig, mine) for sig in stop.SIGNALS}
     try:
-        flag = _InterruptFlag()
-        assert signal.getsignal(signal.SIGINT) == flag._handle
-        flag._handle(signal.SIGINT, None)
-        assert flag.raised
-        with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C stops at once
-            flag._handle(signal.SIGINT, None)
-        flag.restore()
-        assert signal.getsignal(signal.SIGINT) is mine
+        with stop.stop_signals():
+            for sig in stop.SIGNALS:
+                assert signal.getsignal(sig) is stop._handle
+            with stop.stop_signals():  # nested: one installation
+                pass
+            assert signal.getsignal(signal.SIGTERM) is stop._handle
+            stop._handle(signal.SIGTERM, None)
+            assert stop.requested() == signal.SIGTERM
+            with pytest.raises(stop.Interrupted) as stopped:
+                stop.check()
+            assert stopped.value.exit_code == 143
+            with pytest.raises(stop.Interrupted):  # a second request stops at once
+                stop._handle(signal.SIGINT, None)
+        for sig in stop.SIGNALS:
+            assert signal.getsignal(sig) is mine
         signal.signal(signal.SIGINT, signal.SIG_IGN)
-        ignored = _InterruptFlag()
-        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
-        ignored.restore()
+        with stop.stop_signals():
+            assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN  # a background job's Ctrl-C is not ours
+            assert signal.getsignal(signal.SIGHUP) is stop._handle
         assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN
     finally:
-        signal.signal(signal.SIGINT, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        stop.clear()

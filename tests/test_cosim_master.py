@@ -320,7 +320,7 @@ def test_extrapolated_inputs_get_their_sources_slope_and_a_stale_source_is_extra
     slope of its source's last two publications, and between them starts from the extrapolation."""
     from types import SimpleNamespace
 
-    from hamr_cosim.cosim.master import _Slot
+    from hamr_cosim.cosim.stepping import _Slot
 
     fmu = _InputsRecorder(3)
     role = SimpleNamespace(feedthrough={}, outputs=[])

@@ -15,19 +15,24 @@ t_k = t_0 + k·H the master
 3. **steps** every due FMU from t_k by h_r (Jacobi: all from the same, consistent inputs; the
    order is the scenario's declaration order, which cannot change the result).
 
-Inputs are held constant over each step. Runs are deterministic: no wall-clock, threads or
-randomness enter the loop. A failure (an FMI error status, an exception inside fmpy or CVODE, a
-non-finite output) stops the run and is reported with the FMU and the simulated time; the
-results, the recording and metrics.json are written in every case.
+Inputs are held constant over each step (or extrapolated, per connection). Runs are
+deterministic: no wall-clock, threads or randomness enter the loop (`cosim/stepping.py`).
+
+Faults: the loop runs in a supervised worker process (`cosim/supervisor.py`; `[master] isolation`),
+so an FMU's failure (an FMI error status, an exception inside fmpy or CVODE, a non-finite
+output), its crash (segfault, abort, exit) or its hang (no return within `step_timeout_s`) stops
+the trial as "failed", reported with the FMU, the call and the simulated time, and the rows up to
+it kept.  Ctrl-C, SIGTERM and SIGHUP stop it as "interrupted" (`cosim/stop.py`); a full disk
+fails it.  The results, the recording and metrics.json are written in every case; only a kill -9
+leaves metrics.json "running", which the next run or validate of the folder settles as "killed"
+(`cosim/runfolder.py`).
 """
 
 from __future__ import annotations
 
-import json
-import math
+import shutil
 import signal
 import tempfile
-import threading
 import time as wallclock
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,9 +40,12 @@ from typing import Callable
 
 import numpy as np
 
-from hamr_cosim.cosim.fmu import open_fmu
+from hamr_cosim import stop
 from hamr_cosim.cosim.recording import TrialRecording
 from hamr_cosim.cosim.results import ResultsWriter, read_results
+from hamr_cosim.cosim.runfolder import run_owner, settle_killed, write_metrics_json
+from hamr_cosim.cosim.stepping import Layout, RunFailure, Watch, step_loop  # noqa: F401 - RunFailure re-exported
+from hamr_cosim.cosim.supervisor import Supervised
 from hamr_cosim.cosim.system import System, build_system
 from hamr_cosim.cosim.trial_metrics import trial_metrics
 from hamr_cosim.scenario.errors import ScenarioError
@@ -45,19 +53,8 @@ from hamr_cosim.scenario.loader import HEURISTIC_MODULE, LoadedScenario, load_sc
 
 
 @dataclass
-class RunFailure(Exception):
-    role: str
-    fmu: str
-    time: float
-    message: str
-
-    def __str__(self) -> str:
-        return f"FMU '{self.role}' ({self.fmu}) failed at t = {self.time:.6g} s: {self.message}"
-
-
-@dataclass
 class RunResult:
-    status: str  # "ok" | "failed" | "interrupted"
+    status: str  # "ok" | "failed" | "interrupted" (metrics.json may also say "running", "killed")
     out_dir: Path
     sim_time: float
     wall_time: float
@@ -73,17 +70,37 @@ def validate_scenario(path: str | Path) -> System:
     return build_system(sc, plan_file=None)
 
 
+def default_run_folder(sc: LoadedScenario) -> Path:
+    return Path("runs") / sc.spec.name
+
+
+def settle_run_folder(sc: LoadedScenario, out_dir: str | Path | None = None) -> dict | None:
+    """A run folder left "running" by a killed process is marked "killed" (see cosim/runfolder.py);
+    returns that document, or None."""
+    out = Path(out_dir) if out_dir is not None else default_run_folder(sc)
+    return settle_killed(out / sc.spec.output.metrics, out / sc.spec.output.results)
+
+
 def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: bool = False,
-                 progress: Callable[[float, float], None] | None = None) -> RunResult:
+                 progress: Callable[[float, float], None] | None = None, isolation: str | None = None) -> RunResult:
     """Run a scenario file and write metrics.json, the results CSV and trial.rrd into out_dir
-    (default runs/<scenario name>). Raises ScenarioError before anything runs for a bad scenario."""
-    sc = load_scenario(path)
-    build_system(sc, plan_file=None)  # every check first: a bad scenario leaves nothing behind
-    out = Path(out_dir) if out_dir is not None else Path("runs") / sc.spec.name
-    out.mkdir(parents=True, exist_ok=True)
-    plan_file = resolve_plan(sc, out)
-    system = build_system(sc, plan_file)
-    return Master(system, out, live=live, progress=progress).run()
+    (default runs/<scenario name>). Raises ScenarioError before anything runs for a bad scenario,
+    `stop.Interrupted` for a stop request before the trial starts."""
+    with stop.stop_signals():
+        sc = load_scenario(path)
+        build_system(sc, plan_file=None)  # every check first: a bad scenario leaves nothing behind
+        stop.check()
+        out = Path(out_dir) if out_dir is not None else default_run_folder(sc)
+        killed = settle_run_folder(sc, out)
+        out.mkdir(parents=True, exist_ok=True)
+        with stop.raising():  # planning never looks at the flag: a Ctrl-C stops it at once
+            plan_file = resolve_plan(sc, out)
+        system = build_system(sc, plan_file)
+        stop.check()
+        result = Master(system, out, live=live, progress=progress, isolation=isolation).run()
+    if killed is not None:
+        result.notes.insert(0, f"the previous run in {out} had been killed ({killed['rows']} rows kept); this run replaced it")
+    return result
 
 
 def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
@@ -135,241 +152,126 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
     return (out / "plan.plan.csv").resolve()
 
 
-class _InterruptFlag:
-    """Ctrl-C as a flag the loop checks at every communication point, so the run stops between
-    steps: Python's default handler raises KeyboardInterrupt wherever the main thread is, and
-    inside a callback from native code (an FMU's logger) such an exception is printed and dropped.
-    (The Ctrl-Cs that were really lost went to Arrow's own handler: see cosim/results.py.)
-    Installed only in the main thread (the only one that can install handlers) and not where
-    SIGINT is ignored (a background job); a second Ctrl-C stops at once."""
+class _TrialSink:
+    """Where the rows go in the master's process: the results file (handed to the OS every
+    `flush_rows` rows and at least every FLUSH_WALL_S of wall time, so a kill -9 loses at most
+    that) and the recording (the same blocks).  A write that fails (a full disk) is kept as
+    `error` and stops the trial; nothing after it is written."""
 
-    def __init__(self):
-        self.raised = False
-        self._installed = False
-        if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
-            self._previous = signal.getsignal(signal.SIGINT)
-            signal.signal(signal.SIGINT, self._handle)
-            self._installed = True
+    FLUSH_WALL_S = 0.5
 
-    def _handle(self, signum, frame) -> None:
-        if self.raised:
-            raise KeyboardInterrupt
-        self.raised = True
+    def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None):
+        self.writer, self.recording, self.on_flush = writer, recording, on_flush
+        self._buf = np.empty((flush_rows, len(writer.columns)))
+        self._n = 0
+        self._last = wallclock.monotonic()
+        self.error: OSError | None = None
 
-    def restore(self) -> None:
-        if self._installed:
-            # None: the previous handler was not installed from Python; the default is the closest
-            signal.signal(signal.SIGINT, self._previous if self._previous is not None else signal.SIG_DFL)
-            self._installed = False
+    def append(self, t: float, row: np.ndarray) -> None:
+        """One row (the loop in this process)."""
+        self._buf[self._n, 0] = t
+        self._buf[self._n, 1:] = row
+        self._n += 1
+        if self._n == len(self._buf) or (self._n % 64 == 0 and wallclock.monotonic() - self._last >= self.FLUSH_WALL_S):
+            self.flush()
 
+    def add_block(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """Rows from the supervised worker."""
+        done = 0
+        while done < len(times):
+            n = min(len(times) - done, len(self._buf) - self._n)
+            self._buf[self._n:self._n + n, 0] = times[done:done + n]
+            self._buf[self._n:self._n + n, 1:] = rows[done:done + n]
+            self._n += n
+            done += n
+            if self._n == len(self._buf):
+                self.flush()
+        self.tick()
 
-class _Slot:
-    """One FMU in the loop with its exchange index arrays."""
+    def tick(self) -> None:
+        """Flush what waits if it has waited FLUSH_WALL_S (the supervisor calls this while the
+        worker is busy or hung, so the rows before a hang reach the disk too)."""
+        if self._n and wallclock.monotonic() - self._last >= self.FLUSH_WALL_S:
+            self.flush()
 
-    def __init__(self, role, fmu, in_vrs, src_idx, delayed, factor, out_vrs, out_slice, extrapolated=None,
-                 src_ratio=None):
-        self.role, self.fmu = role, fmu
-        self.in_vrs, self.src_idx, self.delayed, self.factor = in_vrs, src_idx, delayed, factor
-        self.out_vrs, self.out_slice = out_vrs, out_slice
-        self.any_delayed = bool(delayed.any()) if len(delayed) else False
-        self.feedthrough = any(role.feedthrough.get(n) for n in role.outputs)
-        self.step_wall = 0.0  # wall time inside doStep (benchmarks: the master's own share is the rest)
-        # extrapolated inputs: their slope from the source's last two communication points
-        ext = np.zeros(len(in_vrs), bool) if extrapolated is None else np.asarray(extrapolated, bool)
-        self.ext_pos = np.flatnonzero(ext)
-        self.ext_vrs = [in_vrs[i] for i in self.ext_pos]
-        self.ext_ratio = (np.ones(len(self.ext_pos), int) if src_ratio is None
-                          else np.asarray(src_ratio, int)[self.ext_pos])
-        self.ext_value = np.zeros(len(self.ext_pos))  # at the source's last communication point
-        self.ext_time = np.full(len(self.ext_pos), np.nan)
-        self.ext_slope = np.zeros(len(self.ext_pos))
-
-    def extrapolate(self, k: int, t: float) -> None:
-        """Before the inputs are sent: the slopes of the extrapolated inputs from their sources'
-        last two communication points; a source that has not published since holds its value,
-        so the input starts from its extrapolation to t."""
-        fresh = (k % self.ext_ratio) == 0  # the source published a new value at t
-        values = self.fmu.in_values[self.ext_pos]
-        known = fresh & np.isfinite(self.ext_time) & (t > self.ext_time)
-        self.ext_slope[known] = (values[known] - self.ext_value[known]) / (t - self.ext_time[known])
-        self.ext_value[fresh], self.ext_time[fresh] = values[fresh], t
-        stale = ~fresh & np.isfinite(self.ext_time)
-        self.fmu.in_values[self.ext_pos[stale]] = values[stale] + self.ext_slope[stale] * (t - self.ext_time[stale])
-
-    def send_slopes(self) -> None:
-        """After the inputs are sent (a new value resets its slope): the slopes for this step."""
-        self.fmu.set_input_derivatives(self.ext_vrs, self.ext_slope)
+    def flush(self) -> None:
+        self._last = wallclock.monotonic()
+        if self.error is not None or not self._n:
+            self._n = 0
+            return
+        block, self._n = self._buf[:self._n].copy(), 0
+        try:
+            self.writer.extend(block[:, 0], block[:, 1:])
+            self.writer.flush()
+        except OSError as err:
+            self.error = err
+            return
+        self.recording.send(block[:, 0], block[:, 1:])
+        if self.on_flush is not None:
+            self.on_flush(float(block[-1, 0]))
 
 
 class Master:
     def __init__(self, system: System, out_dir: Path, *, live: bool = False,
-                 progress: Callable[[float, float], None] | None = None):
+                 progress: Callable[[float, float], None] | None = None, isolation: str | None = None):
         self.system, self.out, self.live, self.progress = system, Path(out_dir), live, progress
         self.sc = system.scenario
-
-    # -- set-up ---------------------------------------------------------------------------
-    def _layout(self):
-        """Global output vector y: every output that is connected or recorded, grouped by role."""
-        sysm = self.system
-        needed: dict[str, list[str]] = {r: [] for r in sysm.roles}
-        for ln in sysm.links:
-            needed[ln.src_role].append(ln.src)
-        for role, var in sysm.recorded:
-            needed[role].append(var)
-        index, offset, slices = {}, 0, {}
-        for role in sysm.roles:
-            names = list(dict.fromkeys(needed[role]))
-            slices[role] = (slice(offset, offset + len(names)), names)
-            for j, n in enumerate(names):
-                index[(role, n)] = offset + j
-            offset += len(names)
-        return index, slices, offset
+        self.isolation = isolation or self.sc.spec.master.isolation  # "process" (supervised) or "none"
 
     def run(self) -> RunResult:
+        with stop.stop_signals():
+            return self._run()
+
+    def _run(self) -> RunResult:
         sysm, spec = self.system, self.sc.spec
-        index, slices, n_y = self._layout()
+        layout = Layout.of(sysm)
         files = {"results": self.out / spec.output.results, "rrd": self.out / spec.output.rrd,
                  "metrics": self.out / spec.output.metrics}
-        self._write_metrics(files["metrics"], {"status": "running", "scenario": spec.name, "file": str(self.sc.file)})
-        columns = [f"{r}.{v}" for r, v in sysm.recorded]
-        units = {}
-        for r, v in sysm.recorded:
-            u = sysm.roles[r].unit(v)
-            units[f"{r}.{v}"] = {"unit": u.name, "si_factor": u.factor if u.exponents is not None else 1.0}
-        H = spec.master.step
-        flush_rows = max(1, round(spec.output.flush_s / H))
-        writer = ResultsWriter(files["results"], columns, units, buffer_rows=flush_rows)
+        write_metrics_json(files["metrics"], {"status": "running", "scenario": spec.name, "file": str(self.sc.file),
+                                              **run_owner()}, reserve=True)
+        t0, duration = spec.master.start_time, self.sc.duration
+        writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], self._units(),
+                               buffer_rows=None)
         recording = TrialRecording(files["rrd"], spec.name, sysm.recorded, live=self.live)
-        rec_idx = np.array([index[c] for c in sysm.recorded], dtype=int)
 
-        y = np.zeros(n_y)
-        y_prev = np.zeros(n_y)
-        t0 = spec.master.start_time
-        t = t0
-        status, failure = "ok", None
-        slots: list[_Slot] = []
+        def on_flush(t: float) -> None:
+            if self.progress is not None:
+                self.progress(t - t0, duration)
+
+        sink = _TrialSink(writer, recording, max(1, round(spec.output.flush_s / spec.master.step)), on_flush)
         wall0 = wallclock.perf_counter()
         workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
-        pending_t: list[float] = []
-        pending_rows: list[np.ndarray] = []
-        clock = wallclock.perf_counter
-
-        def ship():
-            if pending_t:
-                recording.send(np.array(pending_t), np.array(pending_rows))
-                pending_t.clear()
-                pending_rows.clear()
-
-        stop = None
         try:
-            for name in sysm.order:
-                role = sysm.roles[name]
-                t = t0
-                fmu = open_fmu(role.path, role.md, role.interface, name, workdir, role.tolerance)
-                slot_inputs = [(ln, index[(ln.src_role, ln.src)]) for ln in sysm.links if ln.dst_role == name]
-                sl, out_names = slices[name]
-                slot = _Slot(
-                    role, fmu,
-                    in_vrs=[role.vr(ln.dst) for ln, _ in slot_inputs],
-                    src_idx=np.array([i for _, i in slot_inputs], dtype=int),
-                    delayed=np.array([ln.delay for ln, _ in slot_inputs], dtype=bool),
-                    factor=np.array([ln.factor for ln, _ in slot_inputs]),
-                    out_vrs=[role.vr(n) for n in out_names], out_slice=sl,
-                    extrapolated=[ln.extrapolate for ln, _ in slot_inputs],
-                    src_ratio=[sysm.roles[ln.src_role].ratio for ln, _ in slot_inputs],
-                )
-                slots.append(slot)
-                try:
-                    starts = [(role.vr(n), "Real", v) for n, v in role.input_starts.items()]
-                    fmu.instantiate(t0, role.parameters, starts)
-                    fmu.bind_io(slot.in_vrs, slot.out_vrs)
-                except Exception as err:  # noqa: BLE001 - any FMI/fmpy failure is reported, not raised
-                    raise self._failure(slot, t0, err) from None
-            step_order = [s for name in sysm.roles for s in slots if s.role.name == name]
-
-            n_steps = self.sc.n_steps
-            report_every = max(1, n_steps // 200)
-            stop = _InterruptFlag()
-            for k in range(n_steps + 1):
-                if stop.raised:
-                    raise KeyboardInterrupt
-                t = t0 + k * H
-                # 1. exchange, in feedthrough order
-                y_prev[:] = y
-                due = [s for s in slots if k % s.role.ratio == 0]
-                for s in due:  # outputs that follow from the FMU's state at t_k
-                    if s.out_vrs:
-                        try:
-                            y[s.out_slice] = s.fmu.pull_outputs()
-                        except Exception as err:  # noqa: BLE001
-                            raise self._failure(s, t, err) from None
-                if k == 0:
-                    y_prev[:] = y  # no earlier point: a delayed connection starts from the initial outputs
-                for s in due:  # inputs, and the outputs they feed through, upstream first
-                    try:
-                        if s.in_vrs:
-                            if s.any_delayed:
-                                np.multiply(np.where(s.delayed, y_prev[s.src_idx], y[s.src_idx]), s.factor, out=s.fmu.in_values)
-                            else:
-                                np.multiply(y[s.src_idx], s.factor, out=s.fmu.in_values)
-                            if len(s.ext_pos):
-                                s.extrapolate(k, t)
-                            s.fmu.push_inputs()
-                            if len(s.ext_pos):
-                                s.send_slopes()
-                            if s.feedthrough and s.out_vrs:
-                                y[s.out_slice] = s.fmu.pull_outputs()
-                    except Exception as err:  # noqa: BLE001
-                        raise self._failure(s, t, err) from None
-                for s in due if not math.isfinite(y.sum()) else ():  # one cheap test per step; details on failure
-                    block = y[s.out_slice]
-                    if not np.all(np.isfinite(block)):
-                        bad = slices[s.role.name][1][int(np.flatnonzero(~np.isfinite(block))[0])]
-                        raise RunFailure(s.role.name, s.role.path.name, t, f"output '{bad}' is not finite ({block[~np.isfinite(block)][0]})")
-                # 2. record
-                row = y[rec_idx]
-                writer.append(t, row)
-                pending_t.append(t)
-                pending_rows.append(row)
-                if len(pending_t) >= flush_rows:
-                    writer.flush()
-                    ship()
-                if k == n_steps:
-                    if stop.raised:  # Ctrl-C during the last step's recording
-                        raise KeyboardInterrupt
-                    break
-                # 3. step (Jacobi)
-                for s in step_order:
-                    if k % s.role.ratio:
-                        continue
-                    c0 = clock()
-                    try:
-                        s.fmu.step(t, s.role.step)
-                    except Exception as err:  # noqa: BLE001
-                        raise self._failure(s, t, err) from None
-                    s.step_wall += clock() - c0
-                if self.progress is not None and k % report_every == 0:
-                    self.progress(t + H - t0, self.sc.duration)
-        except RunFailure as err:
-            status, failure = "failed", {"fmu": err.role, "fmu_file": err.fmu, "time": err.time, "message": err.message}
-        except KeyboardInterrupt:
-            status, failure = "interrupted", {"fmu": None, "time": t, "message": "stopped by the user (Ctrl-C)"}
+            if self.isolation == "process":
+                outcome = Supervised(sysm, layout, sink, workdir, spec.master.step_timeout_s).run()
+            else:
+                watch = Watch(lambda: stop.requested() is not None or sink.error is not None)
+                outcome = step_loop(sysm, layout, sink, watch, workdir)
+            sink.flush()
         finally:
-            # with the flag still installed, a Ctrl-C now only sets it: the clean-up always completes
-            writer.close()
-            ship()
-            for s in slots:
-                s.fmu.close()
-            import shutil
-
+            # the stop flag is still installed: a Ctrl-C now only sets it, the clean-up completes
             shutil.rmtree(workdir, ignore_errors=True)
-            if stop is not None:
-                stop.restore()
+        status, failure = outcome.status, outcome.failure
+        if sink.error is not None:
+            status, failure = "failed", {"fmu": None, "time": writer.last_time,
+                                         "message": f"could not write {files['results']}: {sink.error.strerror or sink.error}"}
+        elif status == "interrupted":
+            signum = stop.requested() or signal.SIGINT
+            name = signal.Signals(signum).name
+            failure = {"fmu": None, "time": writer.last_time, "signal": name,
+                       "message": f"stopped by {'the user (Ctrl-C)' if signum == signal.SIGINT else name}",
+                       **({"worker": failure["message"]} if failure else {})}
+        try:
+            writer.close()
+        except OSError as err:
+            if status == "ok":
+                status, failure = "failed", {"fmu": None, "time": writer.last_time,
+                                             "message": f"could not write {files['results']}: {err.strerror or err}"}
 
         wall = wallclock.perf_counter() - wall0
         sim_end = writer.last_time if writer.last_time is not None else t0
         if self.progress is not None and status == "ok":
-            self.progress(self.sc.duration, self.sc.duration)
+            self.progress(duration, duration)
         try:
             metrics = trial_metrics(read_results(files["results"]), self.sc)
         except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
@@ -385,38 +287,31 @@ class Master:
             "file": str(self.sc.file),
             "failure": failure,
             "sim_time_s": sim_end - t0,
-            "duration_s": self.sc.duration,
+            "duration_s": duration,
             "wall_time_s": wall,
             "real_time_factor": (sim_end - t0) / wall if wall > 0 else None,
             "rows": writer.rows_written,
+            "isolation": self.isolation,
             "live_viewer": None if not self.live else (recording.live_error or "streamed"),
             "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step,
-                         "step_wall_s": next((s.step_wall for s in slots if s.role.name == n), 0.0)}
+                         "step_wall_s": outcome.step_wall.get(n, 0.0)}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,
             "notes": list(sysm.notes),
         }
-        self._write_metrics(files["metrics"], doc)
-        return RunResult(status, self.out, sim_end - t0, wall, metrics, failure, files, list(sysm.notes))
+        notes = list(sysm.notes)
+        if recording.error is not None:
+            notes.append(f"{files['rrd'].name}: {recording.error}")
+        doc["notes"] = notes
+        try:
+            write_metrics_json(files["metrics"], doc)
+        except OSError as err:
+            notes.append(f"metrics.json could not be written: {err.strerror or err}")
+        return RunResult(status, self.out, sim_end - t0, wall, metrics, failure, files, notes)
 
-    def _failure(self, slot: _Slot, t: float, err: Exception) -> RunFailure:
-        msg = str(err) or type(err).__name__
-        log = slot.fmu.log.messages
-        if log:
-            msg += " — FMU log: " + " | ".join(log[-3:])
-        return RunFailure(slot.role.name, slot.role.path.name, t, msg)
-
-    @staticmethod
-    def _write_metrics(path: Path, doc: dict) -> None:
-        def clean(v):
-            if isinstance(v, float) and not math.isfinite(v):
-                return None  # JSON has no NaN
-            if isinstance(v, dict):
-                return {k: clean(x) for k, x in v.items()}
-            if isinstance(v, list):
-                return [clean(x) for x in v]
-            return v
-
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(clean(doc), indent=2))
-        tmp.replace(path)
+    def _units(self) -> dict:
+        units = {}
+        for r, v in self.system.recorded:
+            u = self.system.roles[r].unit(v)
+            units[f"{r}.{v}"] = {"unit": u.name, "si_factor": u.factor if u.exponents is not None else 1.0}
+        return units

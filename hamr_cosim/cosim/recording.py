@@ -11,6 +11,11 @@ import numpy as np
 
 
 class TrialRecording:
+    """The master's side of the recording.  The recording is evidence next to the results file,
+    not a reason to lose it: a recording that fails (a full disk: Rerun's file writer stops with
+    "File-writer thread shut down prematurely") is stopped and said so in `error`; the trial goes on
+    to write its results and metrics.json."""
+
     def __init__(self, path: Path, name: str, columns: list[tuple[str, str]], live: bool | str = False):
         # live: False (file only), True (spawn a local viewer too) or a viewer's gRPC URL
         from hamr_cosim.viz.recorder import TrialRecorder
@@ -19,13 +24,28 @@ class TrialRecording:
         self.rec = self._viz.rec
         self.live_error = self._viz.live_error
         self.groups = self._viz.raw
+        self.error: str | None = None
+
+    def _guarded(self, call, *args) -> None:
+        if self.error is not None:
+            return
+        try:
+            call(*args)
+        except Exception as err:  # noqa: BLE001 - Rerun raises RuntimeError for its sinks' failures
+            self.error = f"the recording stopped: {err}"
 
     def send(self, t: np.ndarray, values: np.ndarray) -> None:
         """A block of rows (times t, values[rows, columns])."""
-        self._viz.send(t, values)
+        self._guarded(self._viz.send, t, values)
 
     def status(self, t: float, text: str, error: bool) -> None:
-        self._viz.status(t, text, error)
+        self._guarded(self._viz.status, t, text, error)
 
     def close(self) -> None:
-        self._viz.close()
+        if self.error is None:
+            self._guarded(self._viz.close)
+            return
+        try:  # after a failure: release the stream, do not wait on it
+            self.rec.disconnect()
+        except Exception:  # noqa: BLE001
+            pass

@@ -1,8 +1,9 @@
 """The tabular results file: CSV, one row per master step, `time` then one column per recorded
 signal (`role.variable`, in the unit the FMU declares), written incrementally.
 
-Rows are buffered and written (and flushed to the OS) every `flush_s` simulated seconds, so a
-killed process loses at most that much. A sidecar `<results>.columns.json` gives each column's
+The master hands the rows over in blocks (`extend`, then `flush` to the OS: every `flush_s`
+simulated seconds and at least twice a wall-clock second, so a killed process loses at most
+that much); `append` buffers single rows (`buffer_rows` of them) for writers of their own. A sidecar `<results>.columns.json` gives each column's
 unit and SI factor. `read_results` tolerates a last line cut short by a kill.
 """
 
@@ -26,11 +27,11 @@ pa.enable_signal_handlers(False)
 
 
 class ResultsWriter:
-    def __init__(self, path: Path, columns: list[str], units: dict[str, dict], buffer_rows: int):
+    def __init__(self, path: Path, columns: list[str], units: dict[str, dict], buffer_rows: int | None = None):
         self.path = Path(path)
         self.columns = ["time", *columns]
         self._schema = pa.schema([(c, pa.float64()) for c in self.columns])
-        self._rows = np.empty((max(buffer_rows, 1), len(self.columns)))
+        self._rows = np.empty((max(buffer_rows or 1, 1), len(self.columns)))
         self._n = 0
         self.rows_written = 0
         self.last_time: float | None = None
@@ -51,12 +52,24 @@ class ResultsWriter:
         self._n += 1
         self.last_time = t
 
-    def flush(self) -> None:
+    def extend(self, times: np.ndarray, rows: np.ndarray) -> None:
+        """A block of rows (times[n], rows[n, columns]), written now (after the buffered ones)."""
+        self._write_buffered()
+        if len(times):
+            self._write(np.column_stack([times, rows]))
+            self.last_time = float(times[-1])
+
+    def _write(self, block: np.ndarray) -> None:
+        self._writer.write_table(pa.Table.from_arrays([pa.array(block[:, j]) for j in range(block.shape[1])], schema=self._schema))
+        self.rows_written += len(block)
+
+    def _write_buffered(self) -> None:
         if self._n:
-            block = self._rows[: self._n]
-            self._writer.write_table(pa.Table.from_arrays([pa.array(block[:, j]) for j in range(block.shape[1])], schema=self._schema))
-            self.rows_written += self._n
-            self._n = 0
+            n, self._n = self._n, 0
+            self._write(self._rows[:n])
+
+    def flush(self) -> None:
+        self._write_buffered()
         self._sink.flush()
 
     def close(self) -> None:

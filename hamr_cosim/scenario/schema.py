@@ -66,6 +66,12 @@ class Master(_Strict):
     step: float = Field(0.0004, gt=0, description="Base (macro) step, s; every FMU's step is a whole multiple of it.")
     algorithm: Literal["jacobi"] = Field("jacobi", description="Stepping order (see README: the master).")
     start_time: float = Field(0.0, ge=0)
+    isolation: Literal["process", "none"] = Field(
+        "process", description="'process': the FMUs run in a supervised worker process, so a crash or a hang of one "
+                               "ends the trial as failed with its rows kept; 'none': in the master's own process.")
+    step_timeout_s: float = Field(
+        60.0, gt=0, le=86400, description="Wall-clock seconds one FMU call may take before the trial fails as a hang "
+                                          "(isolation = 'process' only).")
 
 
 class Surface(_Strict):
@@ -146,7 +152,8 @@ class Output(_Strict):
     rrd: str = Field("trial.rrd", pattern=r"\.rrd$", description="Rerun recording, in the run folder.")
     metrics: str = Field("metrics.json", pattern=r"\.json$")
     record: list[str] = Field(default_factory=list, description="Extra 'role.variable' outputs to record.")
-    flush_s: float = Field(1.0, gt=0, le=60, description="Write results to disk every this many simulated seconds.")
+    flush_s: float = Field(0.1, gt=0, le=60, description="Hand the results to the OS every this many simulated seconds "
+                                                       "(and at least every 0.5 s of wall time).")
 
 
 class MetricSignals(_Strict):
