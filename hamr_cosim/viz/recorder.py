@@ -38,6 +38,7 @@ CONTACT_OK = (40, 170, 60)
 CONTACT_SLIDING = (220, 40, 40)
 CONE_COLOUR = (230, 180, 30, 160)
 GROUND_COLOUR = (200, 200, 190, 255)
+APPLICATION_ID = "hamr-cosim"  # the viewer lays out every recording of the application with its blueprint
 
 
 @dataclass
@@ -124,11 +125,55 @@ class TrialContext:
         return ctx
 
 
+def release_closed_streams() -> None:
+    """Free the native side (the batcher's and the sinks' threads, their buffers) of every recording
+    stream that is closed and no longer referenced from Python.
+
+    Dropping the last Python reference to an rr.RecordingStream does not free it: its __del__ only
+    disconnects the orphan (rerun_bindings.disconnect_orphaned_recordings), and the native stream,
+    with its threads, stays in rerun's global list of recordings until
+    rerun_bindings.flush_and_cleanup_orphaned_recordings() runs, which rerun-sdk 0.46 does only in
+    rr.init() and at exit. One process running many trials would keep every trial's threads."""
+    import rerun_bindings
+
+    cleanup = getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", None)
+    if cleanup is not None:
+        cleanup()
+
+
+def send_blueprint(rec: rr.RecordingStream, blueprint) -> None:
+    """rec.send_blueprint(blueprint) (active and default), without its leak in rerun-sdk 0.46: that
+    logs the blueprint into a new blueprint stream with a memory sink whose storage refers back to
+    the stream (rerun.blueprint.api.create_in_memory_blueprint), a cycle that no clean-up frees, so
+    every call kept a stream and its two threads for the life of the process. The same steps here,
+    and then the blueprint stream is disconnected, which drops its memory sink and the cycle."""
+    import rerun_bindings
+
+    try:
+        bp = blueprint.to_blueprint()
+        stream = rr.RecordingStream._from_native(rerun_bindings.new_blueprint(
+            application_id=APPLICATION_ID, make_default=False, make_thread_default=False, default_enabled=True))
+        log_to_stream = bp._log_to_stream
+    except AttributeError:  # not the 0.46 internals: the public call, leak and all
+        rec.send_blueprint(blueprint)
+        return
+    try:
+        stream.set_time("blueprint", sequence=0)
+        log_to_stream(stream)
+        storage = stream.memory_recording().storage
+        rerun_bindings.send_blueprint(storage, True, True, recording=rec.to_native())
+    finally:
+        stream.disconnect()
+
+
 def open_stream(path: Path, name: str, live: bool | str) -> tuple[rr.RecordingStream, str | None]:
     """A recording stream saving to `path`; live=True also spawns a local viewer, live="URL" also
     streams to the viewer at that gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)."""
+    # the streams of earlier trials, closed and dropped by now (a caller may hold a closed recorder
+    # until its trial returns, so close() alone cannot always free its stream)
+    release_closed_streams()
     # A fixed recording id: repeated runs of a scenario are the same recording in the viewer.
-    rec = rr.RecordingStream("hamr-cosim", recording_id=name)
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=name)
     live_error = None
     if live:
         try:  # a viewer next to the file: the trial is recorded either way
@@ -178,7 +223,7 @@ class TrialRecorder:
             self.kin = None
             rec.log("trial/notes", rr.TextLog(f"3-D scene disabled: {type(err).__name__}: {err}",
                                               level=rr.TextLogLevel.ERROR), static=True)
-        rec.send_blueprint(trial_blueprint({g.entity for g in self.groups}, {g.entity: g.title for g in self.groups}))
+        send_blueprint(rec, trial_blueprint({g.entity for g in self.groups}, {g.entity: g.title for g in self.groups}))
         rec.flush()
 
     # -- 3-D scene ------------------------------------------------------------------------
@@ -386,8 +431,11 @@ class TrialRecorder:
         try:
             self._finish(metrics)
         finally:
-            self.rec.flush()
-            self.rec.disconnect()
+            rec, self.rec = self.rec, None
+            rec.flush()
+            rec.disconnect()  # finalises trial.rrd, closes the gRPC connection
+            del rec
+            release_closed_streams()  # ours too, unless a caller still holds it
 
     def _finish(self, metrics: dict | None) -> None:
         if self.t_first is None:
