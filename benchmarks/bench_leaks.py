@@ -2,7 +2,7 @@
 trials run back to back with `hamr_cosim.cosim.run_scenario` (as a batch, a sweep or the paper's
 comparison does), and the fitted growth per trial.
 
-    .venv/bin/python benchmarks/bench_leaks.py [--trials N] [--cycles C] [--scenario PATH] [--live URL]
+    .venv/bin/python benchmarks/bench_leaks.py [--trials N] [--cycles C] [--scenario PATH] [--live URL] [--json]
 
 Default scenario: scenarios/trot_10hz_cardstock_heuristic.toml shortened to C gait cycles (default
 1, i.e. 0.1 s at 10 Hz) in a temporary folder when our FMUs are built (fmus/build/), else the test
@@ -10,13 +10,15 @@ suite's toy loop. Each trial writes its own run folder (results, metrics.json, t
 full visualisation). After every trial: `threading.active_count()` (Python threads),
 the entries of /proc/self/task (every OS thread, Rerun's native ones included) and VmRSS from
 /proc/self/status. The slopes are least-squares fits over trials 2..N (trial 1 loads the
-libraries, the model and the URDF once: warm-up, not growth).
+libraries, the model and the URDF once: warm-up, not growth). --json: one JSON document instead of
+the table (tests/test_viz_leaks.py reads it).
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import json
 import os
 import re
 import sys
@@ -85,7 +87,15 @@ def main() -> None:
     parser.add_argument("--cycles", type=float, default=1.0, help="gait cycles per trial (default 1)")
     parser.add_argument("--scenario", type=Path, default=None, help="scenario to shorten (default: the heuristic trot)")
     parser.add_argument("--live", default=None, metavar="URL", help="also stream each trial to the viewer at this gRPC URL")
+    parser.add_argument("--json", action="store_true", help="print one JSON document (rows and slopes), no table")
     args = parser.parse_args()
+    if args.json:
+        with tempfile.TemporaryDirectory(prefix="bench-leaks-") as tmpdir:
+            tmp = Path(tmpdir)
+            rows = measure(short_scenario(tmp, args.cycles, args.scenario), args.trials, tmp / "runs",
+                           live=args.live or False, echo=lambda line: None)
+        print(json.dumps({"rows": rows, "slope": {k: slope(rows, k) for k in ("os_threads", "py_threads", "rss_mb")}}))
+        return
 
     with tempfile.TemporaryDirectory(prefix="bench-leaks-") as tmpdir:
         tmp = Path(tmpdir)
