@@ -167,8 +167,9 @@ def send_blueprint(rec: rr.RecordingStream, blueprint) -> None:
 
 
 def open_stream(path: Path, name: str, live: bool | str) -> tuple[rr.RecordingStream, str | None]:
-    """A recording stream saving to `path`; live=True also spawns a local viewer, live="URL" also
-    streams to the viewer at that gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)."""
+    """A recording stream saving to `path`; live=True also spawns a local viewer (its servers bound
+    to loopback only: hamr_cosim.viz.viewer.spawn_viewer), live="URL" also streams to the viewer at
+    that gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)."""
     # the streams of earlier trials, closed and dropped by now (a caller may hold a closed recorder
     # until its trial returns, so close() alone cannot always free its stream)
     release_closed_streams()
@@ -177,11 +178,12 @@ def open_stream(path: Path, name: str, live: bool | str) -> tuple[rr.RecordingSt
     live_error = None
     if live:
         try:  # a viewer next to the file: the trial is recorded either way
-            if isinstance(live, str):
-                rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live))
-            else:
-                rec.spawn(connect=False)
-                rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink())
+            if not isinstance(live, str):
+                # not rec.spawn: rerun-sdk 0.46's spawn cannot choose the bind address (0.0.0.0)
+                from hamr_cosim.viz.viewer import spawn_viewer
+
+                live = spawn_viewer().url
+            rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live))
         except Exception as err:  # noqa: BLE001 - no viewer (headless machine): keep the file
             live_error = str(err)
             rec.save(str(path))
