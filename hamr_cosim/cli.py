@@ -101,6 +101,10 @@ def run_command(
     headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
     connect: str = typer.Option(None, "--connect", metavar="URL",
                                 help="Stream to the viewer at this gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy) instead of spawning one (implies --live)."),
+    bind: str = typer.Option(None, "--bind", metavar="ADDR",
+                             help="IP address the spawned viewer's gRPC server listens on (default 127.0.0.1: this machine only; "
+                                  "0.0.0.0: every interface, with a warning: no authentication). Implies --live."),
+    port: int = typer.Option(None, "--port", min=1, max=65535, help="Port of the spawned viewer's gRPC server (default 9876). Implies --live."),
     pose_hz: float = typer.Option(None, "--pose-hz", help="3-D frames per simulated second in trial.rrd (default 200; 0: no 3-D)."),
     plan_ghost: Path = typer.Option(None, "--plan-ghost", help="NAME.plan.json whose q is drawn as the planned-pose ghost "
                                     "(default: the one beside the scenario's plan CSV, if any)."),
@@ -129,7 +133,16 @@ def run_command(
             os.environ["HAMR_COSIM_VIZ_POSE_HZ"] = str(pose_hz)
         if plan_ghost is not None:
             os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
-        live = (connect or True) if (not headless or connect) else False
+        if connect and (bind is not None or port is not None):
+            typer.echo("error: --bind and --port are for the viewer hamr-cosim starts; --connect streams to one already "
+                       "running (its address is its own)", err=True)
+            raise typer.Exit(2)
+        if connect:
+            live = connect
+        elif not headless or bind is not None or port is not None:
+            live = _live_viewer(scenario, bind, port)
+        else:
+            live = False
         with _scenario_errors_exit_2():
             result = run_scenario(scenario, out, live=live, progress=progress)
     finally:
@@ -148,6 +161,39 @@ def run_command(
     if result.status == "interrupted":
         typer.echo(f"interrupted at t = {result.sim_time:.4g} s; results kept in {result.out_dir}", err=True)
         raise typer.Exit(130)
+
+
+def _bind_or_exit_2(bind: str | None, ports: dict[str, int | None]) -> str:
+    """The viewer's bind address (default loopback); the warning for one other machines reach."""
+    from hamr_cosim.viz.viewer import ViewError, bind_address, bind_warning
+
+    try:
+        addr = bind_address(bind)
+    except ViewError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    warning = bind_warning(addr, ports)
+    if warning:
+        typer.echo(warning, err=True)
+    return addr
+
+
+def _live_viewer(scenario: Path, bind: str | None, port: int | None) -> str | bool:
+    """`run --live`: spawn the viewer (servers bound to `bind`, default loopback) and return the
+    URL the recording streams to; False (the trial is recorded to trial.rrd only) if none starts."""
+    from hamr_cosim.cosim import validate_scenario
+    from hamr_cosim.viz.viewer import GRPC_PORT, ViewError, spawn_viewer
+
+    addr = _bind_or_exit_2(bind, {"gRPC server": port or GRPC_PORT})
+    with _scenario_errors_exit_2():  # a bad scenario starts no viewer
+        validate_scenario(scenario)
+    try:
+        viewer = spawn_viewer(addr, port)
+    except (ViewError, OSError) as err:
+        typer.echo(f"note: no live viewer: {err}; the trial is recorded to trial.rrd only", err=True)
+        return False
+    typer.echo(viewer.note())
+    return viewer.url
 
 
 @app.command("compare")
@@ -258,11 +304,16 @@ def legtable_command(
 def view_command(
     paths: list[Path] = typer.Argument(..., help="Run folders or .rrd files (several: compared in one viewer)."),
     web: bool = typer.Option(False, "--web", help="Open Rerun's web viewer in the browser instead of the native one."),
+    bind: str = typer.Option(None, "--bind", metavar="ADDR",
+                             help="IP address the viewer's servers (gRPC; HTTP with --web) listen on (default 127.0.0.1: this "
+                                  "machine only; 0.0.0.0: every interface, with a warning: no authentication)."),
+    port: int = typer.Option(None, "--port", min=1, max=65535, help="Port of the viewer's gRPC server (default 9876)."),
+    web_port: int = typer.Option(None, "--web-port", min=0, max=65535, help="Port of the web viewer's HTTP server with --web (default 9090)."),
     summary: bool = typer.Option(False, "--summary", help="Print each recording's entities and sample counts; open nothing."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the viewer command; open nothing."),
 ) -> None:
     """Open one or more trials in one Rerun viewer (the layout each trial was saved with)."""
-    from hamr_cosim.viz.viewer import ViewError, open_viewer, resolve_recordings
+    from hamr_cosim.viz.viewer import GRPC_PORT, WEB_PORT, ViewError, open_viewer, resolve_recordings
 
     try:
         if summary:
@@ -271,7 +322,10 @@ def view_command(
             for f in resolve_recordings(paths):
                 typer.echo(rrd_summary(f))
             return
-        cmd = open_viewer(paths, web=web, dry_run=dry_run)
+        resolve_recordings(paths)  # a bad path is its one error, before any warning
+        addr = _bind_or_exit_2(bind, {"gRPC server": port or GRPC_PORT,
+                                     "web viewer": (WEB_PORT if web_port is None else web_port) if web else None})
+        cmd = open_viewer(paths, web=web, dry_run=dry_run, bind=addr, port=port, web_port=web_port)
     except ViewError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
