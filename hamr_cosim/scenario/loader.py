@@ -21,11 +21,17 @@ from pydantic import BaseModel, ValidationError
 
 from hamr_cosim.paths import REPO_ROOT
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.schema import Scenario
+from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RESOLUTION, Output, Scenario
 
 ROLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 ENDPOINT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\.(.+)$")
 HEURISTIC_MODULE = "hamr_cosim.gaits.heuristic"
+HEURISTIC_FUNCTION = "heuristic_trot"
+MAX_EXTENDS = 20  # a chain of `extends` longer than this is a mistake, not a design
+MAX_NESTING = 32  # tables and arrays in tables: the schema's deepest is 4 ([fmus.r.parameters] x = [...])
+# Files the run writes into its folder besides [output]'s three (see master.run_scenario): the
+# plan the controller plays (heuristic and planned plans) and the planner's full plan.
+RUN_OWN_FILES = ("plan.plan.csv", "plan.plan.json")
 
 
 @dataclass(frozen=True)
@@ -51,14 +57,39 @@ class LoadedScenario:
 
 
 def _read_toml(path: Path) -> dict:
-    if not path.is_file():
+    if not _is_file(path):
         raise ScenarioError(path, "(file)", "the scenario file does not exist.", "give the path of an existing .toml file.")
     try:
-        return tomllib.loads(path.read_bytes().decode("utf-8"))
+        data = tomllib.loads(path.read_bytes().decode("utf-8"))
+    except OSError as err:
+        raise ScenarioError(path, "(file)", f"the file cannot be read ({err.strerror or err}).",
+                            "check the file's permissions.") from None
     except UnicodeDecodeError as err:
         raise ScenarioError(path, "(file)", f"the file is not UTF-8 text ({err.reason}).", "save it as UTF-8 TOML.") from None
     except tomllib.TOMLDecodeError as err:
         raise ScenarioError(path, "(syntax)", f"invalid TOML: {err}.", "correct the TOML syntax at that line.") from None
+    except RecursionError:
+        raise _too_deep(path) from None
+    _check_nesting(data, path)
+    return data
+
+
+def _too_deep(file: Path) -> ScenarioError:
+    return ScenarioError(file, "(syntax)", f"the document is nested too deeply (more than {MAX_NESTING} tables or arrays inside each other).",
+                         "flatten the tables: a scenario nests at most a few levels ([fmus.<role>] parameters = { x = [...] }).")
+
+
+def _check_nesting(data: Any, file: Path) -> None:
+    """Refuse documents nested deeper than any scenario (checked without recursion)."""
+    stack = [(data, 0)]
+    while stack:
+        node, depth = stack.pop()
+        if depth > MAX_NESTING:
+            raise _too_deep(file)
+        if isinstance(node, dict):
+            stack.extend((v, depth + 1) for v in node.values())
+        elif isinstance(node, list):
+            stack.extend((v, depth + 1) for v in node)
 
 
 REPLACED_WHOLE = ("plan", "gains")  # a child's plan or gains are whole: nothing of the base's leaks in
@@ -91,10 +122,15 @@ def read_scenario_document(path: str | Path, _seen: tuple[Path, ...] = ()) -> di
     if not isinstance(base, str):
         raise ScenarioError(path, "extends", f"must be a file name, not {type(base).__name__}.",
                             'write extends = "other_scenario.toml".')
-    base_path = _existing(base, path, "extends", "the base scenario")
-    if base_path in _seen or base_path == path.resolve():
-        raise ScenarioError(path, "extends", f"'{base}' extends this file again (a cycle).", "remove one of the extends.")
-    return _merged(read_scenario_document(base_path, (*_seen, path.resolve())), data)
+    base_path = _existing(base, path, "extends", "the base scenario")  # fully resolved: '..' and symlinks
+    chain = (*_seen, _resolved(path))
+    if base_path in chain:
+        raise ScenarioError(path, "extends", f"'{base}' ({base_path}) extends a file of this chain again (a cycle).",
+                            "remove one of the extends.")
+    if len(chain) > MAX_EXTENDS:
+        raise ScenarioError(path, "extends", f"more than {MAX_EXTENDS} scenarios extend each other.",
+                            f"shorten the chain of extends to at most {MAX_EXTENDS} files.")
+    return _merged(read_scenario_document(base_path, chain), data)
 
 
 def load_scenario(path: str | Path) -> LoadedScenario:
@@ -115,17 +151,39 @@ def load_scenario_data(data: Any, file: str | Path) -> LoadedScenario:
 
 
 def resolve_path(text: str, scenario_file: Path) -> list[Path]:
-    """Where a relative path may live: beside the scenario file, then in the project root."""
-    p = Path(text).expanduser()
+    """Where a relative path may live: beside the scenario file, then in the project root (fully
+    resolved: no '..', no symlinks)."""
+    p = Path(text)
+    try:
+        p = p.expanduser()
+    except RuntimeError:  # "~user" of no such user: a plain relative path then
+        pass
     if p.is_absolute():
-        return [p]
-    return [(scenario_file.parent / p).resolve(), (REPO_ROOT / p).resolve()]
+        return [_resolved(p)]
+    return [_resolved(scenario_file.parent / p), _resolved(REPO_ROOT / p)]
+
+
+def _resolved(p: Path) -> Path:
+    try:
+        return p.resolve()
+    except (OSError, RuntimeError):  # a symlink loop (3.11: RuntimeError), a name too long
+        return p.absolute()
+
+
+def _is_file(p: Path) -> bool:
+    try:
+        return p.is_file()
+    except (OSError, ValueError):  # a name too long, a symlink loop, a NUL byte
+        return False
 
 
 def _existing(text: str, scenario_file: Path, key: str, what: str) -> Path:
+    if "\0" in text:
+        raise ScenarioError(scenario_file, key, f"the path of {what} contains a NUL byte ({_short(text)}).",
+                            "remove the NUL (\\u0000) from the path.")
     candidates = resolve_path(text, scenario_file)
     for c in candidates:
-        if c.is_file():
+        if _is_file(c):
             return c
     tried = " or ".join(str(c) for c in dict.fromkeys(candidates))
     hint = " (our FMUs: `hamr-cosim build-fmus`)" if what == "the FMU" else ""
@@ -159,17 +217,38 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
                                 "add `frequency_hz = ...` under [plan], or give duration_s.")
         duration = spec.duration_cycles / spec.plan.frequency_hz
         key = "duration_cycles"
+        shown = f"{spec.duration_cycles:g} cycles at {spec.plan.frequency_hz:g} Hz = {duration:g} s"
     else:
         duration = spec.duration_s
         key = "duration_s"
-    n_steps = round(duration / master_step)
+        shown = f"{duration:g} s"
+    if duration > MAX_DURATION_S:
+        raise ScenarioError(file, key, f"the trial lasts {shown}, longer than the {MAX_DURATION_S:g} s a trial may last.",
+                            f"give a duration of at most {MAX_DURATION_S:g} s.")
+    steps_float = duration / master_step
+    if not steps_float <= MAX_MASTER_STEPS + 0.5:
+        raise ScenarioError(file, "master.step",
+                            f"{shown} in steps of {master_step:g} s is {steps_float:.3g} master steps; a trial has at most "
+                            f"{MAX_MASTER_STEPS:.0e} (each step is one results row and ~0.1 ms of the master's loop: "
+                            f"more is tens of GB and hours).",
+                            f"use master.step >= {duration / MAX_MASTER_STEPS:.3g} s, or a shorter {key}.")
+    n_steps = round(steps_float)
     if n_steps < 1 or not math.isclose(n_steps * master_step, duration, rel_tol=1e-9, abs_tol=1e-12):
         raise ScenarioError(file, key, f"the duration {duration:g} s is not a whole number of master steps ({master_step:g} s).",
                             "choose a duration that is a multiple of master.step.")
+    t_end = spec.master.start_time + duration
+    if math.ulp(t_end) > TIME_RESOLUTION * master_step:
+        raise ScenarioError(file, "master.start_time",
+                            f"at t = {t_end:g} s a float resolves only {math.ulp(t_end):.3g} s, more than {TIME_RESOLUTION:g} of "
+                            f"the step {master_step:g} s, so the communication times t0 + k*step would be rounded.",
+                            f"use a start_time of at most {_max_start(master_step, duration):.4g} s (0 is usual).")
 
     steps, ratios = {}, {}
     for role, rs in spec.fmus.items():
         h = rs.step if rs.step is not None else master_step
+        if h > duration:
+            raise ScenarioError(file, f"fmus.{role}.step", f"the step {h:g} s is longer than the trial ({duration:g} s).",
+                                f"use a step of at most {duration:g} s.")
         ratio = round(h / master_step)
         if ratio < 1 or not math.isclose(ratio * master_step, h, rel_tol=1e-9):
             raise ScenarioError(file, f"fmus.{role}.step",
@@ -206,6 +285,11 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
         need_role(spec.surface.role, "surface.role")
     if spec.gains is not None:
         need_role(spec.gains.role, "gains.role")
+        if spec.gains.ramp_time is not None and spec.gains.ramp_time > duration:
+            raise ScenarioError(file, "gains.ramp_time",
+                                f"the ramp lasts {spec.gains.ramp_time:g} s, longer than the trial ({duration:g} s): the drive would "
+                                f"never reach its full amplitude.", f"use a ramp_time of at most {duration:g} s.")
+    _check_output_files(spec, file)
 
     plan_file = None
     plan = spec.plan
@@ -224,17 +308,73 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
         if not module_available(HEURISTIC_MODULE):
             raise ScenarioError(file, "plan.source", f"the heuristic gait module {HEURISTIC_MODULE} is not installed.",
                                 "merge the planner branch (it provides heuristic_trot), or give a plan file with source = \"file\".")
+        if plan.options:
+            _check_heuristic_options(plan.options, file)
     elif plan.options:
         raise ScenarioError(file, "plan.options", "plan options only apply to source = 'heuristic'.", "remove [plan] options.")
 
     return LoadedScenario(spec, file, fmu_paths, steps, ratios, n_steps, plan_file)
 
 
+def _max_start(step: float, duration: float) -> float:
+    """The largest start time whose communication times keep the step to TIME_RESOLUTION."""
+    t = 2.0 ** math.floor(math.log2(TIME_RESOLUTION * step / math.ulp(1.0)))  # ulp(t) = ulp(1) t for t a power of two
+    return max(t - duration, 0.0)
+
+
+def _check_output_files(spec: Scenario, file: Path) -> None:
+    """[output]'s files are plain names in the run folder, distinct, and none is a file the run
+    writes itself (the results' units sidecar, the metrics' temporary file, the plan files)."""
+    names = {f"output.{k}": getattr(spec.output, k) for k in ("results", "rrd", "metrics")}
+    for key, name in names.items():
+        if any(c in name for c in "/\\\0") or name.startswith("."):
+            raise ScenarioError(file, key, f"{_short(name)} is not a plain file name in the run folder (no '/', '\\', "
+                                           f"NUL or leading '.').", f"give a file name only, e.g. \"{getattr(Output(), key[7:])}\".")
+    own = {name.casefold(): key for key, name in names.items()}
+    if len(own) < len(names):
+        raise ScenarioError(file, "output", f"two of results, rrd and metrics name the same file ({', '.join(names.values())}).",
+                            "give each its own file name.")
+    written = {Path(spec.output.results).with_suffix(".columns.json").name: "the units of output.results",
+               Path(spec.output.metrics).with_suffix(".json.tmp").name: "the temporary file of output.metrics",
+               **{n: "the run's plan" for n in RUN_OWN_FILES}}
+    for name, what in written.items():
+        if name.casefold() in own:
+            key = own[name.casefold()]
+            raise ScenarioError(file, key, f"'{name}' is a file the run writes itself ({what}).", "choose another file name.")
+
+
+def _check_heuristic_options(options: dict, file: Path) -> None:
+    """[plan] options are keyword arguments of heuristic_trot: known names, values of the default's type."""
+    import importlib
+    import inspect
+
+    function = getattr(importlib.import_module(HEURISTIC_MODULE), HEURISTIC_FUNCTION)
+    # the keywords a TOML value can give: those with a number, bool or string default
+    accepted = {name: p.default for name, p in list(inspect.signature(function).parameters.items())[1:]
+                if p.default is not inspect.Parameter.empty and type(p.default) in (bool, int, float, str)}
+    for name, value in options.items():
+        key = f"plan.options.{name}"
+        if name not in accepted:
+            close = difflib.get_close_matches(name, list(accepted), n=1)
+            hint = f"did you mean '{close[0]}'? " if close else ""
+            raise ScenarioError(file, key, f"{HEURISTIC_FUNCTION} has no option '{name}'.",
+                                f"{hint}use one of: {', '.join(accepted)}.")
+        default = accepted[name]
+        want = (int, float) if type(default) is float else type(default)
+        if not isinstance(value, want) or (isinstance(value, bool) and type(default) is not bool):
+            raise ScenarioError(file, key, f"'{name}' is a {type(default).__name__} (default {default!r}), got {_short(value)}.",
+                                f"give a {type(default).__name__}.")
+        # (non-finite numbers never get here: the schema refuses them everywhere)
+
+
 # ---------------------------------------------------------------------------------------------
 # pydantic's errors -> one message naming the key and the fix.
 
 def _schema_error(file: Path, data: dict, err: ValidationError) -> ScenarioError:
-    e = err.errors()[0]
+    errors = err.errors()
+    # a non-finite number given where a union is allowed (a parameter's value) is reported as such,
+    # not as the union's first member that did not match
+    e = next((x for x in errors if x["type"] == "finite_number"), errors[0])
     loc = _document_loc(data, e["loc"])
     key = _key_text(loc)
     kind = e["type"]
@@ -247,7 +387,7 @@ def _schema_error(file: Path, data: dict, err: ValidationError) -> ScenarioError
     if kind == "missing":
         return ScenarioError(file, key, "this key is required but missing.", f"add `{loc[-1]} = …`.")
     value = e.get("input")
-    same = [x for x in err.errors() if _document_loc(data, x["loc"]) == loc]
+    same = [x for x in errors if _document_loc(data, x["loc"]) == loc]
     if len(same) > 1 and all(x["type"].endswith("_type") for x in same):
         # a union (e.g. a parameter value): list the types it accepts
         wanted = ", ".join(dict.fromkeys(x["msg"].removeprefix("Input should be ") for x in same))
@@ -261,7 +401,10 @@ def _schema_error(file: Path, data: dict, err: ValidationError) -> ScenarioError
         "literal_error": "use one of the listed values.",
         "string_pattern_mismatch": "correct the text to the pattern shown.",
         "too_short": "give a non-empty value.",
+        "finite_number": "give a finite number (nan and inf are no scenario values).",
     }
+    if kind == "string_pattern_mismatch" and loc == ("name",):
+        fixes[kind] = "use letters, digits and _ . -, not starting with a dot (the run folder is runs/<name>)."
     fix = fixes.get(kind, f"give a value of the right type ({e['msg'].removeprefix('Input should be ')}).")
     return ScenarioError(file, key, f"{e['msg']} (got {shown}).", fix)
 

@@ -14,8 +14,17 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_valida
 ParameterValue = bool | int | float | str | list[float]
 
 
+# Bounds of the scenario's numbers that no FMU decides (scenarios/README.md, "Bounds").
+MAX_DURATION_S = 3600.0  # one trial
+MAX_MASTER_STEPS = 10_000_000  # master steps per trial: one results row each (~1 kB of CSV), ~0.1 ms of loop each
+TIME_RESOLUTION = 1e-6  # t0 + k*H keeps H to this fraction: math.ulp(start_time + duration) <= TIME_RESOLUTION * H
+MIN_FREQUENCY_HZ, MAX_FREQUENCY_HZ = 0.01, 1000.0  # the gait's physically meaningful range
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # allow_inf_nan=False: every float of the document, in lists and tables too, is finite (TOML
+    # reads `nan` and `inf` as floats; no scenario value means them)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 class RoleSpec(_Strict):
@@ -65,7 +74,7 @@ class Connection(_Strict):
 class Master(_Strict):
     step: float = Field(0.0004, gt=0, description="Base (macro) step, s; every FMU's step is a whole multiple of it.")
     algorithm: Literal["jacobi"] = Field("jacobi", description="Stepping order (see README: the master).")
-    start_time: float = Field(0.0, ge=0)
+    start_time: float = Field(0.0, ge=0, description="Time of the first communication point, s (see the time resolution bound).")
 
 
 class Surface(_Strict):
@@ -78,7 +87,8 @@ class Surface(_Strict):
 class Plan(_Strict):
     source: Literal["heuristic", "file", "planned", "none"] = "none"
     file: str | None = Field(None, description="Plan CSV (source = 'file').")
-    frequency_hz: float | None = Field(None, gt=0, le=1000, description="Gait frequency; also defines a cycle.")
+    frequency_hz: float | None = Field(None, ge=MIN_FREQUENCY_HZ, le=MAX_FREQUENCY_HZ,
+                                       description="Gait frequency; also defines a cycle.")
     options: dict[str, bool | int | float | str] = Field(
         default_factory=dict, description="Keyword arguments of the heuristic gait generator."
     )
@@ -135,7 +145,7 @@ class Gains(_Strict):
     Kp_lift: float | None = None
     Kd_swing: float | None = None
     Kd_lift: float | None = None
-    ramp_time: float | None = Field(None, ge=0)
+    ramp_time: float | None = Field(None, ge=0, description="Voltage ramp at the start, s; at most the trial's duration.")
 
     def as_parameters(self) -> dict[str, float]:
         return {k: v for k, v in self.model_dump(exclude={"role"}).items() if v is not None}
@@ -172,9 +182,10 @@ class MetricSignals(_Strict):
 
 
 class Scenario(_Strict):
-    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_.-]+$")
+    # the run folder is runs/<name>: no path separators, and no leading dot ('.', '..', hidden)
+    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
     description: str = ""
-    duration_s: float | None = Field(None, gt=0, le=3600)
+    duration_s: float | None = Field(None, gt=0)  # <= MAX_DURATION_S, checked with the duration in cycles
     duration_cycles: float | None = Field(None, gt=0, le=100000)
     master: Master = Field(default_factory=Master)
     fmus: dict[str, RoleSpec] = Field(min_length=1)
