@@ -16,6 +16,7 @@ Nothing is instantiated here (so `hamr-cosim validate` is cheap); every problem 
 from __future__ import annotations
 
 import difflib
+import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +30,8 @@ from hamr_cosim.scenario.loader import ENDPOINT, LoadedScenario
 
 REAL_TYPES = ("Real", "Float64")
 ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+INTEGER_RANGES = {"Integer": (-2**31, 2**31 - 1), "Int32": (-2**31, 2**31 - 1), "Int64": (-2**63, 2**63 - 1)}  # FMI's C types
+RESULTS_BUFFER_BYTES = 256 * 2**20  # the rows of one output.flush_s, buffered twice (results file and recording)
 
 
 @dataclass
@@ -115,9 +118,17 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
         for iname, value in rs.inputs.items():
             key = f"fmus.{name}.inputs.{iname}"
             for n, v in _expand_values(file, role, iname, value, key, "input"):
+                var = role.variables[n]
+                if var.causality != "input":
+                    raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a {var.causality}, not an input.",
+                                        "give values of inputs only; parameters go under `parameters`.")
+                if var.type not in REAL_TYPES:
+                    raise ScenarioError(file, key, f"input '{n}' of {role.path.name} is {var.type}; constant inputs are Real.",
+                                        "give the value as a parameter of the FMU, or use a Real input.")
                 if (name, n) in fed:
                     raise ScenarioError(file, key, f"input '{n}' is both connected and given a constant value.",
                                         "remove it from inputs or remove the connection.")
+                _check_range(file, role, n, v, key)
                 role.input_starts[n] = float(v)
         for iname in role.inputs:
             if (name, iname) in fed or iname in role.input_starts:
@@ -132,7 +143,22 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
 
     order = _exchange_order(file, roles, links)
     recorded = _recorded(sc, roles, links)
+    _check_results_buffer(sc, len(recorded))
     return System(sc, roles, links, order, recorded, notes)
+
+
+def _check_results_buffer(sc: LoadedScenario, n_columns: int) -> None:
+    """The master buffers output.flush_s / master.step rows of every recorded column (the results
+    file and the recording each): bounded, so a tiny step cannot ask for hundreds of GiB."""
+    out, step = sc.spec.output, sc.spec.master.step
+    rows = max(1, round(out.flush_s / step))
+    row_bytes = 2 * 8 * (n_columns + 1)
+    if rows * row_bytes > RESULTS_BUFFER_BYTES:
+        most = max(1, RESULTS_BUFFER_BYTES // row_bytes)
+        raise ScenarioError(sc.file, "output.flush_s",
+                            f"flushing every {out.flush_s:g} s at a step of {step:g} s buffers {rows} rows of {n_columns} "
+                            f"recorded signals ({rows * row_bytes / 2**30:.3g} GiB; at most {RESULTS_BUFFER_BYTES // 2**20} MiB).",
+                            f"set output.flush_s to at most {most * step:.3g} s.")
 
 
 def _read_role(sc: LoadedScenario, name: str) -> Role:
@@ -183,7 +209,13 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
         feedthrough.setdefault(out, set(inputs))
     if rs.direct_feedthrough == "none":  # the scenario vouches that outputs only change in doStep
         feedthrough = {out: set() for out in outputs}
-    return Role(name, path, md, interface, major, variables, unit_table(md), inputs, outputs, feedthrough,
+    units = unit_table(md)
+    for u in units.values():
+        if not (math.isfinite(u.factor) and u.factor != 0 and math.isfinite(u.offset)):
+            raise ScenarioError(file, key, f"{path.name} declares unit '{u.name}' with factor {u.factor:g} and offset {u.offset:g}: "
+                                           f"not valid FMI (a BaseUnit's factor is a finite, non-zero number, its offset finite).",
+                                "correct <UnitDefinitions> in the FMU's modelDescription.xml, or use another FMU.")
+    return Role(name, path, md, interface, major, variables, units, inputs, outputs, feedthrough,
                 sc.steps[name], sc.ratios[name], rs.tolerance)
 
 
@@ -307,8 +339,56 @@ def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:
         if not ok:
             raise ScenarioError(file, key, f"'{n}' of {role.path.name} is {var.type}, got {v!r}.",
                                 f"give a {var.type} value in the unit the FMU declares ({role.unit(n).describe()}).")
+        if var.type == "String" and "\0" in v:
+            raise ScenarioError(file, key, f"the String '{n}' of {role.path.name} contains a NUL byte (FMI strings are C strings).",
+                                "remove the NUL (\\u0000) from the value.")
+        if var.type != "String" and var.type != "Boolean":
+            _check_range(file, role, n, v, key)
         role.parameters = [p for p in role.parameters if p[0] != var.valueReference or p[1] != var.type]
         role.parameters.append((var.valueReference, var.type, v))
+
+
+def _check_range(file: Path, role: Role, n: str, v, key: str) -> None:
+    """A number for variable n: representable in its FMI type (Integer: 32-bit signed, Real: a
+    finite double) and within the min/max the model description declares (the variable's own, else
+    its declared type's)."""
+    var = role.variables[n]
+    if var.type in INTEGER_RANGES:
+        lo, hi = INTEGER_RANGES[var.type]
+        if not lo <= v <= hi:
+            raise ScenarioError(file, key, f"{v} is outside the range of '{n}' of {role.path.name} ({var.type}: {lo} ... {hi}); "
+                                           f"it would wrap around.", f"give a value in {lo} ... {hi}.")
+    else:
+        try:
+            x = float(v)
+        except OverflowError:
+            x = math.inf
+        if not math.isfinite(x):
+            raise ScenarioError(file, key, f"{_shown(v)} is not a finite {var.type} value for '{n}' of {role.path.name}.",
+                                "give a finite number.")
+    lo, hi = _bound(var, "min"), _bound(var, "max")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        rng = f"{lo if lo is not None else '-inf'} ... {hi if hi is not None else 'inf'}"
+        raise ScenarioError(file, key, f"{_shown(v)} is outside the range {rng} that {role.path.name} declares for '{n}' "
+                                       f"({role.unit(n).describe()}).", f"give a value in {rng}.")
+
+
+def _bound(var, which: str) -> float | None:
+    text = getattr(var, which, None)
+    if text is None and var.declaredType is not None:
+        text = getattr(var.declaredType, which, None)
+    if text is None:
+        return None
+    try:
+        value = int(text) if var.type in INTEGER_RANGES else float(text)
+    except (TypeError, ValueError):
+        return None  # not a number: fmpy's validation reports broken model descriptions
+    return value if isinstance(value, int) or math.isfinite(value) else None
+
+
+def _shown(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
 
 
 def _exchange_order(file: Path, roles: dict[str, Role], links: list[Link]) -> list[str]:
@@ -385,21 +465,42 @@ def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> 
     cols: list[tuple[str, str]] = []
     for ln in links:
         cols.append((ln.src_role, ln.src))
+    feeds = {(ln.dst_role, ln.dst): f"{ln.src_role}.{ln.src}" for ln in links}
     for i, text in enumerate(sc.spec.output.record):
+        key = f"output.record[{i}]"
         role_name, var = ENDPOINT.match(text).groups()
-        for n in _expand(sc.file, roles[role_name], var, f"output.record[{i}]", "output"):
-            if roles[role_name].variables[n].type not in REAL_TYPES:
-                raise ScenarioError(sc.file, f"output.record[{i}]", f"'{role_name}.{n}' is not a Real variable.", "record Real outputs.")
+        for n in _expand(sc.file, roles[role_name], var, key, "output"):
+            v = roles[role_name].variables[n]
+            if v.causality == "input":
+                # the master records the row before it steps: an input's value there is the one the
+                # FMU was last handed, a step behind its source
+                source = feeds.get((role_name, n))
+                fix = (f"record its source output '{source}' instead." if source is not None else
+                       "it is a constant input, given in the scenario: its value is already in the scenario file.")
+                raise ScenarioError(sc.file, key, f"'{role_name}.{n}' is an input: its recorded value would lag its source by one step.", fix)
+            if v.type not in REAL_TYPES:
+                raise ScenarioError(sc.file, key, f"'{role_name}.{n}' is not a Real variable.", "record Real outputs.")
             cols.append((role_name, n))
-    for name, text in sc.spec.metrics.model_dump().items():
+    metrics = sc.spec.metrics
+    for name, text in metrics.model_dump().items():
         if not isinstance(text, str):
             continue
         m = ENDPOINT.match(text)
+        explicit = name in metrics.model_fields_set  # the defaults name our FMUs' signals; a scenario may lack them
         if not m or m.group(1) not in roles:
+            if explicit:
+                raise ScenarioError(sc.file, f"metrics.{name}", f"'{text}' does not name a role of the scenario "
+                                    f"({', '.join(roles)}) and one of its outputs.",
+                                    "write role.variable of a Real output (a vector by its base name), or remove the key.")
             continue
         role = roles[m.group(1)]
         names = [m.group(2)] if m.group(2) in role.variables else [
             f"{m.group(2)}[{i}]" for i in range(1, 100) if f"{m.group(2)}[{i}]" in role.variables]
-        cols.extend((role.name, n) for n in names
-                    if role.variables[n].causality == "output" and role.variables[n].type in REAL_TYPES)
+        usable = [n for n in names if role.variables[n].causality == "output" and role.variables[n].type in REAL_TYPES]
+        if explicit and (not names or len(usable) < len(names)):
+            if not names:
+                _expand(sc.file, role, m.group(2), f"metrics.{name}", "output")  # raises, with the outputs it has
+            raise ScenarioError(sc.file, f"metrics.{name}", f"'{text}' of {role.path.name} is not a Real output.",
+                                "name a Real output (the metrics read recorded outputs).")
+        cols.extend((role.name, n) for n in usable)
     return list(dict.fromkeys(cols))
