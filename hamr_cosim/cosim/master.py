@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import signal
 import tempfile
 import threading
@@ -80,8 +81,14 @@ def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: b
     sc = load_scenario(path)
     build_system(sc, plan_file=None)  # every check first: a bad scenario leaves nothing behind
     out = Path(out_dir) if out_dir is not None else Path("runs") / sc.spec.name
+    made = [p for p in (out, *out.parents) if not p.exists()]
     out.mkdir(parents=True, exist_ok=True)
-    plan_file = resolve_plan(sc, out)
+    try:
+        plan_file = resolve_plan(sc, out)
+    except ScenarioError:  # refused by the gait generator or the planner: leave no run folder behind
+        if made:
+            shutil.rmtree(made[-1], ignore_errors=True)  # the outermost folder this call made
+        raise
     system = build_system(sc, plan_file)
     return Master(system, out, live=live, progress=progress).run()
 
