@@ -53,6 +53,8 @@ class Var:
     start: float | None = 0.0
     deps: list[str] | None = None  # outputs: input names it depends on; None = all (FMI default)
     type: str = "Real"
+    min: float | None = None  # declared range (FMI 2 Real and Integer)
+    max: float | None = None
 
 
 def vec(base: str, n: int, causality: str, unit: str | None, start: float | None = 0.0, deps=None, type="Real"):
@@ -211,8 +213,10 @@ def build_test_fmu(
     substeps: int = 8,
     fmi: int = 2,
     interfaces: tuple[str, ...] = ("cs", "me"),
+    units: dict | None = None,
 ) -> Path:
-    """Compile the model into `out_dir/<model_id>.fmu` and return its path."""
+    """Compile the model into `out_dir/<model_id>.fmu` and return its path. `units` adds or
+    replaces unit definitions of UNITS (name -> (kg, m, s, A, factor); the factor as written)."""
     variables = [*variables, Var("fail_at", "parameter", "s", -1.0), Var("nan_at", "parameter", "s", -1.0)]
     build = out_dir / f"{model_id}_src"
     build.mkdir(parents=True, exist_ok=True)
@@ -243,7 +247,7 @@ def build_test_fmu(
     so = build / "binaries" / platform / f"{model_id}.so"
     so.parent.mkdir(parents=True, exist_ok=True)
     subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", str(so), str(src), "-lm"], check=True)
-    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces)
+    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces, {**UNITS, **(units or {})})
     fmu = out_dir / f"{model_id}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
         z.writestr("modelDescription.xml", xml)
@@ -252,14 +256,15 @@ def build_test_fmu(
     return fmu
 
 
-def _model_description(model_id, variables, index, n_states, fmi, interfaces) -> str:
+def _model_description(model_id, variables, index, n_states, fmi, interfaces, unit_defs) -> str:
     token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, model_id)) + "}"
     used = sorted({v.unit for v in variables if v.unit})
     units = []
     for u in used:
-        kg, m, s, a, factor = UNITS[u]
+        kg, m, s, a, factor = unit_defs[u]
         attrs = " ".join(f'{k}="{e}"' for k, e in zip(("kg", "m", "s", "A"), (kg, m, s, a)) if e)
-        units.append(f'<Unit name="{u}"><BaseUnit {attrs} factor="{factor!r}"/></Unit>')
+        shown = factor if isinstance(factor, str) else repr(factor)
+        units.append(f'<Unit name="{u}"><BaseUnit {attrs} factor="{shown}"/></Unit>')
     outputs = [v for v in variables if v.causality == "output"]
     if fmi == 2:
         sv = []
@@ -271,8 +276,9 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces) ->
             start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
             if v.type == "String":
                 start = f' start="{v.start}"'
+            bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
             sv.append(f'<ScalarVariable name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
-                      f'{variability}{initial}><{v.type}{unit}{start}/></ScalarVariable>')
+                      f'{variability}{initial}><{v.type}{unit}{start}{bounds}/></ScalarVariable>')
         outs = []
         for v in outputs:
             deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d] + 1) for d in v.deps)}"'
