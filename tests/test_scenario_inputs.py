@@ -106,6 +106,8 @@ CASES = [
     ("name-dot-dot", lambda f, o: toy(f, name=".."), "name", ["not starting with a dot"]),
     ("name-dot", lambda f, o: toy(f, name="."), "name", ["not starting with a dot"]),
     ("name-hidden", lambda f, o: toy(f, name=".toy"), "name", ["not starting with a dot"]),
+    ("name-too-long", lambda f, o: toy(f, name="a" * 300), "name", ["at most 128 characters"]),
+    ("results-too-long", lambda f, o: toy(f, extra=f'[output]\nresults = "{"a" * 300}.csv"'), "output.results", ["at most 128 characters"]),
     # 13. recording an input
     ("record-a-connected-input", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act"]'), "output.record[0]", ["is an input", "record its source output 'piezo_drive.u_act[1]' instead"]),
     ("record-a-constant-input", lambda f, o: toy(f, extra='[output]\nrecord = ["extra.u"]') + f'[fmus.extra]\nfmu = "{f["gain"]}"\ninputs = {{ u = 1.5 }}\n',

@@ -398,6 +398,7 @@ def _schema_error(file: Path, data: dict, err: ValidationError) -> ScenarioError
         "literal_error": "use one of the listed values.",
         "string_pattern_mismatch": "correct the text to the pattern shown.",
         "too_short": "give a non-empty value.",
+        "too_long": "give a shorter value.",
         "finite_number": "give a finite number (nan and inf are no scenario values).",
     }
     if kind == "string_pattern_mismatch" and loc == ("name",):

@@ -19,6 +19,7 @@ MAX_DURATION_S = 3600.0  # one trial
 MAX_MASTER_STEPS = 10_000_000  # master steps per trial: one results row each (~1 kB of CSV), ~0.1 ms of loop each
 TIME_RESOLUTION = 1e-6  # t0 + k*H keeps H to this fraction: math.ulp(start_time + duration) <= TIME_RESOLUTION * H
 MIN_FREQUENCY_HZ, MAX_FREQUENCY_HZ = 0.01, 1000.0  # the gait's physically meaningful range
+MAX_NAME_LENGTH = 128  # the run's folder and file names (file systems allow 255 bytes)
 
 
 class _Strict(BaseModel):
@@ -152,9 +153,11 @@ class Gains(_Strict):
 
 
 class Output(_Strict):
-    results: str = Field("results.csv", pattern=r"\.csv$", description="Tabular results (CSV), in the run folder.")
-    rrd: str = Field("trial.rrd", pattern=r"\.rrd$", description="Rerun recording, in the run folder.")
-    metrics: str = Field("metrics.json", pattern=r"\.json$")
+    # plain file names in the run folder, none of the run's own files (checked by the loader)
+    results: str = Field("results.csv", pattern=r"\.csv$", max_length=MAX_NAME_LENGTH,
+                         description="Tabular results (CSV), in the run folder.")
+    rrd: str = Field("trial.rrd", pattern=r"\.rrd$", max_length=MAX_NAME_LENGTH, description="Rerun recording, in the run folder.")
+    metrics: str = Field("metrics.json", pattern=r"\.json$", max_length=MAX_NAME_LENGTH)
     record: list[str] = Field(default_factory=list, description="Extra 'role.variable' outputs to record.")
     flush_s: float = Field(1.0, gt=0, le=60, description="Write results to disk every this many simulated seconds.")
 
@@ -183,7 +186,7 @@ class MetricSignals(_Strict):
 
 class Scenario(_Strict):
     # the run folder is runs/<name>: no path separators, and no leading dot ('.', '..', hidden)
-    name: str = Field(min_length=1, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
+    name: str = Field(min_length=1, max_length=MAX_NAME_LENGTH, pattern=r"^[A-Za-z0-9_-][A-Za-z0-9_.-]*$")
     description: str = ""
     duration_s: float | None = Field(None, gt=0)  # <= MAX_DURATION_S, checked with the duration in cycles
     duration_cycles: float | None = Field(None, gt=0, le=100000)
