@@ -156,23 +156,66 @@ def test_fuzzed_text_files_never_give_a_traceback(tmp_path_factory, text):
         assert " Fix: " in str(err)
 
 
-# Mutations of a valid scenario reach the checks against the FMUs (ports, units, loops).
+# Mutations of a valid scenario reach the checks against the FMUs (ports, units, loops): the values
+# above, and numbers and path strings that broke the loader or a run before (NaN, inf, huge, tiny,
+# 2**64 integers; '..', '/', NUL, very long names), at the keys of a valid document or new keys in it.
 PATHS = [("duration_cycles",), ("master", "step"), ("plan", "frequency_hz"), ("fmus", "mocap", "step"),
          ("fmus", "piezo_drive", "fmu"), ("fmus", "piezo_drive", "parameters"), ("fmus", "piezo_drive", "inputs"),
          ("fmus", "mechanics", "interface"), ("connections", 0, "from"), ("connections", 1, "to"),
          ("connections", 2, "delay"), ("connections", 4), ("surface",), ("gains",), ("output", "record"), ("fmus", "new")]
 values = st.one_of(scalars, st.lists(scalars, max_size=3), st.dictionaries(st.sampled_from(KEYS + ["Rs", "u_sig", "fail_at"]), scalars, max_size=3),
                    st.sampled_from(["mechanics.leg_x", "piezo_drive.u_sig", "controller.u_sig[2]", "mocap.leg_x", "cs", "me"]))
+numbers = st.one_of(
+    st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 5e-324, 1e-300, 1e-9, 0.0, -0.0, -1.0,
+                     1e20, 2**31, 2**32 + 1, -2**31 - 1, 2**63, 2**64, -2**64, 10**400, 0, -1]),
+    st.floats(), st.integers(), st.integers(-2**70, 2**70))
+path_strings = st.one_of(
+    st.sampled_from(["..", ".", "/", "\\", "\0", "a\0b.fmu", "../x.csv", "/tmp/x.csv", "sub/x.rrd", "..\\m.json",
+                     "results.columns.json", "plan.plan.csv", "plan.plan.json", "~nosuchuser/x.fmu", "~", "a" * 5000,
+                     "/" + "a/" * 3000, ".hidden", "x.csv", "x.rrd", "x.json", "mechanics.u_act", "nosuch.com_x"]),
+    st.text(max_size=300))
+evil = st.one_of(numbers, path_strings, st.lists(numbers, max_size=3), st.dictionaries(st.sampled_from(["x", "u", "k", "Rs"]), numbers, max_size=2))
 
 
-@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
-@given(mutations=st.lists(st.tuples(st.sampled_from(PATHS), values), min_size=1, max_size=3))
-def test_mutated_valid_scenarios_never_give_a_traceback(test_fmus, tmp_path, mutations):
-    import tomllib
+def _valid_document(fmus: dict) -> str:
+    """The toy loop with every table the schema has, so that every key is there to mutate."""
+    return toy_loop_toml(fmus, extra=f"""
+[fmus.extra]
+fmu = "{fmus['gain']}"
+inputs = {{ u = 1.5 }}
+parameters = {{ k = 3.0, offset = 0.1 }}
+[master]
+step = 0.0004
+start_time = 0.0
+[surface]
+mu = 0.5
+[gains]
+Kp_swing = 1.0
+Kd_lift = 0.5
+[output]
+results = "results.csv"
+rrd = "trial.rrd"
+metrics = "metrics.json"
+record = ["mechanics.tip_deflection", "extra.y"]
+flush_s = 1.0
+[metrics]
+skip_cycles = 1
+body_x = "mechanics.com_x"
+foot_x = "mechanics.foot_x"
+""")
 
-    from hamr_cosim.cosim.system import build_system
 
-    doc = tomllib.loads(toy_loop_toml(test_fmus))
+def _key_paths(node, prefix=()) -> list[tuple]:
+    """Every key and list index of a document, tables included."""
+    out = []
+    items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for k, v in items:
+        out.append((*prefix, k))
+        out.extend(_key_paths(v, (*prefix, k)))
+    return out
+
+
+def _mutated(doc: dict, mutations) -> dict:
     for path, value in mutations:
         node = doc
         for part in path[:-1]:
@@ -183,10 +226,49 @@ def test_mutated_valid_scenarios_never_give_a_traceback(test_fmus, tmp_path, mut
             node[path[-1]] = value
         elif isinstance(node, list) and isinstance(path[-1], int) and path[-1] < len(node):
             node[path[-1]] = value
+    return doc
+
+
+def _assert_only_scenario_errors(fmus, file, draw_mutations) -> None:
+    """load_scenario_data + build_system either succeed or raise one ScenarioError: never another exception."""
+    import tomllib
+
+    from hamr_cosim.cosim.system import build_system
+
+    doc = tomllib.loads(_valid_document(fmus))
+    doc = _mutated(doc, draw_mutations(_key_paths(doc)))
     try:
-        build_system(load_scenario_data(doc, tmp_path / "mutated.toml"))
+        build_system(load_scenario_data(doc, file), plan_file=None)
     except ScenarioError as err:
         assert " Fix: " in str(err)
+
+
+def _mutations(data, keys: list[tuple], n_max=3):
+    new_key = st.builds(lambda p, k: (*p, k), st.sampled_from([k for k in keys if not isinstance(k[-1], int)] + [()]),
+                        st.sampled_from(KEYS + ["Rs", "seed", "x"]))
+    where = st.one_of(st.sampled_from(PATHS), st.sampled_from(keys), new_key)
+    return data.draw(st.lists(st.tuples(where, st.one_of(values, evil)), min_size=1, max_size=n_max))
+
+
+@settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_mutated_valid_scenarios_never_give_a_traceback(test_fmus, tmp_path, data):
+    _assert_only_scenario_errors(test_fmus, tmp_path / "mutated.toml", lambda keys: _mutations(data, keys))
+
+
+@pytest.mark.slow
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(data=st.data())
+def test_a_thousand_mutated_scenarios_give_no_other_exception(test_fmus, tmp_path, data):
+    _assert_only_scenario_errors(test_fmus, tmp_path / "mutated.toml", lambda keys: _mutations(data, keys))
+
+
+def test_the_valid_document_of_the_fuzz_is_valid(test_fmus, tmp_path):
+    import tomllib
+
+    from hamr_cosim.cosim.system import build_system
+
+    build_system(load_scenario_data(tomllib.loads(_valid_document(test_fmus)), tmp_path / "valid.toml"), plan_file=None)
 
 
 @settings(max_examples=100, deadline=None)
