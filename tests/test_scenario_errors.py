@@ -169,11 +169,11 @@ numbers = st.one_of(
     st.sampled_from([float("nan"), float("inf"), -float("inf"), 1e308, -1e308, 5e-324, 1e-300, 1e-9, 0.0, -0.0, -1.0,
                      1e20, 2**31, 2**32 + 1, -2**31 - 1, 2**63, 2**64, -2**64, 10**400, 0, -1]),
     st.floats(), st.integers(), st.integers(-2**70, 2**70))
-path_strings = st.one_of(
-    st.sampled_from(["..", ".", "/", "\\", "\0", "a\0b.fmu", "../x.csv", "/tmp/x.csv", "sub/x.rrd", "..\\m.json",
+PATH_STRINGS = ["..", ".", "/", "\\", "\0", "a\0b.fmu", "../x.csv", "/tmp/x.csv", "sub/x.rrd", "..\\m.json",
                      "results.columns.json", "plan.plan.csv", "plan.plan.json", "~nosuchuser/x.fmu", "~", "a" * 5000,
-                     "/" + "a/" * 3000, ".hidden", "x.csv", "x.rrd", "x.json", "mechanics.u_act", "nosuch.com_x"]),
-    st.text(max_size=300))
+                     "/" + "a/" * 3000, ".hidden", "x.csv", "x.rrd", "x.json", "mechanics.u_act", "nosuch.com_x"]
+path_strings = st.one_of(st.sampled_from(PATH_STRINGS), st.sampled_from(PATH_STRINGS), st.sampled_from(PATH_STRINGS),
+                         st.text(max_size=300))
 evil = st.one_of(numbers, path_strings, st.lists(numbers, max_size=3), st.dictionaries(st.sampled_from(["x", "u", "k", "Rs"]), numbers, max_size=2))
 
 
@@ -236,31 +236,71 @@ def _assert_only_scenario_errors(fmus, file, draw_mutations) -> None:
     from hamr_cosim.cosim.system import build_system
 
     doc = tomllib.loads(_valid_document(fmus))
-    doc = _mutated(doc, draw_mutations(_key_paths(doc)))
+    doc = _mutated(doc, draw_mutations(doc))
     try:
         build_system(load_scenario_data(doc, file), plan_file=None)
     except ScenarioError as err:
         assert " Fix: " in str(err)
 
 
-def _mutations(data, keys: list[tuple], n_max=3):
+def _at(doc, path):
+    node = doc
+    for part in path:
+        try:
+            node = node[part]
+        except (KeyError, IndexError, TypeError):
+            return None
+    return node
+
+
+def _mutations(data, doc: dict, n_max=3):
+    """Up to n_max (where, value): mostly a value of the kind already there (a number for a number,
+    a path-like string for a string), so that each check sees its own kind of bad input."""
+    keys = _key_paths(doc)
     new_key = st.builds(lambda p, k: (*p, k), st.sampled_from([k for k in keys if not isinstance(k[-1], int)] + [()]),
                         st.sampled_from(KEYS + ["Rs", "seed", "x"]))
-    where = st.one_of(st.sampled_from(PATHS), st.sampled_from(keys), new_key)
-    return data.draw(st.lists(st.tuples(where, st.one_of(values, evil)), min_size=1, max_size=n_max))
+    out = []
+    for _ in range(data.draw(st.sampled_from([1, 1, 2, n_max]))):  # mostly one: a second error would hide the first
+        where = data.draw(st.one_of(st.sampled_from(keys), st.sampled_from(PATHS), new_key))
+        current = _at(doc, where)
+        same_kind = (numbers if isinstance(current, (int, float)) and not isinstance(current, bool) else
+                     path_strings if isinstance(current, str) else
+                     st.lists(st.one_of(numbers, path_strings), max_size=3) if isinstance(current, list) else evil)
+        out.append((where, data.draw(st.one_of(same_kind, same_kind, same_kind, values, evil))))
+    return out
 
 
 @settings(max_examples=120, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_mutated_valid_scenarios_never_give_a_traceback(test_fmus, tmp_path, data):
-    _assert_only_scenario_errors(test_fmus, tmp_path / "mutated.toml", lambda keys: _mutations(data, keys))
+    _assert_only_scenario_errors(test_fmus, tmp_path / "mutated.toml", lambda doc: _mutations(data, doc))
 
 
 @pytest.mark.slow
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 @given(data=st.data())
 def test_a_thousand_mutated_scenarios_give_no_other_exception(test_fmus, tmp_path, data):
-    _assert_only_scenario_errors(test_fmus, tmp_path / "mutated.toml", lambda keys: _mutations(data, keys))
+    _assert_only_scenario_errors(test_fmus, tmp_path / "mutated.toml", lambda doc: _mutations(data, doc))
+
+
+SPECIAL_NUMBERS = [float("nan"), float("inf"), -float("inf"), 1e308, 5e-324, 1e-9, 0.0, -1.0, 1e20, 2**32 + 1, 2**64, 10**400]
+
+
+def test_every_key_with_every_special_value_gives_no_other_exception(test_fmus, tmp_path):
+    """Exhaustive where the fuzz is random (and cheap, ~5 s): each string of the valid document
+    replaced by each path string, each number by each special number."""
+    import tomllib
+
+    base = tomllib.loads(_valid_document(test_fmus))
+    cases = 0
+    for where in _key_paths(base):
+        current = _at(base, where)
+        kind = (SPECIAL_NUMBERS if isinstance(current, (int, float)) and not isinstance(current, bool) else
+                PATH_STRINGS if isinstance(current, str) else [])
+        for value in kind:
+            cases += 1
+            _assert_only_scenario_errors(test_fmus, tmp_path / "swept.toml", lambda doc, w=where, v=value: [(w, v)])
+    assert cases > 500
 
 
 def test_the_valid_document_of_the_fuzz_is_valid(test_fmus, tmp_path):
