@@ -56,8 +56,10 @@ def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeyp
     assert (tmp_path / "o" / "plan.plan.csv").read_text() == PLAN
     assert read_results(tmp_path / "o" / "results.csv")["controller.plan_rows"][0] == PLAN.count("\n")
     bad = write(tmp_path / "b.toml", with_plan(test_fmus, 'source = "heuristic"\noptions = { amplitud = 0.8 }'))
-    with pytest.raises(ScenarioError, match=r"\[plan.options\].*heuristic_trot"):
+    # checked against heuristic_trot's signature when the scenario is loaded: nothing runs
+    with pytest.raises(ScenarioError, match=r"\[plan.options.amplitud\] heuristic_trot has no option 'amplitud'.*did you mean 'amplitude'"):
         run_scenario(bad, tmp_path / "b")
+    assert not (tmp_path / "b").exists()
 
 
 def test_without_the_gait_module_the_heuristic_plan_is_a_clear_error(test_fmus, tmp_path, monkeypatch):
