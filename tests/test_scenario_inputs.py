@@ -109,7 +109,8 @@ CASES = [
     ("name-too-long", lambda f, o: toy(f, name="a" * 300), "name", ["at most 128 characters"]),
     ("results-too-long", lambda f, o: toy(f, extra=f'[output]\nresults = "{"a" * 300}.csv"'), "output.results", ["at most 128 characters"]),
     # 13. recording an input
-    ("record-a-connected-input", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act"]'), "output.record[0]", ["is an input", "record its source output 'piezo_drive.u_act[1]' instead"]),
+    ("record-a-connected-input", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act"]'), "output.record[0]", ["is an input", "record its source output 'piezo_drive.u_act' instead"]),
+    ("record-a-connected-input-element", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act[3]"]'), "output.record[0]", ["record its source output 'piezo_drive.u_act[3]' instead"]),
     ("record-a-constant-input", lambda f, o: toy(f, extra='[output]\nrecord = ["extra.u"]') + f'[fmus.extra]\nfmu = "{f["gain"]}"\ninputs = {{ u = 1.5 }}\n',
      "output.record[0]", ["is an input", "constant input, given in the scenario"]),
     # 14. [metrics] signals set in the scenario

@@ -475,6 +475,8 @@ def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> 
                 # the master records the row before it steps: an input's value there is the one the
                 # FMU was last handed, a step behind its source
                 source = feeds.get((role_name, n))
+                if source is not None and n != var:  # a vector by its base name: its source's base name
+                    source = ELEMENT.sub(r"\1", source)
                 fix = (f"record its source output '{source}' instead." if source is not None else
                        "it is a constant input, given in the scenario: its value is already in the scenario file.")
                 raise ScenarioError(sc.file, key, f"'{role_name}.{n}' is an input: its recorded value would lag its source by one step.", fix)

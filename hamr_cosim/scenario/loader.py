@@ -143,6 +143,7 @@ def load_scenario_data(data: Any, file: str | Path) -> LoadedScenario:
     file = Path(file)
     if not isinstance(data, dict):
         raise ScenarioError(file, "(top level)", "the document is not a table.", "write the scenario as TOML key/value pairs.")
+    _check_nesting(data, file)
     try:
         spec = Scenario.model_validate(data)
     except ValidationError as err:
