@@ -92,9 +92,15 @@ def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: b
         stop.check()
         out = Path(out_dir) if out_dir is not None else default_run_folder(sc)
         killed = settle_run_folder(sc, out)
+        made = [p for p in (out, *out.parents) if not p.exists()]
         out.mkdir(parents=True, exist_ok=True)
-        with stop.raising():  # planning never looks at the flag: a Ctrl-C stops it at once
-            plan_file = resolve_plan(sc, out)
+        try:
+            with stop.raising():  # planning never looks at the flag: a Ctrl-C stops it at once
+                plan_file = resolve_plan(sc, out)
+        except ScenarioError:  # refused by the gait generator or the planner: leave no run folder behind
+            if made:
+                shutil.rmtree(made[-1], ignore_errors=True)  # the outermost folder this call made
+            raise
         system = build_system(sc, plan_file)
         stop.check()
         result = Master(system, out, live=live, progress=progress, isolation=isolation).run()
