@@ -27,6 +27,10 @@ from pathlib import Path
 import numpy as np
 import rerun as rr
 
+# a sink that stops taking data (a full disk, a viewer gone) must not hang the trial: Rerun's own
+# default is to wait 1e38 s; past this the flush raises and the master stops the recording
+FLUSH_TIMEOUT_S = 30.0
+
 from hamr_cosim.model.description import DEFAULT_SIDECAR
 from hamr_cosim.viz import annotations
 from hamr_cosim.viz.blueprint import trial_blueprint
@@ -226,7 +230,7 @@ class TrialRecorder:
             rec.log("trial/notes", rr.TextLog(f"3-D scene disabled: {type(err).__name__}: {err}",
                                               level=rr.TextLogLevel.ERROR), static=True)
         send_blueprint(rec, trial_blueprint({g.entity for g in self.groups}, {g.entity: g.title for g in self.groups}))
-        rec.flush()
+        rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
 
     # -- 3-D scene ------------------------------------------------------------------------
     def _cols(self, names, element=-1):
@@ -418,13 +422,13 @@ class TrialRecorder:
                 self.kin = None
                 rec.log("trial/notes", rr.TextLog(f"3-D scene stopped at t = {t[0]:.6g} s: {type(err).__name__}: {err}",
                                                   level=rr.TextLogLevel.ERROR), static=True)
-        rec.flush()
+        rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
 
     def status(self, t: float, text: str, error: bool) -> None:
         self.status_text, self.status_error = text, error
         self.rec.set_time("sim_time", duration=t)
         self.rec.log("run/status", rr.TextLog(text, level=rr.TextLogLevel.ERROR if error else rr.TextLogLevel.INFO))
-        self.rec.flush()
+        self.rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
 
     def close(self, metrics: dict | None = None) -> None:
         if self._closed:
@@ -434,8 +438,10 @@ class TrialRecorder:
             self._finish(metrics)
         finally:
             rec, self.rec = self.rec, None
-            rec.flush()
-            rec.disconnect()  # finalises trial.rrd, closes the gRPC connection
+            try:
+                rec.flush(timeout_sec=FLUSH_TIMEOUT_S)
+            finally:
+                rec.disconnect()  # finalises trial.rrd, closes the gRPC connection
             del rec
             release_closed_streams()  # ours too, unless a caller still holds it
 
