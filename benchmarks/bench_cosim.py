@@ -1,5 +1,7 @@
-"""Co-simulation benchmarks: real-time factor of the heuristic trot trial, and the master's
-overhead against stepping the same FMUs with no exchange.
+"""Co-simulation benchmarks: real-time factor of the heuristic trot trial, the cost of running
+the FMUs in the supervised worker process (`[master] isolation = "process"`, the default) against
+the master's own process (`"none"`), side by side and interleaved, and the master's overhead
+against stepping the same FMUs with no exchange.
 
     .venv/bin/python benchmarks/bench_cosim.py [--repeats N] [--scenario PATH]
 
@@ -77,6 +79,7 @@ def main() -> None:
         tmp = Path(tmpdir)
         scenario = args.scenario or default_scenario(tmp)
         rtf, walls, sims, inside = [], [], [], []
+        rtf_in_process = []
         for i in range(args.repeats):
             r = run_scenario(scenario, tmp / f"run{i}")
             if r.status != "ok":
@@ -86,12 +89,17 @@ def main() -> None:
             rtf.append(r.sim_time / r.wall_time)
             doc = json.loads(r.files["metrics"].read_text())
             inside.append({n: f["step_wall_s"] for n, f in doc["fmus"].items()})
+            r = run_scenario(scenario, tmp / f"inproc{i}", isolation="none")
+            rtf_in_process.append(r.sim_time / r.wall_time)
         bare = [_bare_stepping(scenario, tmp / f"bare{i}") for i in range(args.repeats)]
         master_wall, bare_wall = statistics.median(walls), statistics.median(bare)
         print(f"scenario: {scenario}")
         print(f"simulated time per trial:         {sims[0]:.3f} s")
         print(f"real-time factor (sim s / wall s): {statistics.median(rtf):.3f}   (median of {args.repeats})")
         print(f"master wall time per trial:        {master_wall:.3f} s")
+        supervised, unsupervised = statistics.median(rtf), statistics.median(rtf_in_process)
+        print(f"supervision: RTF {supervised:.3f} in the worker process vs {unsupervised:.3f} in the master's own "
+              f"(isolation = \"none\"): {(1 - supervised / unsupervised) * 100:+.1f} % cost (interleaved runs)")
         in_fmus = {n: statistics.median(d[n] for d in inside) for n in inside[0]}
         in_total = sum(in_fmus.values())
         print("time inside each FMU's doStep:     " + ", ".join(f"{n} {v:.3f} s" for n, v in in_fmus.items()))

@@ -165,10 +165,10 @@ def test_a_full_disk_fails_the_run_with_a_clear_error(test_fmus, tmp_path, monke
         t0 = time.monotonic()
         r = run_scenario(sc, disk / "o")
         assert time.monotonic() - t0 < 60  # nothing hangs
-        assert r.status == "failed" and "No space left on device" in r.failure["message"]
+        assert r.status == "failed" and "no space left on the device" in r.failure["message"]
         assert "results.csv" in r.failure["message"]
         doc = json.loads((disk / "o" / "metrics.json").read_text())
-        assert doc["status"] == "failed" and "No space left" in doc["failure"]["message"]
+        assert doc["status"] == "failed" and "no space left" in doc["failure"]["message"]
     finally:
         if mounted:
             subprocess.run(["umount", "-l", str(disk)], check=False)

@@ -30,6 +30,7 @@ leaves metrics.json "running", which the next run or validate of the folder sett
 
 from __future__ import annotations
 
+import errno
 import shutil
 import signal
 import tempfile
@@ -259,8 +260,11 @@ class Master:
             shutil.rmtree(workdir, ignore_errors=True)
         status, failure = outcome.status, outcome.failure
         if sink.error is not None:
+            full = sink.error.errno == errno.ENOSPC or "errno 28" in str(sink.error)  # Arrow words it its own way
+            reason = "no space left on the device" if full else (sink.error.strerror or str(sink.error))
             status, failure = "failed", {"fmu": None, "time": writer.last_time,
-                                         "message": f"could not write {files['results']}: {sink.error.strerror or sink.error}"}
+                                         "message": f"could not write {files['results']}: {reason}. Fix: free space "
+                                                    "there, or give the run another folder (--out)."}
         elif status == "interrupted":
             signum = stop.requested() or signal.SIGINT
             name = signal.Signals(signum).name
@@ -286,7 +290,7 @@ class Master:
         if failure and failure.get("fmu"):
             text = f"FMU '{failure['fmu']}' failed at t = {failure['time']:.6g} s: {failure['message']}"
         recording.status(sim_end, text, error=status != "ok")
-        recording.close()
+        recording.close(timeout_s=5.0 if sink.error is not None else 120.0)  # a full disk: do not wait long
         doc = {
             "status": status,
             "scenario": spec.name,

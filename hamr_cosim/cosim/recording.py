@@ -41,11 +41,27 @@ class TrialRecording:
     def status(self, t: float, text: str, error: bool) -> None:
         self._guarded(self._viz.status, t, text, error)
 
-    def close(self) -> None:
-        if self.error is None:
-            self._guarded(self._viz.close)
-            return
-        try:  # after a failure: release the stream, do not wait on it
-            self.rec.disconnect()
-        except Exception:  # noqa: BLE001
-            pass
+    def close(self, timeout_s: float = 120.0) -> None:
+        """Finish the recording, waiting at most timeout_s: Rerun's disconnect waits forever on a
+        file writer that has stopped (a full disk), so it runs in a thread of its own, and a stream
+        that does not finish is left behind with the error said (and Rerun's exit-time flush of it
+        unregistered, which would wait forever too)."""
+        import threading
+
+        def finish():
+            if self.error is None:
+                self._guarded(self._viz.close)
+            else:  # after a failure: only release the stream
+                try:
+                    self.rec.disconnect()
+                except Exception:  # noqa: BLE001
+                    pass
+
+        worker = threading.Thread(target=finish, name="hamr-cosim-recording-close", daemon=True)
+        worker.start()
+        worker.join(timeout_s)
+        if worker.is_alive():
+            import rerun
+
+            rerun.unregister_shutdown()
+            self.error = self.error or f"the recording did not finish writing within {timeout_s:g} s (its writer stopped)"
