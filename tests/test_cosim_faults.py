@@ -150,23 +150,28 @@ def _small_tmpfs(path: Path, size: str) -> bool:
 
 
 def test_a_full_disk_fails_the_run_with_a_clear_error(test_fmus, tmp_path, monkeypatch):
-    """On a 1 MiB tmpfs where it can be mounted (root), else a simulated ENOSPC from the writer."""
+    """On a 1 MiB tmpfs where one can be mounted (root): the command line, which must end; else a
+    simulated ENOSPC from the results writer, in this process."""
     sc = write(tmp_path / "long.toml", toy_loop_toml(test_fmus, cycles=200, name="long"))
     disk = tmp_path / "disk"
     mounted = _small_tmpfs(disk, "1m")
     try:
-        if not mounted:
+        t0 = time.monotonic()
+        if mounted:
+            r = subprocess.run([*CLI, "run", str(sc), "--out", str(disk / "o"), "--quiet"], capture_output=True,
+                               text=True, timeout=120)
+            assert r.returncode == 1 and "no space left on the device" in r.stderr and "results.csv" in r.stderr
+            assert "Traceback" not in r.stderr
+        else:
             from hamr_cosim.cosim.results import ResultsWriter
 
             def full(self, times, rows):
                 raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
             monkeypatch.setattr(ResultsWriter, "extend", full)
-        t0 = time.monotonic()
-        r = run_scenario(sc, disk / "o")
+            r = run_scenario(sc, disk / "o")
+            assert r.status == "failed" and "no space left on the device" in r.failure["message"]
         assert time.monotonic() - t0 < 60  # nothing hangs
-        assert r.status == "failed" and "no space left on the device" in r.failure["message"]
-        assert "results.csv" in r.failure["message"]
         doc = json.loads((disk / "o" / "metrics.json").read_text())
         assert doc["status"] == "failed" and "no space left" in doc["failure"]["message"]
     finally:

@@ -63,5 +63,8 @@ class TrialRecording:
         if worker.is_alive():
             import rerun
 
+            from hamr_cosim.viz.recorder import disable_stream_cleanup
+
             rerun.unregister_shutdown()
+            disable_stream_cleanup()
             self.error = self.error or f"the recording did not finish writing within {timeout_s:g} s (its writer stopped)"

@@ -138,11 +138,22 @@ def release_closed_streams() -> None:
     with its threads, stays in rerun's global list of recordings until
     rerun_bindings.flush_and_cleanup_orphaned_recordings() runs, which rerun-sdk 0.46 does only in
     rr.init() and at exit. One process running many trials would keep every trial's threads."""
+    if _cleanup["disabled"]:
+        return
     import rerun_bindings
 
     cleanup = getattr(rerun_bindings, "flush_and_cleanup_orphaned_recordings", None)
     if cleanup is not None:
         cleanup()
+
+
+_cleanup = {"disabled": False}
+
+
+def disable_stream_cleanup() -> None:
+    """A stream whose writer stopped (a full disk) cannot be flushed, and the clean-up above
+    flushes before it frees: after one, this process leaves closed streams to the exit."""
+    _cleanup["disabled"] = True
 
 
 def send_blueprint(rec: rr.RecordingStream, blueprint) -> None:
