@@ -12,7 +12,8 @@ NaN from that time on; < 0: never) and, in the FMI 2.0 runtime, `crash_at` (s; <
 `crash_mode` (what its doStep then does: 1 segfault, 2 abort(), 3 exit(3), 4 hang forever).
 
 C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` is `VEC(u_sig, 3)`;
-states are `X[i]`, derivatives `DX[i]`, time `TIME`.
+states are `X[i]`, derivatives `DX[i]`, time `TIME`. Model Exchange's event update (`event`, FMI 2.0)
+fills `e` (fmi2EventInfo: e->nextEventTimeDefined, e->nextEventTime, ...).
 """
 
 from __future__ import annotations
@@ -165,7 +166,8 @@ int fmi2GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size
 int fmi2GetEventIndicators(void* c, double z[], size_t n) { return 0; }
 int fmi2EnterEventMode(void* c) { return 0; }
 int fmi2EnterContinuousTimeMode(void* c) { return 0; }
-int fmi2NewDiscreteStates(void* c, fmi2EventInfo* e) { memset(e, 0, sizeof *e); return 0; }
+static void model_event(Inst* m, fmi2EventInfo* e) { (void)m; (void)e; MODEL_EVENT }
+int fmi2NewDiscreteStates(void* c, fmi2EventInfo* e) { memset(e, 0, sizeof *e); model_event((Inst*)c, e); return 0; }
 int fmi2CompletedIntegratorStep(void* c, int ns, int* ev, int* term) {
   Inst* m = c; *ev = 0; *term = 0;
   if (V(fail_at) >= 0 && m->time >= V(fail_at) - 1e-12) return 3;
@@ -220,6 +222,7 @@ def build_test_fmu(
     derivatives: str = "",
     outputs: str = "",
     discrete: str = "",
+    event: str = "",
     substeps: int = 8,
     fmi: int = 2,
     interfaces: tuple[str, ...] = ("cs", "me"),
@@ -243,7 +246,7 @@ def build_test_fmu(
     )
     runtime = FMI2_RUNTIME if fmi == 2 else FMI3_RUNTIME
     for key, text in {"MODEL_INIT": init, "MODEL_DERIVATIVES": derivatives, "MODEL_OUTPUTS": outputs,
-                      "MODEL_DISCRETE": discrete, "START_VALUES": starts}.items():
+                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": starts}.items():
         runtime = runtime.replace(key, text)
     # fmpy binds every function of the FMI API; the ones these FMUs do not need return fmi2Error.
     from fmpy.fmi2 import FMU2Model, FMU2Slave

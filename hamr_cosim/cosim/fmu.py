@@ -8,6 +8,7 @@ warning; the FMU's own log messages are kept so a failure can quote them.
 
 from __future__ import annotations
 
+import math
 import shutil
 from ctypes import byref
 from pathlib import Path
@@ -203,13 +204,24 @@ class _HeldInputs:
 
 class ModelExchange2(CoSim2):
     """An FMI 2.0 ME FMU stepped like a CS FMU: the master integrates it with CVODE (BDF) between
-    communication points, inputs held. Inputs jump at communication points, so the integrator is
-    re-initialised there (it would otherwise step across the discontinuity with stale history)."""
+    communication points, inputs held, with the FMU's events handled as FMI 2.0 says (as fmpy's own
+    `simulate_fmu` does):
+
+    * **time events**: the next event time from `newDiscreteStates` ends an integration interval
+      there, and the event is taken in event mode;
+    * **state events** (CVODE's root finding on the event indicators) and **step events**
+      (`completedIntegratorStep`): event mode, event iteration, back to continuous time;
+    * **inputs**: continuous inputs are set in continuous-time mode, discrete ones in event mode
+      (with an event iteration); CVODE is re-initialised only where the solution may jump — an event
+      or an input that changed — and otherwise keeps its step size and history across
+      communication points."""
 
     def __init__(self, path, md, instance_name, workdir, tolerance: float = 1e-6):
         super().__init__(path, md, instance_name, workdir)
         self.tolerance = tolerance
         self.solver = None
+        self.next_event = math.inf
+        self._restart = True  # the solution may jump: CVODE must start afresh at the next step
 
     def instantiate(self, start_time: float, parameters, inputs) -> None:
         from fmpy.fmi2 import FMU2Model
@@ -225,14 +237,39 @@ class ModelExchange2(CoSim2):
         self._event_iteration()
         self.fmu.enterContinuousTimeMode()
         self.time = start_time
-        self._first = True
+
+    def bind_io(self, in_vrs: list[int], out_vrs: list[int]) -> None:
+        super().bind_io(in_vrs, out_vrs)
+        variability = {v.valueReference: v.variability for v in self.md.modelVariables}
+        self._discrete_in = np.array([variability.get(vr) == "discrete" for vr in in_vrs], bool)
+        self._pushed = None
+
+    def push_inputs(self) -> None:
+        values = self.in_values
+        if self._pushed is not None and np.array_equal(values, self._pushed):
+            return  # nothing changed: no call, no restart
+        changed = np.ones(len(values), bool) if self._pushed is None else values != self._pushed
+        if (changed & self._discrete_in).any():  # FMI 2: discrete inputs only in event mode
+            self.fmu.enterEventMode()
+            super().push_inputs()
+            self._event_iteration()
+            self.fmu.enterContinuousTimeMode()
+        else:
+            super().push_inputs()
+        self._pushed = values.copy()
+        self._restart = True
+
+    def set_input_derivatives(self, vrs, slopes) -> None:
+        pass  # ME has no input derivatives: the master's system holds such inputs (and says so)
 
     def _event_iteration(self):
         more = True
         while more:
-            more, terminate, *_ = self.fmu.newDiscreteStates()
+            more, terminate, _, _, defined, next_time = self.fmu.newDiscreteStates()
             if terminate:
                 raise RuntimeError("the FMU asked to terminate the simulation")
+            self.next_event = next_time if defined else math.inf
+        self._restart = True
 
     def _make_solver(self, h: float):
         from fmpy.sundials import CVodeSolver
@@ -246,24 +283,36 @@ class ModelExchange2(CoSim2):
             relativeTolerance=self.tolerance, maxNumSteps=100000,
         )
 
+    def _event(self) -> None:
+        self.fmu.enterEventMode()
+        self._event_iteration()
+        self.fmu.enterContinuousTimeMode()
+
     def step(self, t: float, h: float) -> None:
         if self.solver is None:
             self._make_solver(h)
-        else:
-            self.solver.reset(t)  # inputs were just set: restart from the new right-hand side
+            self._restart = False
         t_end = t + h
+        eps = 1e-12 * max(1.0, abs(t_end))
         time = t
-        while time < t_end - 1e-12 * max(1.0, abs(t_end)):
-            state_event, roots, time = self.solver.step(time, t_end)
+        while time < t_end - eps:
+            if self.next_event <= time + eps:  # a time event due now
+                self._event()
+                continue
+            if self._restart:
+                self.solver.reset(time)
+                self._restart = False
+            target = min(t_end, self.next_event)
+            state_event, roots, time = self.solver.step(time, target)
             self.fmu.setTime(time)
             step_event, terminate = self.fmu.completedIntegratorStep()
             if terminate:
                 raise RuntimeError(f"the FMU asked to terminate the simulation at t = {time:g} s")
-            if state_event or step_event:
-                self.fmu.enterEventMode()
-                self._event_iteration()
-                self.fmu.enterContinuousTimeMode()
-                self.solver.reset(time)
+            time_event = abs(time - self.next_event) <= eps
+            if state_event or step_event or time_event:
+                self._event()
+        if self.next_event <= t_end + eps:  # an event at the communication point itself
+            self._event()
         self.time = t_end
 
 

@@ -1,0 +1,90 @@
+"""Model Exchange FMUs hosted as FMI 2.0 says: CVODE keeps its history across communication points
+where nothing jumps (accuracy), and time events from newDiscreteStates are taken (issue 11, items
+1 and 2). The FMUs are hand-written C (tests/cosim_testfmus.py), the reference solutions
+independent of the master: scipy's DOP853 at 1e-12 and fmpy's own simulate_fmu."""
+
+import numpy as np
+import pytest
+from cosim_testfmus import Var, build_test_fmu, write
+from scipy.integrate import solve_ivp
+
+from hamr_cosim.cosim import read_results, run_scenario
+
+MU, X0, T_END = 1.0, (2.0, 0.0), 10.0
+
+
+@pytest.fixture(scope="module")
+def vdp_fmu(tmp_path_factory):
+    d = tmp_path_factory.mktemp("me")
+    return build_test_fmu(
+        d, "vdp", [Var("x1", "output", "1", deps=[]), Var("x2", "output", "1", deps=[]), Var("mu", "parameter", "1", MU)],
+        n_states=2, interfaces=("me",), init=f"X[0] = {X0[0]}; X[1] = {X0[1]};",
+        derivatives="DX[0] = X[1]; DX[1] = V(mu) * (1 - X[0] * X[0]) * X[1] - X[0];",
+        outputs="V(x1) = X[0]; V(x2) = X[1];")
+
+
+def _reference(t):
+    sol = solve_ivp(lambda _, x: [x[1], MU * (1 - x[0] ** 2) * x[1] - x[0]], (0, T_END), X0, method="DOP853",
+                    rtol=1e-12, atol=1e-12, t_eval=t, dense_output=False)
+    return sol.y.T
+
+
+def test_van_der_pol_is_as_accurate_as_fmpys_own_integration(vdp_fmu, tmp_path):
+    """1000 communication points of 10 ms, rtol 1e-6: re-initialising CVODE at each of them (as
+    the master did) cost 1e-3 at the end; kept across them, the error is fmpy's own."""
+    from fmpy import simulate_fmu
+
+    sc = write(tmp_path / "vdp.toml", f'''
+name = "vdp"
+duration_s = {T_END}
+[master]
+step = 0.01
+[fmus.vdp]
+fmu = "{vdp_fmu}"
+interface = "me"
+tolerance = 1e-6
+[output]
+record = ["vdp.x1", "vdp.x2"]
+''')
+    r = run_scenario(sc, tmp_path / "o")
+    assert r.status == "ok", r.failure
+    res = read_results(tmp_path / "o" / "results.csv")
+    ours = np.column_stack([res["vdp.x1"], res["vdp.x2"]])
+    exact = _reference(res.time)
+    fmpy_result = simulate_fmu(str(vdp_fmu), fmi_type="ModelExchange", relative_tolerance=1e-6, output_interval=0.01,
+                               stop_time=T_END, output=["x1", "x2"])
+    theirs = np.column_stack([fmpy_result["x1"], fmpy_result["x2"]])
+    their_error = np.abs(theirs[-1] - _reference(np.array([fmpy_result["time"][-1]]))[0]).max()
+    our_error = np.abs(ours[-1] - exact[-1]).max()
+    print(f"end-point error: ours {our_error:.2e}, fmpy's {their_error:.2e}")
+    assert our_error < 3 * their_error + 1e-6
+    assert our_error < 1e-4  # re-initialised at every point it was 1e-3
+    assert np.abs(ours - exact).max() < 1e-3
+
+
+def test_time_events_of_a_staircase_are_taken(tmp_path):
+    """A counter that a time event raises every 0.1 s (its next event time from newDiscreteStates),
+    hosted with a 30 ms communication step that does not divide 0.1: at each recorded t the count
+    is floor(t / 0.1), the events at the communication points included."""
+    fmu = build_test_fmu(
+        tmp_path, "stairs", [Var("count", "output", "1", 0.0, deps=[]), Var("next", "local", "s", 0.1),
+                             Var("period", "parameter", "s", 0.1)],
+        n_states=0, interfaces=("me",),
+        event="if (TIME >= V(next) - 1e-9) { V(count) += 1; V(next) += V(period); }"
+              " e->nextEventTimeDefined = 1; e->nextEventTime = V(next);")
+    sc = write(tmp_path / "stairs.toml", f'''
+name = "stairs"
+duration_s = 1.2
+[master]
+step = 0.03
+[fmus.stairs]
+fmu = "{fmu}"
+interface = "me"
+[output]
+record = ["stairs.count"]
+''')
+    r = run_scenario(sc, tmp_path / "o")
+    assert r.status == "ok", r.failure
+    res = read_results(tmp_path / "o" / "results.csv")
+    assert res["stairs.count"] == pytest.approx(np.floor(res.time / 0.1 + 1e-9))
+    assert res["stairs.count"][-1] == 12
