@@ -38,6 +38,17 @@ def test_every_committed_planning_scenario_validates():
     assert gaits | {"jump-cardstock"} <= names
 
 
+def test_every_planned_scenario_plays_its_committed_plan(model):
+    """`run` re-plans only when the problem changed: each shipped planned scenario finds its
+    committed plan (a schema key added later with a None default, such as lift_mm, is no change)."""
+    from hamr_cosim.planner.api import committed_plan
+
+    planned = [p for p in SCENARIO_DIR.glob("*.toml") if 'source = "planned"' in p.read_text()]
+    assert planned
+    refused = [p.name for p in planned if committed_plan(load_scenario(p), model) is None]
+    assert not refused
+
+
 def test_master_tables_are_ignored_and_defaults_filled(tmp_path):
     scenario = load_scenario(_write(tmp_path, GAIT))
     assert scenario.plan.frequency_hz == 10 and scenario.plan.knots == 30 and scenario.plan.weights.alpha == 100

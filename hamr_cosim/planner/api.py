@@ -96,6 +96,14 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
     )
 
 
+def _without_none(value):
+    """A [plan] document without its unset (None) keys: a key added to the schema later, with a
+    None default, does not make a committed plan a different problem."""
+    if isinstance(value, dict):
+        return {k: _without_none(v) for k, v in value.items() if v is not None}
+    return value
+
+
 def committed_plan(scenario: PlanScenario, model) -> Plan | None:
     """The plan shipped in scenarios/plans/ for this scenario, if it was made for the same robot
     mechanics and the same [surface] and [plan] (its residuals are re-checked by the test suite),
@@ -107,7 +115,7 @@ def committed_plan(scenario: PlanScenario, model) -> Plan | None:
         return None
     plan = Plan.read(path)
     meta = plan.metadata
-    same_problem = (meta.get("scenario", {}).get("plan") == scenario.plan.model_dump(mode="json")
+    same_problem = (_without_none(meta.get("scenario", {}).get("plan")) == _without_none(scenario.plan.model_dump(mode="json"))
                     and meta.get("scenario", {}).get("surface", {}).get("mu") == scenario.surface.mu)
     if meta.get("model_hash") == model_hash(model) and same_problem and plan.solver.get("success"):
         return plan
