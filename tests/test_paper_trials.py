@@ -1,9 +1,11 @@
 """The paper's comparison as a table: the equal-power heuristic search and the table's figures,
 on stand-in trials whose answers are known."""
 
+import json
 import math
 
 import pytest
+from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
 from hamr_cosim import paper_trials as pt
 
@@ -13,7 +15,7 @@ def test_the_equal_power_heuristic_is_scaled_until_its_power_is_the_gaits(monkey
     steps land within the tolerance; the trial kept is the last one run."""
     runs = []
 
-    def fake_trial(path, run_dir, scale=1.0):
+    def fake_trial(path, run_dir, scale=1.0, reuse=False):
         runs.append(scale)
         return pt.Trial(path.stem, "ok", {"average_input_power_W": 2.6e-3 * scale**2.2,
                                           "mean_velocity_mm_per_cycle": 9.7 * scale}, None, scale)
@@ -47,3 +49,25 @@ def test_the_table_shows_both_velocities_the_ratios_and_a_failed_trial():
                  "8.80 (0.90)", "| 1.25 |"):
         assert text in row, (text, row)
     assert "failed" in table[3] and math.isnan(failed.ratio(failed.heuristic))
+
+
+def test_a_finished_trial_of_the_same_scenario_plan_and_fmus_is_reused(test_fmus, tmp_path):
+    """reuse=True reads back a run folder whose metrics.json is ok and whose stored key (scenario
+    document, plan, FMU bytes) is the scenario's; any change of the document runs it again, as
+    does a run that did not finish."""
+    sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=3))
+    first = pt._trial(sc, tmp_path / "run", reuse=True)
+    assert first.status == "ok" and not first.reused
+    stored = json.loads((tmp_path / "run" / pt.TRIAL_KEY_FILE).read_text())
+    assert stored["key"] == pt.trial_key(sc)["key"] and stored["scenario_document"]["name"] == "toy"
+    again = pt._trial(sc, tmp_path / "run", reuse=True)
+    assert again.reused and json.dumps(again.metrics, sort_keys=True) == json.dumps(first.metrics, sort_keys=True)
+    assert not pt._trial(sc, tmp_path / "run").reused  # reuse is asked for, never the default
+
+    write(sc, toy_loop_toml(test_fmus, cycles=4))  # a changed scenario
+    changed = pt._trial(sc, tmp_path / "run", reuse=True)
+    assert not changed.reused and changed.status == "ok"
+
+    doc = json.loads((tmp_path / "run" / "metrics.json").read_text())
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps({**doc, "status": "interrupted"}))
+    assert not pt._trial(sc, tmp_path / "run", reuse=True).reused
