@@ -378,3 +378,51 @@ def view_command(
         raise typer.Exit(2) from None
     if dry_run:
         typer.echo(" ".join(cmd))
+
+
+@app.command("report")
+def report_command(
+    inputs: list[Path] = typer.Argument(None, help="Run folders (metrics.json + results.csv), sweep folders or "
+                                                   "sweep .parquet tables."),
+    out: Path = typer.Option(..., "--out", help="Folder for report.md, its PNG figures and report.json."),
+    paper: bool = typer.Option(False, "--paper", help="Run the paper's trials (9 gaits, their heuristic baselines, "
+                                                      "the jump; finished ones reused), then report them."),
+    runs: Path = typer.Option(None, "--runs", help="With --paper: the trials' run folders (default runs/paper)."),
+    rerun: bool = typer.Option(False, "--rerun", help="With --paper: run every trial again, reuse none."),
+    readme: Path = typer.Option(None, "--readme", help="With --paper: also write the closed-loop table into this "
+                                                       "file between its closed-loop-table markers."),
+    perturbed: list[str] = typer.Option(None, "--perturbed", metavar="KEY",
+                                        help="A sweep key whose values are robustness samples (repeatable; "
+                                             "default: detected)."),
+) -> None:
+    """Write a Markdown report with PNG figures (the paper's Fig. 7a, 8 and 9 kinds, slip / yaw /
+    power per trial, sweeps against their keys) from run folders and sweep tables, or of the
+    paper's trials with --paper. Exit code 2 for an input that cannot be read."""
+    from hamr_cosim.report import ReportError
+
+    if paper == bool(inputs):
+        typer.echo("error: give run folders / sweep tables, or --paper (not both)", err=True)
+        raise typer.Exit(2)
+    if not paper and (runs is not None or rerun or readme is not None):
+        typer.echo("error: --runs, --rerun and --readme go with --paper", err=True)
+        raise typer.Exit(2)
+    try:
+        if paper:
+            from hamr_cosim.report.paper import paper_report
+
+            def progress(trial) -> None:
+                v = trial.metrics.get("mean_velocity_mm_per_cycle")
+                figure = f", {v:.2f} mm/cycle" if isinstance(v, float) and v == v else ""
+                typer.echo(f"{trial.scenario}: {trial.status}{figure}{' (reused)' if trial.reused else ''}")
+
+            with _scenario_errors_exit_2():
+                report = paper_report(out, runs, reuse=not rerun, readme=readme, progress=progress)
+        else:
+            from hamr_cosim.report import write_report
+
+            report = write_report(inputs, out, perturbed=perturbed or None,
+                                  command="hamr-cosim report " + " ".join(str(p) for p in inputs) + f" --out {out}")
+    except ReportError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
+    typer.echo(f"report: {report.path} ({len(report.figures)} figures)")
