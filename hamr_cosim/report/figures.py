@@ -81,10 +81,12 @@ def paper_velocities() -> dict:
 def velocity_data(runs: list[Run]) -> dict | None:
     """Per condition (frequency, surface) the mean mm/cycle of each series over its runs."""
     slots: dict[tuple, dict[str, list[float]]] = {}
+    n_runs = 0
     for run in runs:
         cond = run.condition
         if cond is None or run.kind not in ("gait", "heuristic", "heuristic_scaled"):
             continue
+        n_runs += 1
         slot = slots.setdefault(cond, {})
         if run.status == "ok":
             slot.setdefault(run.kind if run.kind != "gait" else "closed_loop", []).append(
@@ -101,7 +103,7 @@ def velocity_data(runs: list[Run]) -> dict | None:
             series[key] = values
     counts = {condition_label(c): {k: len(v) for k, v in slots[c].items()} for c in conditions}
     return {"conditions": [condition_label(c) for c in conditions], "frequencies": sorted({c[0] for c in conditions}),
-            "series": series, "runs": counts, "paper": paper_velocities()}
+            "series": series, "runs": counts, "n_runs": n_runs, "paper": paper_velocities()}
 
 
 def velocity_chart(runs: list[Run]):

@@ -105,7 +105,7 @@ def read_inputs(inputs, perturbed: list[str] | None = None) -> tuple[list[Run], 
 
 
 def _velocity_caption(data: dict) -> str:
-    n = sum(sum(v.values()) for v in data["runs"].values())
+    n = data["n_runs"]
     return ("Mean forward velocity per cycle over the steady cycles (the ramp cycles left out), per gait frequency and "
             "surface. Bars: *our plan* — the planner's advance per cycle (`advance_mm_per_cycle` of the run's "
             "plan.plan.json); *our closed loop* — the optimised gait tracked with eq. 22 "
