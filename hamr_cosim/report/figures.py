@@ -283,37 +283,66 @@ def jump_figure(run: Run):
 
 # ----- per trial: slip, yaw drift, average input power ----------------------------------------
 
+def _clipped_bars(ax, x, values, width, keep, floor: float, **style) -> None:
+    """Bars whose axis range is set by the runs in `keep` (finished, upright): a tumbled run's
+    figure (slip 100, yaw 400°) would flatten everyone else's, so a bar beyond the range is cut at
+    its edge, hatched, and labelled with its value."""
+    vals = np.asarray(values, float)
+    ref = [v for v, k in zip(vals, keep) if k and math.isfinite(v)]
+    lo = min(ref + [0.0]) * 1.25
+    hi = max(ref + [0.0]) * 1.25
+    if hi - lo < floor:
+        hi = lo + floor if lo < 0 else floor
+    shown = np.clip(vals, lo, hi)
+    cut = np.isfinite(vals) & (vals != shown)
+    ax.bar(x[~cut], shown[~cut], width, **style)
+    if cut.any():
+        ax.bar(x[cut], shown[cut], width, hatch="xx", **{**style, "label": None})
+        for xi, v, c in zip(x[cut], vals[cut], shown[cut]):
+            ax.annotate(f"{v:.3g}", (xi, c), xytext=(0, -10 if c > 0 else 4), textcoords="offset points",
+                        ha="center", fontsize=6, rotation=90, va="top" if c > 0 else "bottom",
+                        bbox={"fc": "white", "ec": "none", "pad": 0.6})
+    ax.set_ylim(lo - 0.04 * (hi - lo) if lo < 0 else 0.0, hi)
+
+
 def trials_figure(runs: list[Run]):
     rows = [r for r in runs if r.metrics]
     if not rows:
         return None
-    names = [r.name for r in rows]
-    slip = [r.metric("slip") for r in rows]
-    marker = [r.metric("slip_marker") for r in rows]
-    yaw = [r.metric("yaw_drift_deg") for r in rows]
-    power = [r.metric("average_input_power_W") * 1e3 for r in rows]
+    names = [r.name + ("" if r.status == "ok" else f" ({r.status})") + (" (tumbled)" if r.metrics.get("upright") is False else "")
+             for r in rows]
+    ok = [r.status == "ok" for r in rows]
+    keep = [k and r.metrics.get("upright") is not False for k, r in zip(ok, rows)]
+
+    def metric(key: str, scale: float = 1.0) -> list[float]:  # a run that did not finish has no figures to draw
+        return [r.metric(key) * scale if k else float("nan") for r, k in zip(rows, ok)]
+
+    slip, marker, yaw = metric("slip"), metric("slip_marker"), metric("yaw_drift_deg")
+    power = metric("average_input_power_W", 1e3)
     x = np.arange(len(rows))
     fig = new_figure(max(6.5, 0.34 * len(rows) + 2.0), 7.5)
     ax1, ax2, ax3 = fig.subplots(3, 1, sharex=True)
-    ax1.bar(x - 0.2, slip, 0.4, label="foot tip", color=COLOURS["closed_loop"])
-    ax1.bar(x + 0.2, marker, 0.4, label="leg marker (where the paper measured)", color=COLOURS["mocap"])
     for key, colour, label in (("closed_loop", COLOURS["paper"], "paper hardware, executed"),
                                ("plan", COLOURS["plan"], "paper, optimised plans")):
         m, sd = PAPER_SLIP[key]
         ax1.axhspan(m - sd, m + sd, color=colour, alpha=0.12, zorder=0, label=f"{label}: {m} ± {sd}")
+    _clipped_bars(ax1, x - 0.2, slip, 0.4, keep, 0.5, label="foot tip", color=COLOURS["closed_loop"])
+    _clipped_bars(ax1, x + 0.2, marker, 0.4, keep, 0.5, label="leg marker (where the paper measured)",
+                  color=COLOURS["mocap"])
     ax1.set_ylabel("slip s̄ (eq. 23)")
     ax1.legend(fontsize=7, ncols=2, loc="upper left")
-    ax2.bar(x, yaw, 0.6, color=COLOURS["heuristic"])
+    _clipped_bars(ax2, x, yaw, 0.6, keep, 10.0, color=COLOURS["heuristic"])
     ax2.axhline(0, color="black", lw=0.6)
     ax2.set_ylabel("yaw drift (°)")
-    ax3.bar(x, power, 0.6, color=COLOURS["plan"])
+    _clipped_bars(ax3, x, power, 0.6, keep, 1.0, color=COLOURS["plan"])
     ax3.set_ylabel("average input power (mW)")
     ax3.set_xticks(x, names, rotation=60, ha="right", fontsize=7)
     for ax in (ax1, ax2, ax3):
         ax.grid(axis="y", alpha=0.3)
     fig.suptitle("Per trial: slip, yaw drift over the steady cycles, average input power", fontsize=10)
-    data = {n: {"slip": s, "slip_marker": mk, "yaw_drift_deg": y, "average_input_power_mW": p}
-            for n, s, mk, y, p in zip(names, slip, marker, yaw, power)}
+    data = {r.name: {"status": r.status, "upright": r.metrics.get("upright"), "slip": s, "slip_marker": mk,
+                     "yaw_drift_deg": y, "average_input_power_mW": p}
+            for r, s, mk, y, p in zip(rows, slip, marker, yaw, power)}
     return fig, {"trials": data, "paper_slip": {k: list(v) for k, v in PAPER_SLIP.items()}}
 
 

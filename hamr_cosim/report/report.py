@@ -260,7 +260,9 @@ def write_report(inputs, out_dir: Path | str, *, title: str | None = None, leg_r
          f"{F.PAPER_SLIP['plan'][0]} ± {F.PAPER_SLIP['plan'][1]}; Sec. VI-B, `{PARAMETERS}` §10); the yaw drift (mean "
          "yaw of the last cycle minus that of the first steady one); the average input power ∫u·i over the steady "
          "cycles (the drive's voltage times the shunt current). A missing bar: not recorded or not defined (a jump "
-         "has no steady cycles; slip needs forward progress).")
+         "has no steady cycles; slip needs forward progress), or a run that did not finish. The axes are scaled to "
+         "the finished runs that stayed upright; a tumbled run's bar beyond them is cut, hatched and labelled with "
+         "its value.")
     for s in sweeps:
         keys = ", ".join(f"`{k}`" for k in s.design) or "none"
         save(F.sweep_metrics_figure(s), f"sweep_{s.name}_metrics", f"Sweep {s.name}: metrics against the swept keys",
