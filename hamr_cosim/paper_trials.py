@@ -301,7 +301,9 @@ def markdown_table(rows: list[Condition]) -> str:
         eq_cell = "—"
         if r.heuristic_equal_power is not None:
             eq_cell = f"{_fmt(e.get('mean_velocity_mm_per_cycle'))} ({_fmt(r.heuristic_equal_power.amplitude_scale)})"
-            if e.get("upright") is False:
+            if r.heuristic_equal_power.status != "ok":
+                eq_cell = f"{r.heuristic_equal_power.status} ({_fmt(r.heuristic_equal_power.amplitude_scale)})"
+            elif e.get("upright") is False:
                 eq_cell += " tumbled"
         power = g.get("average_input_power_W")
         lines.append(

@@ -41,14 +41,15 @@ def test_the_table_shows_both_velocities_the_ratios_and_a_failed_trial():
                                                             "upright": True})
     equal = pt.Trial("heuristic-10hz-cardstock-equal-power-0", "ok", {"mean_velocity_mm_per_cycle": 8.8}, None, 0.9)
     ok = pt.Condition(10.0, "cardstock", {"advance_mm_per_cycle": 12.0}, gait, heuristic, equal)
-    failed = pt.Condition(30.0, "teflon", {"advance_mm_per_cycle": 12.0}, pt.Trial("g", "failed", {}, "boom"), heuristic)
+    failed = pt.Condition(30.0, "teflon", {"advance_mm_per_cycle": 12.0}, pt.Trial("g", "failed", {}, "boom"), heuristic,
+                          pt.Trial("e", "failed", {"upright": False}, "boom", 1.83))
     table = pt.markdown_table([ok, failed]).splitlines()
     assert len(table) == 4 and table[1].startswith("|---")
     row = table[2]
     for text in ("10 Hz cardstock", "11.00 / 11.10", "| 92 |", "-0.5", "0.02 / 0.09", "3.50", "10.00 (-24)", "| 1.10 |",
                  "8.80 (0.90)", "| 1.25 |"):
         assert text in row, (text, row)
-    assert "failed" in table[3] and math.isnan(failed.ratio(failed.heuristic))
+    assert "| failed |" in table[3] and "| failed (1.83) |" in table[3] and math.isnan(failed.ratio(failed.heuristic))
 
 
 def test_a_finished_trial_of_the_same_scenario_plan_and_fmus_is_reused(test_fmus, tmp_path):

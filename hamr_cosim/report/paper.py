@@ -35,7 +35,8 @@ def closed_loop_text(rows: list[pt.Condition], jump: pt.Trial, command: str, sec
     trials = _trials(rows, jump)
     reused = sum(t.reused for t in trials)
     stamp = (f"*Written by `{command}` on {time.strftime('%Y-%m-%d', time.gmtime())} ({platform.machine()}, "
-             f"{seconds:.0f} s; {len(trials) - reused} trials run, {reused} reused), from the runs in "
+             f"{seconds:.0f} s; {len(trials) - reused} trial{'s' * (len(trials) - reused != 1)} run, {reused} "
+             "reused: a finished run of the same scenario, plan and FMUs), from the runs in "
              f"`{_shown(runs_dir)}`.*")
     return "\n\n".join([pt.markdown_table(rows), pt.jump_line(jump), pt.paper_line(), stamp])
 
@@ -59,7 +60,12 @@ def paper_report(out_dir: Path | str, runs_dir: Path | str | None = None, *, reu
     progress(trial) is called after each trial."""
     t0 = time.perf_counter()
     runs_dir = Path(runs_dir) if runs_dir is not None else DEFAULT_RUNS
-    command = command or f"hamr-cosim report --paper --out {_shown(Path(out_dir))}"
+    if command is None:
+        command = f"hamr-cosim report --paper --out {_shown(Path(out_dir))}"
+        if runs_dir.resolve() != DEFAULT_RUNS.resolve():
+            command += f" --runs {_shown(runs_dir)}"
+        if readme is not None:
+            command += f" --readme {_shown(Path(readme))}"
 
     def each(condition: pt.Condition) -> None:
         if progress:
