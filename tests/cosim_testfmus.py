@@ -170,7 +170,9 @@ static void model_event(Inst* m, fmi2EventInfo* e) { (void)m; (void)e; MODEL_EVE
 int fmi2NewDiscreteStates(void* c, fmi2EventInfo* e) { memset(e, 0, sizeof *e); model_event((Inst*)c, e); return 0; }
 int fmi2CompletedIntegratorStep(void* c, int ns, int* ev, int* term) {
   Inst* m = c; *ev = 0; *term = 0;
-  if (V(fail_at) >= 0 && m->time >= V(fail_at) - 1e-12) return 3;
+  if (V(fail_at) >= 0 && m->time >= V(fail_at) - 1e-12) {
+    if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logError", "failing as asked at t = %g", m->time);
+    return 3; }
   return 0; }
 """
 

@@ -252,6 +252,7 @@ to = "int.u"
 '''
     r = run_scenario(write(tmp_path / "me.toml", toml), tmp_path / "o")
     assert r.status == "failed" and r.failure["fmu"] == "int"
+    assert "failing as asked" in r.failure["message"]  # the ME FMU's log is quoted, not printed
     assert 0.049 <= r.failure["time"] <= 0.05
     assert read_results(tmp_path / "o" / "results.csv").time[-1] == pytest.approx(r.failure["time"])
 

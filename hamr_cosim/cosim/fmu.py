@@ -104,13 +104,13 @@ class RunningFMU:
 
 
 class CoSim2(RunningFMU):
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
-        from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+    def _callbacks_into_log(self):
+        """FMI 2.0 callbacks whose logger files the FMU's messages into `self.log` (quoted in a
+        failure's message), for both interfaces; kept alive while the FMU runs."""
+        from fmpy.fmi2 import fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
         from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
         from fmpy import calloc, free
 
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         cb = fmi2CallbackFunctions()
         _SINKS[self.name] = self.log
         cb.logger = _FMI2_LOGGER[0] if _FMI2_LOGGER else fmi2CallbackLoggerTYPE(_dispatch_fmi2)
@@ -123,8 +123,15 @@ class CoSim2(RunningFMU):
             addLoggerProxy(byref(cb))
         except Exception:  # noqa: BLE001 - without the proxy, messages arrive unformatted
             pass
-        self._callbacks = cb  # keep alive while the FMU runs
-        self.fmu.instantiate(callbacks=cb)
+        self._callbacks = cb
+        return cb
+
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi2 import FMU2Slave
+
+        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate(callbacks=self._callbacks_into_log())
         self.fmu.setupExperiment(startTime=start_time)
         self.set_start_values(parameters)
         self.fmu.enterInitializationMode()
@@ -228,7 +235,7 @@ class ModelExchange2(CoSim2):
 
         self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
                              modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-        self.fmu.instantiate()
+        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
         self.fmu.setupExperiment(startTime=start_time)
         self.set_start_values(parameters)
         self.fmu.enterInitializationMode()
