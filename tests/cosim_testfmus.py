@@ -325,7 +325,8 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
         variability = ' variability="fixed"' if v.causality == "parameter" else ""
         unit = f' unit="{v.unit}"' if v.unit else ""
         start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
-        fv.append(f'<Float64 name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
+        kind = "Float32" if v.type == "Float32" else "Float64"  # the runtime keeps doubles; the type is declared
+        fv.append(f'<{kind} name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
                   f'{variability}{unit}{start}/>')
     outs = []
     for v in outputs:
@@ -334,8 +335,10 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
     return (
         f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="3.0" modelName="{model_id}" '
         f'instantiationToken="{token}" variableNamingConvention="structured">'
-        f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
-        f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(fv)}</ModelVariables>'
+        + (f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
+           if "cs" in interfaces else "")
+        + (f'<ScheduledExecution modelIdentifier="{model_id}"/>' if "se" in interfaces else "")
+        + f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(fv)}</ModelVariables>'
         f'<ModelStructure>{"".join(outs)}</ModelStructure></fmiModelDescription>'
     )
 

@@ -5,7 +5,7 @@ independent of the master: scipy's DOP853 at 1e-12 and fmpy's own simulate_fmu."
 
 import numpy as np
 import pytest
-from cosim_testfmus import Var, build_test_fmu, write
+from cosim_testfmus import Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
 from scipy.integrate import solve_ivp
 
 from hamr_cosim.cosim import read_results, run_scenario
@@ -88,3 +88,42 @@ record = ["stairs.count"]
     res = read_results(tmp_path / "o" / "results.csv")
     assert res["stairs.count"] == pytest.approx(np.floor(res.time / 0.1 + 1e-9))
     assert res["stairs.count"][-1] == 12
+
+
+def test_a_float64_to_float32_connection_is_refused_before_the_run(test_fmus, tmp_path):
+    """Only the source's type was checked: the run then failed at t = 0 setting Float64 into a
+    Float32 input (issue 11, item 5)."""
+
+    from hamr_cosim.cosim import validate_scenario
+    from hamr_cosim.scenario import ScenarioError
+
+    f32 = build_test_fmu(tmp_path, "f32", [Var("u", "input", "mm", 0.0, type="Float32"), Var("y", "output", "mm", deps=["u"])],
+                         fmi=3, interfaces=("cs",), outputs="V(y) = V(u);")
+    sc = write(tmp_path / "f32.toml", f'''
+name = "f32"
+duration_s = 0.01
+[fmus.src]
+fmu = "{test_fmus['ramp3']}"
+[fmus.dst]
+fmu = "{f32}"
+[[connections]]
+from = "src.y"
+to = "dst.u"
+''')
+    with pytest.raises(ScenarioError) as err:
+        validate_scenario(sc)
+    assert "connections" in str(err.value) and "'dst.u' is Float32" in str(err.value)
+
+
+def test_a_scheduled_execution_only_fmu_is_refused_saying_so(tmp_path):
+    """Not "use cs" / "use me" in a circle (issue 11, item 7): one message that names the interface."""
+    from hamr_cosim.cosim import validate_scenario
+    from hamr_cosim.scenario import ScenarioError
+
+    se = build_test_fmu(tmp_path, "se_only", [Var("y", "output", "mm", deps=[])], fmi=3, interfaces=("se",),
+                        outputs="V(y) = 1;")
+    sc = write(tmp_path / "se.toml", f'name = "se"\nduration_s = 0.01\n[fmus.a]\nfmu = "{se}"\n[output]\nrecord = ["a.y"]\n')
+    with pytest.raises(ScenarioError) as err:
+        validate_scenario(sc)
+    assert "fmus.a.fmu" in str(err.value) and "Scheduled Execution" in str(err.value)
+    assert "interface = " not in str(err.value)  # no advice to switch the scenario's interface key

@@ -176,6 +176,10 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
         raise ScenarioError(file, key, f"{path.name} is FMI {md.fmiVersion}; the master runs FMI 2.0 and 3.0.",
                             "export the FMU as FMI 2.0 or 3.0.")
     has_cs, has_me = md.coSimulation is not None, md.modelExchange is not None
+    if not has_cs and not has_me:  # FMI 3.0 Scheduled Execution only: nothing the master can step
+        raise ScenarioError(file, key, f"{path.name} offers only FMI 3.0 Scheduled Execution, which the master does "
+                                       "not support (it runs Co-Simulation and FMI 2.0 Model Exchange).",
+                            "export the model with a Co-Simulation or Model Exchange interface.")
     interface = rs.interface
     if interface == "auto":
         interface = "cs" if has_cs else "me"
@@ -279,9 +283,10 @@ def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list
                 if _type_kind(sv.type) != _type_kind(dv.type):
                     raise ScenarioError(file, tkey, f"types differ: '{src_role_name}.{s}' is {sv.type}, '{dst_role_name}.{d}' is {dv.type}.",
                                         "connect variables of the same type.")
-                if sv.type not in REAL_TYPES:
-                    raise ScenarioError(file, tkey, f"'{src_role_name}.{s}' is {sv.type}; the master exchanges Real (Float64) signals only.",
-                                        "connect Real variables.")
+                for end, var in ((f"{src_role_name}.{s}", sv), (f"{dst_role_name}.{d}", dv)):  # both ends: Float32 too
+                    if var.type not in REAL_TYPES:
+                        raise ScenarioError(file, tkey, f"'{end}' is {var.type}; the master exchanges Real (Float64) signals only.",
+                                            "connect Real (FMI 3: Float64) variables.")
                 su, du = src_role.unit(s), dst_role.unit(d)
                 factor = conversion(su, du)
                 if factor is None and (su.name is None or du.name is None):
