@@ -18,6 +18,7 @@ from xml.etree import ElementTree as ET
 import casadi as ca
 
 from hamr_cosim import __version__
+from hamr_cosim.atomic import replacing
 from hamr_cosim.fmu.spec import FmuSpec, Variable, c_macro
 from hamr_cosim.fmu.units import BASE_UNITS, UNITS
 from hamr_cosim.paths import REPO_ROOT
@@ -284,15 +285,15 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:
             raise FmuBuildError(f"compiling {spec.name} failed:\n{' '.join(cmd)}\n{result.stderr[-4000:]}")
-        partial = fmu_path.with_suffix(".fmu.partial")
-        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
+        # never leave a half-written .fmu where the master looks; a unique temporary name, so two
+        # builds at once cannot write into each other's zip
+        with replacing(fmu_path) as partial, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", xml)
             z.write(library, f"binaries/{PLATFORM}/{spec.name}.so")
             for name, data in spec.resources.items():
                 z.writestr(f"resources/{name}", data)
             for src in spec.c_sources:
                 z.write(src, f"sources/{src.name}")
-        partial.replace(fmu_path)  # never leave a half-written .fmu where the master looks
     return fmu_path
 
 

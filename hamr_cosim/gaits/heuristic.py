@@ -215,7 +215,6 @@ def write_plan_csv(path: Path | str, times_s, u, leg_x, leg_z, periodic: bool, p
     if np.any(u < -1e-9) or np.any(u > 225 + 1e-9):
         raise ValueError("plan voltages must lie within 0..225 V")
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     columns = ["time_s", *[f"u_{a}" for a in ACTUATORS]]
     for leg in LEGS:
         columns += [f"x_{leg}", f"z_{leg}"]
@@ -228,8 +227,9 @@ def write_plan_csv(path: Path | str, times_s, u, leg_x, leg_z, periodic: bool, p
         for leg in range(4):
             row += [leg_x[k, leg], leg_z[k, leg]]
         lines.append(",".join(f"{v:.10g}" for v in row))
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    from hamr_cosim.atomic import write_atomic
+
+    return write_atomic(path, "\n".join(lines) + "\n")  # atomic: plans in the shared cache are read by concurrent trials
 
 
 def read_plan_csv(path: Path | str) -> dict:

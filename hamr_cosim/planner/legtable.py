@@ -68,16 +68,16 @@ def leg_table(model) -> dict:
 
 
 def write_leg_table(path: Path | str, table: dict) -> Path:
+    from hamr_cosim.atomic import write_atomic
+
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     lines = [LEGTABLE_HEADER, "leg,x_mm,z_mm,H_x_swing,H_x_lift,H_z_swing,H_z_lift"]
     for leg_i in range(table["H"].shape[0]):
         for iz, z in enumerate(table["z"]):
             for ix, x in enumerate(table["x"]):
                 H = table["H"][leg_i, iz, ix]
                 lines.append(",".join([str(leg_i + 1)] + [f"{v:.10g}" for v in (x, z, H[0, 0], H[0, 1], H[1, 0], H[1, 1])]))
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return write_atomic(path, "\n".join(lines) + "\n")
 
 
 def read_leg_table(path: Path | str) -> np.ndarray:

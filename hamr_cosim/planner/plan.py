@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hamr_cosim.atomic import write_atomic
 from hamr_cosim.gaits.heuristic import write_plan_csv
 
 PLAN_JSON_VERSION = 1
@@ -83,8 +84,8 @@ class Plan:
         json_path = Path(json_path)
         if not json_path.name.endswith(".plan.json"):
             raise ValueError(f"{json_path}: plan files are named NAME.plan.json")
-        json_path.parent.mkdir(parents=True, exist_ok=True)
-        json_path.write_text(json.dumps(asdict(self), indent=1))
+        # atomic (the plan cache is shared by concurrent trials: a reader never sees half a plan)
+        write_atomic(json_path, json.dumps(asdict(self), indent=1))
         csv_path = json_path.with_name(json_path.name[: -len(".plan.json")] + ".plan.csv")
         times, u, leg_x, leg_z = self.playback_rows()
         write_plan_csv(csv_path, times, u, leg_x, leg_z, self.periodic, self.period_s)
