@@ -145,6 +145,10 @@ def run_command(
     plan_ghost: Path = typer.Option(None, "--plan-ghost", help="NAME.plan.json whose q is drawn as the planned-pose ghost "
                                     "(default: the one beside the scenario's plan CSV, if any)."),
     quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+    sets: list[str] = typer.Option(None, "--set", metavar="KEY=VALUE",
+                                   help="Override a scenario key by its dotted path with a TOML value (gains.Kp_swing=5, "
+                                        "surface.mu=0.29; repeatable); the scenario that runs is written to the run folder "
+                                        "as scenario.toml."),
 ) -> None:
     """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
     cleanly and keeps what was recorded, as do SIGTERM and SIGHUP. Exit code 0 ok, 1 the run failed, 2 bad
@@ -161,6 +165,11 @@ def run_command(
         bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
                        TimeElapsedColumn(), disable=quiet)
         task = bar.add_task(scenario.stem, total=1.0, sim="")
+        if sets:
+            from hamr_cosim.sweep import write_scenario_with
+
+            with _scenario_errors_exit_2():  # checked like the scenario itself, before anything runs
+                scenario = write_scenario_with(scenario, sets, out)
 
         def progress(t: float, duration: float) -> None:
             if not bar.live.is_started:
@@ -378,3 +387,69 @@ def view_command(
         raise typer.Exit(2) from None
     if dry_run:
         typer.echo(" ".join(cmd))
+
+
+# ----- sweeps (issue 13): a thin wrapper over hamr_cosim.sweep -----
+@app.command("sweep")
+def sweep_command(
+    source: Path = typer.Argument(..., help="Base scenario TOML, or a sweep file (TOML: base = \"x.toml\", [set], zip, "
+                                            "[perturb], samples, seed)."),
+    out: Path = typer.Option(..., "--out", help="Sweep folder: sweep.parquet, sweep.json, trials/<hash>/ (a rerun skips "
+                                                "the trials finished there)."),
+    sets: list[str] = typer.Option(None, "--set", metavar="KEY=V1,V2,...",
+                                   help="Sweep a scenario key (dotted path) over TOML values; several --set: their "
+                                        "Cartesian product."),
+    zip_: bool = typer.Option(False, "--zip", help="Pair the --set lists value by value (equal lengths) instead."),
+    perturb: list[str] = typer.Option(None, "--perturb", metavar="KEY=±10%|KEY=N(0,0.05)",
+                                      help="Draw a number (or each element of a vector) relatively around its nominal value."),
+    samples: int = typer.Option(None, "--samples", min=1, help="Perturbation samples (trials) per --set combination."),
+    seed: int = typer.Option(None, "--seed", min=0, help="Seed of the perturbation draws (default 0)."),
+    workers: int = typer.Option(None, "--workers", min=1, help="Worker processes of the local Dask cluster (default 2)."),
+    scheduler: str = typer.Option(None, "--scheduler", metavar="ADDRESS",
+                                  help="Run on the Dask cluster of this scheduler (tcp://HOST:8786) instead."),
+    quiet: bool = typer.Option(False, "--quiet", help="No progress bar."),
+) -> None:
+    """Run a scenario over swept and perturbed parameters on dask.distributed; one row per trial in
+    SWEEP/sweep.parquet. Exit code 0 all trials ok, 1 some failed, 2 bad sweep, 130 / 143 / 129
+    interrupted (the table keeps what finished)."""
+    from hamr_cosim import stop
+
+    with stop.stop_signals():
+        stop.check()
+        from hamr_cosim.sweep import SweepError, run_sweep, sweep_spec
+        from hamr_cosim.sweep.progress import SweepBar
+
+        if workers is not None and scheduler:
+            typer.echo("error: --workers is for the local cluster; with --scheduler the cluster's own workers run the "
+                       "trials", err=True)
+            raise typer.Exit(2)
+        try:
+            with _scenario_errors_exit_2():
+                spec = sweep_spec(source, sets or [], zip_, perturb or [], samples, seed)
+                with SweepBar(f"sweep {out.name}", disable=quiet) as bar:
+                    result = run_sweep(spec, out, workers=workers or 2, scheduler=scheduler, progress=bar)
+        except SweepError as err:
+            typer.echo(f"error: {err}", err=True)
+            raise typer.Exit(2) from None
+        except stop.Interrupted:
+            summary = _sweep_summary(out)
+            typer.echo(f"sweep interrupted: {summary.get('ok', 0) + summary.get('failed', 0)} of {summary.get('trials', '?')} "
+                       f"trials finished; table: {out / 'sweep.parquet'} (a rerun runs the rest)", err=True)
+            raise
+    typer.echo(f"{len(result.rows)} trials ({result.ran} run, {result.skipped} done before): "
+               f"{len(result.rows) - result.failed} ok, {result.failed} failed in {result.wall_time_s:.3g} s -> {result.table}")
+    for note in result.notes:
+        typer.echo(f"note: {note}")
+    for row in result.rows:
+        if row["status"] != "ok":
+            values = ", ".join(f"{k} = {row[k]}" for k in [*spec.sets, *spec.perturb] if k in row)
+            typer.echo(f"failed: {row['trial']} ({values}): {row['message']}", err=True)
+    if result.failed:
+        raise typer.Exit(1)
+
+
+def _sweep_summary(out: Path) -> dict:
+    try:
+        return json.loads((out / "sweep.json").read_text()).get("summary", {})
+    except (OSError, ValueError, AttributeError):
+        return {}

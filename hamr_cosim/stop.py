@@ -120,6 +120,12 @@ def check() -> None:
         raise Interrupted(signum)
 
 
+def request(signum: int = signal.SIGINT) -> None:
+    """Set the flag as the signal would, without one (from another thread: a Dask worker asked by
+    the sweep's client to stop the trial it runs)."""
+    _state["signum"] = signum
+
+
 def clear() -> None:
     """Forget a pending request (after it has been acted on, e.g. between two trials)."""
     _state["signum"] = None

@@ -1,0 +1,185 @@
+"""Scenario keys by dotted path (`gains.Kp_swing`, `fmus.mechanics.parameters.mu`,
+`connections[2].delay`) and values as TOML literals, for `--set KEY=V1,V2,...`.
+
+A path is the table names from the top of the document, joined by dots; `name[i]` picks element
+i (from 0) of an array of tables or values.  Under `fmus.<role>.parameters` and
+`fmus.<role>.inputs` the rest of the path is one FMU variable name, dots and all (FMI's
+structured names: `fmus.m.parameters.body.mass` sets the variable `body.mass`).
+"""
+
+from __future__ import annotations
+
+import copy
+import difflib
+import re
+import tomllib
+from typing import Any
+
+from hamr_cosim.scenario.errors import ScenarioError
+
+_SEGMENT = re.compile(r"^([A-Za-z0-9_-]+)((?:\[\d+\])*)$")
+_INDEX = re.compile(r"\[(\d+)\]")
+VARIABLE_TABLES = ("parameters", "inputs")  # under fmus.<role>: the rest of the path is one variable name
+
+def parse_key(text: str, where: str = "--set") -> tuple:
+    """'gains.Kp_swing' -> ('gains', 'Kp_swing'); 'connections[1].delay' -> ('connections', 1, 'delay')."""
+    if not isinstance(text, str) or not text.strip():
+        raise ScenarioError(where, "(key)", "an empty key.", "name a scenario key by its dotted path, e.g. gains.Kp_swing.")
+    text = text.strip()
+    parts = text.split(".")
+    out: list = []
+    for i, part in enumerate(parts):
+        if len(out) == 3 and out[0] == "fmus" and out[2] in VARIABLE_TABLES:
+            name = ".".join(parts[i:])
+            out.append(name)
+            break
+        m = _SEGMENT.match(part)
+        if not m:
+            raise ScenarioError(where, text, f"'{part}' is not a key of a scenario path.",
+                                "write the path of tables and keys with dots, e.g. fmus.mechanics.parameters.mu or "
+                                "connections[0].delay.")
+        out.append(m.group(1))
+        out.extend(int(k) for k in _INDEX.findall(m.group(2)))
+    if len(out) == 3 and out[0] == "fmus" and out[2] in VARIABLE_TABLES:
+        raise ScenarioError(where, text, "the path names the whole table, not one variable.",
+                            f"name the variable: {text}.NAME.")
+    return tuple(out)
+
+
+def key_text(path: tuple) -> str:
+    text = ""
+    for part in path:
+        text += f"[{part}]" if isinstance(part, int) else ("." if text else "") + part
+    return text
+
+
+class Missing(KeyError):
+    """The document has no value at this path."""
+
+
+def get_key(doc: dict, path: tuple) -> Any:
+    node: Any = doc
+    for part in path:
+        if isinstance(part, int):
+            if not isinstance(node, list) or part >= len(node):
+                raise Missing(key_text(path))
+        elif not isinstance(node, dict) or part not in node:
+            raise Missing(key_text(path))
+        node = node[part]
+    return node
+
+
+def set_key(doc: dict, path: tuple, value: Any, file) -> None:
+    """Set `path` to `value` in `doc` (in place), making missing tables on the way, except a role
+    under [fmus] (a misspelt role would otherwise become an empty FMU)."""
+    text = key_text(path)
+    node: Any = doc
+    for depth, part in enumerate(path):
+        last = depth == len(path) - 1
+        where = key_text(path[:depth]) or "the document"
+        if isinstance(part, int):
+            if not isinstance(node, list):
+                raise ScenarioError(file, text, f"{where} is not an array, so [{part}] picks nothing.",
+                                    f"remove [{part}] or name an array.")
+            if part >= len(node):
+                raise ScenarioError(file, text, f"{where} has {len(node)} elements: there is no [{part}].",
+                                    f"use an index from 0 to {len(node) - 1}.")
+        else:
+            if not isinstance(node, dict):
+                raise ScenarioError(file, text, f"{where} is a {_kind(node)}, not a table, so it has no key '{part}'.",
+                                    f"set {where} itself, or correct the path.")
+            if depth == 1 and path[0] == "fmus" and part not in node:
+                roles = list(node)
+                close = difflib.get_close_matches(part, roles, n=1)
+                hint = f"did you mean '{close[0]}'? " if close else ""
+                raise ScenarioError(file, text, f"role '{part}' is not one of the scenario's FMUs {roles}.",
+                                    f"{hint}name an existing role.")
+        if last:
+            node[part] = copy.deepcopy(value)
+            return
+        nxt = node[part] if isinstance(part, int) else node.get(part)
+        if nxt is None:
+            nxt = node[part] = {}
+        node = nxt
+
+
+def _kind(value: Any) -> str:
+    return {bool: "boolean", int: "number", float: "number", str: "string", list: "array"}.get(type(value), type(value).__name__)
+
+
+# -- values --------------------------------------------------------------------------------------
+
+def check_value(value: Any, key: str, where) -> Any:
+    """Values are what a scenario holds: booleans, numbers, strings and arrays of them (no dates,
+    no inline tables)."""
+    if isinstance(value, list):
+        for v in value:
+            check_value(v, key, where)
+        return value
+    if isinstance(value, (bool, int, float, str)):
+        return value
+    raise ScenarioError(where, key, f"the value {value!r} is a {type(value).__name__}; sweeps take booleans, numbers, "
+                                    "strings and arrays.", "give a TOML number, string, boolean or array.")
+
+
+def parse_values(text: str, key: str, where="--set") -> list:
+    """'1, 2.5, 3' -> [1, 2.5, 3]; '"a.fmu", "b.fmu"' or a.fmu,b.fmu -> two strings; '[1, 2], [3, 4]' ->
+    two arrays.  Each value is a TOML literal; one that is not (a bare word or path) is a string."""
+    if not text.strip():
+        raise ScenarioError(where, key, "no values after '='.", f"give the values: {key}=1,2,3.")
+    try:
+        parsed = tomllib.loads(f"v = [{text}]")
+        if set(parsed) == {"v"}:
+            return [check_value(v, key, where) for v in parsed["v"]]
+    except tomllib.TOMLDecodeError:
+        pass
+    return [_literal(item, key, where) for item in _split(text, key, where)]
+
+
+def _literal(item: str, key: str, where) -> Any:
+    item = item.strip()
+    if not item:
+        raise ScenarioError(where, key, "an empty value between commas.", "remove the extra comma.")
+    try:
+        parsed = tomllib.loads(f"v = {item}")
+        if set(parsed) == {"v"}:
+            return check_value(parsed["v"], key, where)
+    except tomllib.TOMLDecodeError:
+        pass
+    if any(c in item for c in "\"'[]{}\n="):
+        raise ScenarioError(where, key, f"{item!r} is not a TOML value.",
+                            'quote strings ("text"), write arrays as [1, 2], numbers and true/false as they are.')
+    return item  # a bare word: a string (a path, a name)
+
+
+def _split(text: str, key: str, where) -> list[str]:
+    """Split at the commas outside quotes and brackets."""
+    items, depth, quote, start = [], 0, None, 0
+    for i, c in enumerate(text):
+        if quote:
+            if c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c in "[{":
+            depth += 1
+        elif c in "]}":
+            depth -= 1
+        elif c == "," and depth == 0:
+            items.append(text[start:i])
+            start = i + 1
+    if quote or depth:
+        raise ScenarioError(where, key, f"unbalanced quotes or brackets in {text!r}.", "close every quote and bracket.")
+    items.append(text[start:])
+    return items
+
+
+def parse_assignment(text: str, where="--set") -> tuple[str, list]:
+    """'KEY=V1,V2' -> ('KEY', [V1, V2]) (the key checked as a path)."""
+    if "=" not in text:
+        raise ScenarioError(where, text.strip() or "(key)", f"'{text}' is not KEY=VALUES.",
+                            "write e.g. --set gains.Kp_swing=0,2.5,5.")
+    key, values = text.split("=", 1)
+    key = key.strip()
+    parse_key(key, where)
+    return key, parse_values(values, key, where)
