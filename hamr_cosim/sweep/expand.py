@@ -60,7 +60,7 @@ class SweepSpec:
     description: str = ""
 
     def to_json(self) -> dict:
-        return {"base": str(self.base), "sweep_file": str(self.file) if self.file else None, "description": self.description,
+        return {"base": str(self.base.absolute()), "sweep_file": str(self.file) if self.file else None, "description": self.description,
                 "set": self.sets, "zip": self.zip, "perturb": {k: p.text for k, p in self.perturb.items()},
                 "samples": self.samples, "seed": self.seed}
 
@@ -85,7 +85,7 @@ class Trial:
         """The expanded scenario as TOML, with a header saying where it came from."""
         base = self.scenario.file
         what = ", ".join(f"{k} = {json.dumps(v)}" for k, v in self.values.items()) or "no keys changed"
-        head = [f"# Expanded by hamr-cosim from {base}", f"# trial {self.hash}: {what}"]
+        head = [f"# Expanded by hamr-cosim from {Path(base).absolute()}", f"# trial {self.hash}: {what}"]
         if self.sample is not None:
             head.append(f"# perturbation sample {self.sample}")
         return "\n".join(head) + "\n" + tomli_w.dumps(self.document)

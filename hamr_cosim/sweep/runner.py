@@ -234,8 +234,8 @@ def _outcome(fut, run_dir: Path, trial: Trial) -> dict:
         from hamr_cosim.cosim.runfolder import settle_killed
 
         settle_killed(run_dir / trial.metrics_file, run_dir / trial.scenario.spec.output.results)
-        return _failed("the Dask worker process running the trial died, as many times as the scheduler retries a task "
-                       f"(distributed.scheduler.allowed-failures): {err}")
+        return _failed("the Dask worker process running the trial died, as many times as the scheduler tries a task "
+                       f"again (distributed.scheduler.allowed-failures): {err}")
     return _failed(f"the trial raised {type(err).__name__}: {err} (also when retried)")
 
 
