@@ -287,7 +287,7 @@ def _dask(workers: int, scheduler: str | None):
         raise SweepError(f"--workers {workers}: a sweep needs at least one worker process.")
     with _sigint_ignored_by_children():
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
-                               silence_logs=logging.ERROR, preload=["hamr_cosim.sweep.worker"])
+                               silence_logs=logging.CRITICAL, preload=["hamr_cosim.sweep.worker"])
     try:
         client = Client(cluster, set_as_default=False)
         try:
