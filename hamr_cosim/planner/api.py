@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -114,6 +115,21 @@ def committed_plan(scenario: PlanScenario, model) -> Plan | None:
     return None
 
 
+@contextmanager
+def _planning(cached: Path):
+    """An exclusive lock (flock) on the cache entry while its plan is made, so that the processes
+    of a sweep that need the same plan wait for the first instead of solving it again each."""
+    import fcntl
+
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    with open(cached.with_name(f".{cached.name}.lock"), "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
 def plan_scenario(scenario: PlanScenario | Path | str, model=None, out: Path | str | None = None, use_cache: bool = True,
                   cache_dir: Path | None = None, verbose: bool = False) -> tuple[Plan, Path]:
     """Plan a scenario, or reuse the cached plan with the same content hash.  Returns the plan and
@@ -129,12 +145,16 @@ def plan_scenario(scenario: PlanScenario | Path | str, model=None, out: Path | s
     elif use_cache and cached.is_file():
         plan = Plan.read(cached)
     else:
-        plan = make_plan(scenario, model, verbose=verbose)
-        if not plan.solver["success"]:
-            # keep failed plans out of the cache, but still return them (callers decide)
-            plan.write(cached.with_name(cached.name.replace(".plan.json", ".failed.plan.json")))
-        else:
-            plan.write(cached)
+        with _planning(cached):  # concurrent trials of a sweep that need the same plan make it once
+            if use_cache and cached.is_file():  # made by another process while this one waited
+                plan = Plan.read(cached)
+            else:
+                plan = make_plan(scenario, model, verbose=verbose)
+                if not plan.solver["success"]:
+                    # keep failed plans out of the cache, but still return them (callers decide)
+                    plan.write(cached.with_name(cached.name.replace(".plan.json", ".failed.plan.json")))
+                else:
+                    plan.write(cached)  # atomically (Plan.write): readers never see half a plan
     if out is not None:
         out = Path(out)
         if not out.name.endswith(".plan.json"):
