@@ -264,7 +264,7 @@ def test_ctrl_c_stops_the_sweep_keeps_the_table_and_exits_130(test_fmus, tmp_pat
     assert read_table(out).num_rows == 0  # none finished: the table is there, empty
     statuses = sorted(json.loads(p.read_text())["status"] for p in out.glob("trials/*/metrics.json"))
     assert statuses == ["interrupted", "interrupted"]  # stopped cleanly, rows kept: run again by the next sweep
-    assert json.loads((out / "sweep.json").read_text())["summary"]["interrupted"] == "Interrupted"
+    assert json.loads((out / "sweep.json").read_text())["summary"]["stopped_by"] == "Interrupted"
 
 
 def test_atomic_writes_leave_the_old_file_or_the_new_one(tmp_path):

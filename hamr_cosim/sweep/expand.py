@@ -37,7 +37,16 @@ from hamr_cosim.scenario.loader import (
     read_scenario_document,
     resolve_path,
 )
-from hamr_cosim.sweep.keys import Missing, get_key, key_text, parse_assignment, parse_key, parse_values, set_key
+from hamr_cosim.sweep.keys import (
+    Missing,
+    check_value,
+    get_key,
+    key_text,
+    parse_assignment,
+    parse_key,
+    parse_values,
+    set_key,
+)
 from hamr_cosim.sweep.perturb import Perturbation, parse_perturb_assignment, parse_perturbation
 
 SCENARIO_FILE = "scenario.toml"  # each trial's expanded scenario, in its run folder
@@ -153,8 +162,6 @@ def _sweep_file(data: dict, path: Path) -> SweepSpec:
         values = values if isinstance(values, list) else [values]
         if not values:
             raise ScenarioError(path, f"set.{key}", "an empty list of values.", "give at least one value.")
-        from hamr_cosim.sweep.keys import check_value
-
         spec.sets[key] = [check_value(v, key, path) for v in values]
     for key, text in _flatten(data.get("perturb", {})):
         parse_key(key, path)
@@ -229,7 +236,7 @@ def expand(spec: SweepSpec, *, check_fmus: bool = True) -> list[Trial]:
     for ci, combo in enumerate(combinations(spec)):
         doc = copy.deepcopy(base_doc)
         for key, value in combo.items():
-            set_key(doc, parse_key(key), value, _where(spec, combo))
+            set_key(doc, parse_key(key), value, _where(spec))
         samples = range(spec.samples) if spec.perturb else [None]
         for sample in samples:
             values = dict(combo)
@@ -238,7 +245,7 @@ def expand(spec: SweepSpec, *, check_fmus: bool = True) -> list[Trial]:
                 for key, p in spec.perturb.items():
                     path = parse_key(key)
                     drawn = p.draw(nominal.of(trial_doc, path), spec.seed, sample, spec.file or "--perturb")
-                    set_key(trial_doc, path, drawn, _where(spec, combo))
+                    set_key(trial_doc, path, drawn, _where(spec))
                     values[key] = drawn
             trial = make_trial(trial_doc, spec.base, values, sample, ci, hashes, check_fmus)
             if trial.hash not in seen:
@@ -320,7 +327,7 @@ def _absolute(text: str, base: Path) -> str:
     return text
 
 
-def _where(spec: SweepSpec, combo: dict):
+def _where(spec: SweepSpec):
     return spec.file or "--set"
 
 

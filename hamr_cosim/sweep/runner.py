@@ -149,7 +149,7 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *, workers: int
             try:
                 _run_trials(todo, out, table, status, counts, save, progress, workers, scheduler, no_worker_timeout_s, notes)
             except BaseException as err:
-                save({"interrupted": type(err).__name__, "wall_time_s": time.perf_counter() - wall0})
+                save({"stopped_by": type(err).__name__, "wall_time_s": time.perf_counter() - wall0})
                 raise
         save({"wall_time_s": time.perf_counter() - wall0})
         rows = [table.rows[h] for h in order if h in table.rows]
@@ -157,6 +157,7 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *, workers: int
 
 
 def _run_trials(todo, out, table, status, counts, save, progress, workers, scheduler, no_worker_timeout_s, notes) -> None:
+    stop.check()  # a stop requested while the sweep was checked: no cluster is started
     with _dask(workers, scheduler) as (client, local):
         futures = {}
         for t in todo:
@@ -182,6 +183,7 @@ def _run_trials(todo, out, table, status, counts, save, progress, workers, sched
                     t = futures[fut]
                     doc = _outcome(fut, trial_dir(out, t), t)
                     if doc.get("status") in FINAL:
+                        _keep_metrics(trial_dir(out, t) / t.metrics_file, doc)
                         finish(t, doc)
                     else:  # "interrupted": not finished, run again next time
                         status[t.hash] = str(doc.get("status"))
@@ -237,6 +239,20 @@ def _outcome(fut, run_dir: Path, trial: Trial) -> dict:
         return _failed("the Dask worker process running the trial died, as many times as the scheduler tries a task "
                        f"again (distributed.scheduler.allowed-failures): {err}")
     return _failed(f"the trial raised {type(err).__name__}: {err} (also when retried)")
+
+
+def _keep_metrics(path: Path, doc: dict) -> None:
+    """A worker on another machine without the sweep folder shared wrote metrics.json there: the
+    client keeps a copy where it sees the folder, so a rerun skips the trial (and a report finds it).
+    A "failed" document of a dead worker is not written: the trial's own ("running", "killed") stays."""
+    if path.is_file() or not doc.get("file"):  # "file": a document of the trial itself, not of its absence
+        return
+    from hamr_cosim.cosim.runfolder import write_metrics_json
+
+    try:
+        write_metrics_json(path, doc)
+    except OSError:
+        pass
 
 
 def _failed(message: str) -> dict:
