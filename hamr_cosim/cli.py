@@ -392,8 +392,8 @@ def view_command(
 # ----- sweeps (issue 13): a thin wrapper over hamr_cosim.sweep -----
 @app.command("sweep")
 def sweep_command(
-    source: Path = typer.Argument(..., help="Base scenario TOML, or a sweep file (TOML: base = \"x.toml\", [set], zip, "
-                                            "[perturb], samples, seed)."),
+    source: Path = typer.Argument(..., help="Base scenario TOML, or a sweep file (TOML: base = \"x.toml\", tables set and "
+                                            "perturb, zip, samples, seed)."),
     out: Path = typer.Option(..., "--out", help="Sweep folder: sweep.parquet, sweep.json, trials/<hash>/ (a rerun skips "
                                                 "the trials finished there)."),
     sets: list[str] = typer.Option(None, "--set", metavar="KEY=V1,V2,...",
