@@ -27,10 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
-SWEEP_FILE = "sweep.parquet"
-SWEEP_COLUMNS = ("trial", "run_dir", "status", "message")
-METRIC_PREFIX = "metric."
-PERTURBED_METADATA = b"hamr_cosim.perturbed"
+# the sweep table's names are the sweep's (hamr_cosim/sweep/table.py), not repeated here
+from hamr_cosim.sweep.table import FIXED_COLUMNS as SWEEP_COLUMNS  # noqa: E402
+from hamr_cosim.sweep.table import METRIC_PREFIX  # noqa: E402
+from hamr_cosim.sweep.table import TABLE_FILE as SWEEP_FILE  # noqa: E402
+from hamr_cosim.sweep.table import PERTURBED_METADATA as _PERTURBED  # noqa: E402
+
+PERTURBED_METADATA = _PERTURBED.encode()
 # the paper's surfaces by their static friction coefficient (parameter sheet §7)
 SURFACES = {"teflon": 0.29, "cardstock": 0.51, "sandpaper": 1.02}
 SURFACE_ORDER = ("teflon", "cardstock", "sandpaper")

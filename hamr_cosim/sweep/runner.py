@@ -110,7 +110,8 @@ def run_sweep(spec: SweepSpec | str | Path, out_dir: str | Path, *, workers: int
     out = Path(out_dir).absolute()
     keys = list(spec.sets) + [k for k in spec.perturb if k not in spec.sets]
     with _sweep_lock(out):
-        table = SweepTable(out / TABLE_FILE, keys, {k: [t.values.get(k) for t in trials] for k in keys})
+        table = SweepTable(out / TABLE_FILE, keys, {k: [t.values.get(k) for t in trials] for k in keys},
+                           perturbed=list(spec.perturb))
         order = [t.hash for t in trials]
         status = {t.hash: "pending" for t in trials}
         todo: list[Trial] = []

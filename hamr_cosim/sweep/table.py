@@ -12,6 +12,8 @@ Columns, in this order (the schema `hamr-cosim report` reads):
     metric.<name> ...   every scalar (bool, int, float) entry of metrics.json's "metrics";
                         null where a trial lacks it (or it was NaN)
 
+The schema's metadata `hamr_cosim.perturbed` lists (JSON) the keys that are perturbation draws.
+
 It is rewritten whole and atomically (a temporary file, then os.replace) each time a trial finishes.
 """
 
@@ -30,6 +32,7 @@ FIXED_COLUMNS = ("trial", "run_dir", "status", "message")
 METRIC_PREFIX = "metric."
 TABLE_FILE = "sweep.parquet"
 SWEEP_FILE = "sweep.json"
+PERTURBED_METADATA = "hamr_cosim.perturbed"  # schema metadata: the perturbed keys, a JSON list
 
 
 def failure_message(doc: dict) -> str:
@@ -75,9 +78,10 @@ def _metric_array(values: list) -> pa.Array:
 class SweepTable:
     """The table of a sweep whose trials (and their key values) are known in advance."""
 
-    def __init__(self, path: Path, keys: list[str], all_values: dict[str, list]):
+    def __init__(self, path: Path, keys: list[str], all_values: dict[str, list], perturbed: list[str] = ()):
         self.path = Path(path)
         self.keys = keys
+        self.perturbed = [k for k in perturbed if k in keys]  # told to the report in the schema's metadata
         self.types = {k: _key_type(all_values.get(k, [])) for k in keys}
         self.rows: dict[str, dict] = {}  # trial hash -> row, in the sweep's trial order when written
         self.order: list[str] = []
@@ -106,7 +110,7 @@ class SweepTable:
             metric_names.extend(k for k in r if k.startswith(METRIC_PREFIX) and k not in metric_names)
         for name in metric_names:
             columns[name] = _metric_array([r.get(name) for r in rows])
-        return pa.table(columns)
+        return pa.table(columns).replace_schema_metadata({PERTURBED_METADATA: json.dumps(self.perturbed)})
 
     def write(self, order: list[str] | None = None) -> Path:
         table = self.table(order)
