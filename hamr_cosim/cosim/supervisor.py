@@ -26,6 +26,7 @@ every trial.  It runs only the loop — numpy, fmpy and the FMUs — never the r
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import mmap
 import multiprocessing
 import os
@@ -108,6 +109,7 @@ def _die_with_parent(parent: int) -> None:
 
 def _worker(system: System, layout: Layout, shared: _Shared, conn, workdir: Path, parent: int) -> None:
     stop.ignore_in_child()
+    faulthandler.disable()  # an FMU's crash is the supervisor's to report, in one line, not a stack dump
     _die_with_parent(parent)
     try:
         outcome = step_loop(system, layout, _RingRows(shared), _WorkerWatch(shared.words), workdir)
