@@ -21,8 +21,8 @@ CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
 H = 0.0004  # the toy loop's master step
 
 
-def _work_dirs() -> set[str]:
-    return {p for p in os.listdir(tempfile.gettempdir()) if p.startswith("hamr-cosim-")}
+def _work_dirs(folder: Path) -> set[str]:
+    return {p for p in os.listdir(folder) if p.startswith("hamr-cosim-")}
 
 
 def _crashing(test_fmus, tmp_path, mode: int, extra: str = "") -> Path:
@@ -32,8 +32,10 @@ def _crashing(test_fmus, tmp_path, mode: int, extra: str = "") -> Path:
 
 
 @pytest.mark.parametrize("mode, what", [(1, "crashed (SIGSEGV)"), (2, "crashed (SIGABRT)"), (3, "ended the process (exit code 3)")])
-def test_an_fmu_that_crashes_fails_the_trial_naming_it_and_keeps_the_rows(test_fmus, tmp_path, mode, what):
-    before = _work_dirs()
+def test_an_fmu_that_crashes_fails_the_trial_naming_it_and_keeps_the_rows(test_fmus, tmp_path, mode, what, monkeypatch):
+    scratch = tmp_path / "tmp"  # this trial's own temporary folder (another suite may run beside this one)
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))
     r = run_scenario(_crashing(test_fmus, tmp_path, mode), tmp_path / "out")
     assert r.status == "failed"
     assert r.failure["fmu"] == "piezo_drive" and r.failure["fmu_file"] == "circuit.fmu"
@@ -44,7 +46,7 @@ def test_an_fmu_that_crashes_fails_the_trial_naming_it_and_keeps_the_rows(test_f
     assert len(res.time) == round(0.3 / H) + 1
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert doc["status"] == "failed" and doc["rows"] == len(res.time) and doc["failure"]["fmu"] == "piezo_drive"
-    assert _work_dirs() <= before  # the FMUs' temporary folder is gone
+    assert not _work_dirs(scratch)  # the FMUs' temporary folder is gone
 
 
 def test_a_hung_fmu_is_ended_by_the_step_timeout(test_fmus, tmp_path):
