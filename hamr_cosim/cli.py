@@ -11,7 +11,25 @@ import typer
 
 from hamr_cosim.model.description import DEFAULT_SIDECAR, DescriptionError
 
-app = typer.Typer(add_completion=False, no_args_is_help=True, help="HAMR-VI co-simulation toolchain.")
+# rich_markup_mode=None: help texts are plain text, so "[surface]" and "[plan]" (TOML tables) show
+app = typer.Typer(add_completion=False, no_args_is_help=True, rich_markup_mode=None,
+                  help="HAMR-VI co-simulation toolchain.")
+
+
+def _version(value: bool) -> None:
+    if value:
+        from hamr_cosim import __version__
+
+        typer.echo(f"hamr-cosim {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _main(version: bool = typer.Option(False, "--version", callback=_version, is_eager=True,
+                                       help="Print the version and exit.")) -> None:
+    """HAMR-VI co-simulation toolchain."""
+
+
 model_app = typer.Typer(no_args_is_help=True, help="The symbolic HAMR-VI model.")
 app.add_typer(model_app, name="model")
 
@@ -274,7 +292,7 @@ def compare_command(
         typer.echo(f"  {k:34s} {row['a']:12.5g} {row['b']:12.5g} {row['difference']:+12.4g}")
 
 
-# ----- planner (issue 4): thin wrappers over hamr_cosim.planner -----
+# ----- planner: thin wrappers over hamr_cosim.planner -----
 @app.command("plan")
 def plan_command(
     scenario: Path = typer.Argument(..., help="Scenario TOML with [surface] and [plan] (e.g. scenarios/gait-10hz-cardstock.toml)."),
@@ -437,7 +455,7 @@ def report_command(
     typer.echo(f"report: {report.path} ({len(report.figures)} figures)")
 
 
-# ----- sweeps (issue 13): a thin wrapper over hamr_cosim.sweep -----
+# ----- sweeps: a thin wrapper over hamr_cosim.sweep -----
 @app.command("sweep")
 def sweep_command(
     source: Path = typer.Argument(..., help="Base scenario TOML, or a sweep file (TOML: base = \"x.toml\", tables set and "

@@ -51,3 +51,13 @@ def test_tune_prints_the_gains_and_writes_the_plots(tmp_path, built_fmus):
 def test_tune_refuses_to_verify_without_a_folder():
     result = subprocess.run([*CLI, "tune", "--verify"], capture_output=True, text=True)
     assert result.returncode == 2 and "--out" in result.stderr and "Traceback" not in result.stderr
+
+
+def test_version_and_help_texts_that_name_toml_tables():
+    """`--version` exists; "[surface]" and "[plan]" in a help text are shown, not eaten as markup."""
+    from hamr_cosim import __version__
+
+    r = subprocess.run([*CLI, "--version"], capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == f"hamr-cosim {__version__}"
+    r = subprocess.run([*CLI, "plan", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "[surface] and [plan]" in " ".join(r.stdout.split())
