@@ -57,6 +57,7 @@ class Var:
     type: str = "Real"
     min: float | None = None  # declared range (FMI 2 Real and Integer)
     max: float | None = None
+    initial: str | None = None  # FMI 2 `initial` of an output ("exact": its start value is settable)
 
 
 def vec(base: str, n: int, causality: str, unit: str | None, start: float | None = 0.0, deps=None, type="Real"):
@@ -287,9 +288,11 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
         for v in variables:
             variability = ' variability="fixed"' if v.causality == "parameter" else (
                 ' variability="discrete"' if v.type != "Real" else "")
-            initial = ' initial="exact"' if v.causality in ("parameter", "local") else ""
+            initial = f' initial="{v.initial}"' if v.initial else (
+                ' initial="exact"' if v.causality in ("parameter", "local") else "")
             unit = f' unit="{v.unit}"' if v.unit else ""
-            start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
+            start = (f' start="{v.start!r}"' if v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
+                     else "")
             if v.type == "String":
                 start = f' start="{v.start}"'
             bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)

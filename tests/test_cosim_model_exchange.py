@@ -127,3 +127,35 @@ def test_a_scheduled_execution_only_fmu_is_refused_saying_so(tmp_path):
         validate_scenario(sc)
     assert "fmus.a.fmu" in str(err.value) and "Scheduled Execution" in str(err.value)
     assert "interface = " not in str(err.value)  # no advice to switch the scenario's interface key
+
+
+@pytest.mark.parametrize("interface", ["cs", "me"])
+def test_the_start_value_of_a_state_is_set_before_initialisation(tmp_path, interface):
+    """FMI 2.0: a variable with initial = "exact" takes a start value before initialisation, also
+    when it is an output (a state); one whose start the FMU computes is refused (issue 11, item 8)."""
+    from hamr_cosim.scenario import ScenarioError
+
+    fmu = build_test_fmu(tmp_path, f"decay_{interface}", [Var("x", "output", "mm", 1.0, deps=[], initial="exact"),
+                                                           Var("y", "output", "mm", deps=[])],
+                         n_states=1, init="X[0] = V(x);", derivatives="DX[0] = -X[0];", outputs="V(x) = X[0]; V(y) = 2 * X[0];")
+    text = f'''
+name = "decay"
+duration_s = 1.0
+[master]
+step = 0.01
+[fmus.d]
+fmu = "{fmu}"
+interface = "{interface}"
+tolerance = 1e-9
+parameters = {{ x = 3.0 }}
+[output]
+record = ["d.x"]
+'''
+    r = run_scenario(write(tmp_path / "d.toml", text), tmp_path / "o")
+    assert r.status == "ok", r.failure
+    res = read_results(tmp_path / "o" / "results.csv")
+    assert res["d.x"][0] == pytest.approx(3.0)
+    assert res["d.x"][-1] == pytest.approx(3.0 * np.exp(-1.0), rel=1e-5)
+    with pytest.raises(ScenarioError) as err:
+        run_scenario(write(tmp_path / "y.toml", text.replace("x = 3.0", "y = 3.0")), tmp_path / "o2")
+    assert "fmus.d.parameters" in str(err.value) and "initial = calculated" in str(err.value)

@@ -328,9 +328,13 @@ def _type_kind(fmi_type: str) -> str:
 def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:
     for n, v in _expand_values(file, role, pname, value, key, "parameter"):
         var = role.variables[n]
-        if var.causality != "parameter":
-            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a {var.causality}, not a parameter.",
-                                "set inputs under `inputs`, or connect them; only parameters go under `parameters`.")
+        settable_start = var.causality in ("output", "local") and var.initial in ("exact", "approx")
+        if var.causality != "parameter" and not settable_start:  # FMI: a start value set before initialisation
+            why = (f"an {var.causality} whose start value the FMU computes (initial = {var.initial or 'calculated'})"
+                   if var.causality in ("output", "local") else f"a {var.causality}, not a parameter")
+            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is {why}.",
+                                "set inputs under `inputs`, or connect them; `parameters` takes parameters and the "
+                                "start values of variables with initial = \"exact\" or \"approx\" (e.g. states).")
         if var.variability == "constant":
             raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a constant.", "remove it; constants cannot be changed.")
         ok = {
