@@ -58,6 +58,7 @@ class Var:
     min: float | None = None  # declared range (FMI 2 Real and Integer)
     max: float | None = None
     initial: str | None = None  # FMI 2 `initial` of an output ("exact": its start value is settable)
+    variability: str | None = None  # FMI 2 variability of an input ("discrete": set in event mode only, ME)
 
 
 def vec(base: str, n: int, causality: str, unit: str | None, start: float | None = 0.0, deps=None, type="Real"):
@@ -100,7 +101,8 @@ typedef struct { fmi2Boolean newDiscreteStatesNeeded, terminateSimulation,
   nominalsOfContinuousStatesChanged, valuesOfContinuousStatesChanged, nextEventTimeDefined;
   fmi2Real nextEventTime; } fmi2EventInfo;
 typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time;
-  const fmi2CallbackFunctions* cb; char name[128]; char* s[NR + 1]; } Inst;
+  const fmi2CallbackFunctions* cb; char name[128]; char* s[NR + 1]; int me, event_mode; } Inst;
+static const int DISCRETE_INPUT[NR + 1] = { DISCRETE_INPUTS 0 };
 #define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
 """ + _MODEL_GLUE + r"""const char* fmi2GetTypesPlatform(void) { return "default"; }
 const char* fmi2GetVersion(void) { return "2.0"; }
@@ -108,6 +110,7 @@ int fmi2SetDebugLogging(void* c, int l, size_t n, const char* cat[]) { return 0;
 void* fmi2Instantiate(const char* name, int type, const char* guid, const char* res,
                       const fmi2CallbackFunctions* cb, int vis, int log) {
   Inst* m = calloc(1, sizeof(Inst)); m->cb = cb; snprintf(m->name, 128, "%s", name);
+  m->me = type == 0; m->event_mode = 1;  /* instantiated and initialisation: discrete inputs may be set */
   START_VALUES
   model_init(m); return m; }
 void fmi2FreeInstance(void* c) { Inst* m = c; for (int i = 0; i <= NR; i++) free(m->s[i]); free(c); }
@@ -121,7 +124,12 @@ int fmi2GetReal(void* c, const fmi2ValueReference vr[], size_t n, double v[]) {
   Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
   return 0; }
 int fmi2SetReal(void* c, const fmi2ValueReference vr[], size_t n, const double v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; m->r[vr[i]] = v[i]; }
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3;
+    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]]) {  /* FMI 2.0 ME: only in event mode */
+      if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logStatusError",
+          "fmi2SetReal: discrete input %u set in continuous-time mode", vr[i]);
+      return 3; }
+    m->r[vr[i]] = v[i]; }
   return 0; }
 int fmi2GetInteger(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
 int fmi2SetInteger(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
@@ -165,8 +173,8 @@ int fmi2GetContinuousStates(void* c, double x[], size_t n) { memcpy(x, ((Inst*)c
 int fmi2GetDerivatives(void* c, double dx[], size_t n) { Inst* m = c; model_derivatives(m); memcpy(dx, m->dx, n * sizeof(double)); return 0; }
 int fmi2GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size_t i = 0; i < n; i++) x[i] = 1.0; return 0; }
 int fmi2GetEventIndicators(void* c, double z[], size_t n) { return 0; }
-int fmi2EnterEventMode(void* c) { return 0; }
-int fmi2EnterContinuousTimeMode(void* c) { return 0; }
+int fmi2EnterEventMode(void* c) { ((Inst*)c)->event_mode = 1; return 0; }
+int fmi2EnterContinuousTimeMode(void* c) { ((Inst*)c)->event_mode = 0; return 0; }
 static void model_event(Inst* m, fmi2EventInfo* e) { (void)m; (void)e; MODEL_EVENT }
 int fmi2NewDiscreteStates(void* c, fmi2EventInfo* e) { memset(e, 0, sizeof *e); model_event((Inst*)c, e); return 0; }
 int fmi2CompletedIntegratorStep(void* c, int ns, int* ev, int* term) {
@@ -249,7 +257,8 @@ def build_test_fmu(
     )
     runtime = FMI2_RUNTIME if fmi == 2 else FMI3_RUNTIME
     for key, text in {"MODEL_INIT": init, "MODEL_DERIVATIVES": derivatives, "MODEL_OUTPUTS": outputs,
-                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": starts}.items():
+                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": starts,
+                      "DISCRETE_INPUTS": "".join(f"{int(v.variability == 'discrete')}, " for v in variables)}.items():
         runtime = runtime.replace(key, text)
     # fmpy binds every function of the FMI API; the ones these FMUs do not need return fmi2Error.
     from fmpy.fmi2 import FMU2Model, FMU2Slave
@@ -287,7 +296,7 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
         sv = []
         for v in variables:
             variability = ' variability="fixed"' if v.causality == "parameter" else (
-                ' variability="discrete"' if v.type != "Real" else "")
+                ' variability="discrete"' if v.type != "Real" or v.variability == "discrete" else "")
             initial = f' initial="{v.initial}"' if v.initial else (
                 ' initial="exact"' if v.causality in ("parameter", "local") else "")
             unit = f' unit="{v.unit}"' if v.unit else ""

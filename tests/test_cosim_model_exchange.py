@@ -159,3 +159,35 @@ record = ["d.x"]
     with pytest.raises(ScenarioError) as err:
         run_scenario(write(tmp_path / "y.toml", text.replace("x = 3.0", "y = 3.0")), tmp_path / "o2")
     assert "fmus.d.parameters" in str(err.value) and "initial = calculated" in str(err.value)
+
+
+def test_a_discrete_input_of_a_model_exchange_fmu_is_set_in_event_mode(test_fmus, tmp_path):
+    """FMI 2.0 ME: discrete inputs may change only in event mode (the test FMU refuses them in
+    continuous-time mode, as the standard's state machine does); the master enters event mode,
+    sets them, iterates the event, and goes back (issue 11, item 4)."""
+    fmu = build_test_fmu(tmp_path, "held", [Var("k", "input", "mm", 0.0, variability="discrete"),
+                                            Var("y", "output", "mm", deps=["k"]), Var("z", "output", "mm", deps=[])],
+                         n_states=1, interfaces=("me",), derivatives="DX[0] = V(k);", outputs="V(y) = V(k); V(z) = X[0];")
+    sc = write(tmp_path / "held.toml", f'''
+name = "held"
+duration_s = 0.1
+[master]
+step = 0.01
+[fmus.src]
+fmu = "{test_fmus['ramp']}"
+parameters = {{ slope = 10.0 }}
+[fmus.me]
+fmu = "{fmu}"
+interface = "me"
+[[connections]]
+from = "src.y"
+to = "me.k"
+[output]
+record = ["me.y", "me.z"]
+''')
+    r = run_scenario(sc, tmp_path / "o")
+    assert r.status == "ok", r.failure
+    res = read_results(tmp_path / "o" / "results.csv")
+    assert res["me.y"] == pytest.approx(10.0 * res.time)  # each new k taken at its communication point
+    n = np.arange(len(res.time))  # z integrates the held k: sum of 10 t_j h
+    assert res["me.z"] == pytest.approx(5 * 0.01**2 * n * (n - 1), abs=1e-9)
