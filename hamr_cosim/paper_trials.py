@@ -269,7 +269,8 @@ def paper_line() -> str:
             f"{PAPER_SLIP['closed_loop'][1]} executed.")
 
 
-def _fmt(value, digits: int = 2) -> str:
+def format_value(value, digits: int = 2) -> str:
+    """A table cell: fixed digits, yes/no for a flag, a dash for a missing or non-finite value."""
     if isinstance(value, bool):
         return "yes" if value else "no"
     if isinstance(value, (int, float)) and math.isfinite(value):
@@ -289,28 +290,28 @@ def markdown_table(rows: list[Condition]) -> str:
         plan_v = r.plan.get("advance_mm_per_cycle")
         v = g.get("mean_velocity_mm_per_cycle")
         pct = 100 * v / plan_v if isinstance(v, float) and isinstance(plan_v, float) and plan_v else float("nan")
-        gait_cell = (f"{_fmt(v)} / {_fmt(g.get('heading_velocity_mm_per_cycle'))}" if r.gait.status == "ok"
+        gait_cell = (f"{format_value(v)} / {format_value(g.get('heading_velocity_mm_per_cycle'))}" if r.gait.status == "ok"
                      else f"{r.gait.status}")
         if r.gait.status == "ok" and g.get("upright") is False:
             gait_cell += " (tumbled)"
-        heur_cell = f"{_fmt(h.get('mean_velocity_mm_per_cycle'))} ({_fmt(h.get('yaw_drift_deg'), 0)})"
+        heur_cell = f"{format_value(h.get('mean_velocity_mm_per_cycle'))} ({format_value(h.get('yaw_drift_deg'), 0)})"
         if r.heuristic.status != "ok":
             heur_cell = r.heuristic.status
         elif h.get("upright") is False:
             heur_cell += " tumbled"
         eq_cell = "—"
         if r.heuristic_equal_power is not None:
-            eq_cell = f"{_fmt(e.get('mean_velocity_mm_per_cycle'))} ({_fmt(r.heuristic_equal_power.amplitude_scale)})"
+            eq_cell = f"{format_value(e.get('mean_velocity_mm_per_cycle'))} ({format_value(r.heuristic_equal_power.amplitude_scale)})"
             if r.heuristic_equal_power.status != "ok":
-                eq_cell = f"{r.heuristic_equal_power.status} ({_fmt(r.heuristic_equal_power.amplitude_scale)})"
+                eq_cell = f"{r.heuristic_equal_power.status} ({format_value(r.heuristic_equal_power.amplitude_scale)})"
             elif e.get("upright") is False:
                 eq_cell += " tumbled"
         power = g.get("average_input_power_W")
         lines.append(
-            f"| {r.frequency_hz:g} Hz {r.surface} | {_fmt(plan_v)} | {gait_cell} | {_fmt(pct, 0)} | "
-            f"{_fmt(g.get('yaw_drift_deg'), 1)} | {_fmt(g.get('slip'))} / {_fmt(g.get('slip_marker'))} | "
-            f"{_fmt(power * 1e3 if isinstance(power, float) else None)} | {heur_cell} | {_fmt(r.ratio(r.heuristic))} | "
-            f"{eq_cell} | {_fmt(r.ratio(r.heuristic_equal_power))} |")
+            f"| {r.frequency_hz:g} Hz {r.surface} | {format_value(plan_v)} | {gait_cell} | {format_value(pct, 0)} | "
+            f"{format_value(g.get('yaw_drift_deg'), 1)} | {format_value(g.get('slip'))} / {format_value(g.get('slip_marker'))} | "
+            f"{format_value(power * 1e3 if isinstance(power, float) else None)} | {heur_cell} | {format_value(r.ratio(r.heuristic))} | "
+            f"{eq_cell} | {format_value(r.ratio(r.heuristic_equal_power))} |")
     return "\n".join(lines)
 
 

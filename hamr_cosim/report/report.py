@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from hamr_cosim.paper_trials import format_value
 from hamr_cosim.paths import REPO_ROOT
 from hamr_cosim.report import figures as F
 from hamr_cosim.report.inputs import METRIC_PREFIX, ReportError, Run, Sweep, read_input
@@ -57,14 +58,6 @@ def _shown(path: Path) -> str:
 
 def _slug(text: str) -> str:
     return re.sub(r"[^A-Za-z0-9_.-]+", "_", text).strip("_") or "input"
-
-
-def _fmt(v, digits: int = 2) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, (int, float)) and math.isfinite(v):
-        return f"{v:.{digits}f}"
-    return "—"
 
 
 def _g(v) -> str:
@@ -133,7 +126,7 @@ def _velocity_table(data: dict) -> str:
             hw = f"({paper['frequency_mean'][key]:.2f}, mean of 3 surfaces)"
         else:
             hw = "—"
-        lines.append(f"| {c} | {hw} | " + " | ".join(_fmt(data["series"][k][c]) for k in keys) + " |")
+        lines.append(f"| {c} | {hw} | " + " | ".join(format_value(data["series"][k][c]) for k in keys) + " |")
     return "\n".join(lines)
 
 
@@ -154,12 +147,12 @@ def _runs_table(runs: list[Run]) -> str:
             status += " (tumbled)"
         power = r.metric("average_input_power_W")
         lines.append(
-            f"| {r.name} | {r.kind} | {cond} | {status} | {_fmt(r.metric('mean_velocity_mm_per_cycle'))} / "
-            f"{_fmt(r.metric('heading_velocity_mm_per_cycle'))} | {m.get('steady_cycles', '—')} | "
-            f"{_fmt(r.metric('yaw_drift_deg'), 1)} | {_fmt(r.metric('slip'))} / {_fmt(r.metric('slip_marker'))} | "
-            f"{_fmt(power * 1e3)} | {_fmt(r.metric('max_tilt_deg'), 1)} | "
-            f"{_fmt((tr.get('planned_vs_true') or {}).get('rms_mm'), 3)} / {_fmt((tr.get('true_vs_estimated') or {}).get('rms_mm'), 3)} | "
-            f"{_fmt(jump.get('apex_mm'))} / {_fmt(jump.get('height_mm'))} |")
+            f"| {r.name} | {r.kind} | {cond} | {status} | {format_value(r.metric('mean_velocity_mm_per_cycle'))} / "
+            f"{format_value(r.metric('heading_velocity_mm_per_cycle'))} | {m.get('steady_cycles', '—')} | "
+            f"{format_value(r.metric('yaw_drift_deg'), 1)} | {format_value(r.metric('slip'))} / {format_value(r.metric('slip_marker'))} | "
+            f"{format_value(power * 1e3)} | {format_value(r.metric('max_tilt_deg'), 1)} | "
+            f"{format_value((tr.get('planned_vs_true') or {}).get('rms_mm'), 3)} / {format_value((tr.get('true_vs_estimated') or {}).get('rms_mm'), 3)} | "
+            f"{format_value(jump.get('apex_mm'))} / {format_value(jump.get('height_mm'))} |")
     return "\n".join(lines)
 
 
@@ -240,15 +233,15 @@ def write_report(inputs, out_dir: Path | str, *, title: str | None = None, leg_r
                              f"{r.spec.metrics.skip_cycles} skipped ramp cycles): planned, true, estimated and motion "
                              f"capture, from the run's results.csv (columns {', '.join(f'`{v}`' for v in d['signals'].values())}). "
                              "RMS tracking over the whole run (metrics.json): "
-                             + ", ".join(f"{k.replace('_', ' ')} {_fmt(v, 3)} mm" for k, v in d["tracking_rms_mm"].items())
+                             + ", ".join(f"{k.replace('_', ' ')} {format_value(v, 3)} mm" for k, v in d["tracking_rms_mm"].items())
                              + ". The motion capture is the sensor FMU's output (ours: 500 Hz, 11 ms late); the "
                                "estimate bridges its latency with the encoders (eqs. 18–21)."))
     for r in [r for r in runs if r.kind == "jump"]:
         save(F.jump_figure(r), f"jump_{r.name}", f"Jump: COM height of {r.name} (paper Fig. 9 kind)",
              lambda d, r=r: (f"COM height over time: planned (the knots of the run's plan.plan.json, apex "
-                             f"{_fmt(d.get('planned_apex_mm'))} mm) and closed loop (`{d['closed_loop_signal']}` in "
-                             f"results.csv, apex {_fmt(d['closed_loop_apex_mm'])} mm at {d['closed_loop_apex_time_s'] * 1e3:.0f} ms, "
-                             f"a rise of {_fmt(d['closed_loop_rise_mm'])} mm). Standing COM height {d['standing_mm']:.2f} mm "
+                             f"{format_value(d.get('planned_apex_mm'))} mm) and closed loop (`{d['closed_loop_signal']}` in "
+                             f"results.csv, apex {format_value(d['closed_loop_apex_mm'])} mm at {d['closed_loop_apex_time_s'] * 1e3:.0f} ms, "
+                             f"a rise of {format_value(d['closed_loop_rise_mm'])} mm). Standing COM height {d['standing_mm']:.2f} mm "
                              f"({d['standing_from']}); the paper's best hardware jump rose {d['paper_best_rise_mm']} mm "
                              f"({F.PAPER_JUMP['best_fraction_of_com']:.0%} of the COM height; Sec. V-B and VI-A, Fig. 9; `{PARAMETERS}` §10), "
                              "drawn at standing + "
