@@ -34,15 +34,19 @@ def _linear_response(p, t, u0_act, drive, velocity):
     return particular(t) + (u0_act - particular(0.0)) * np.exp(-t / tau)
 
 
+@pytest.mark.parametrize("dt, steps", [(2e-6, 60), (1e-9, 50), (4e-4, 3)],
+                         ids=["resolved", "far-below-tau", "communication-step"])
 @pytest.mark.parametrize("tip_velocity", [0.0, 0.02], ids=["no-motion", "moving-tip"])
-def test_lumped_step_response(built_fmus, tip_velocity):
-    with FmuHarness(built_fmus["piezo_lumped"], {"input_hold": 0}) as h:  # a true step: zero-order hold
+def test_lumped_step_response(built_fmus, tip_velocity, dt, steps):
+    """A true step (zero-order hold) is piecewise constant, so the exact step is exact to rounding
+    at any step: one resolving the 14 us time constant, one so short that the step's phi functions
+    take their series, and the 0.4 ms communication step, 28 time constants long."""
+    with FmuHarness(built_fmus["piezo_lumped"], {"input_hold": 0}) as h:
         p = _params(h)
         u0 = h.get_vector("u_act", 8)[0]
         np.testing.assert_allclose(u0, NEUTRAL * p["R"] * 1e6 / (p["R"] * 1e6 + p["Rs"]), rtol=1e-12)
-        dt = 2e-6  # resolve the 14 us time constant
         times, values, currents = [], [], []
-        for _ in range(60):
+        for _ in range(steps):
             h.set_vector("u_sig", np.full(8, 200.0))
             h.set_vector("tip_velocity", np.full(8, tip_velocity))
             h.step(dt)
@@ -51,9 +55,8 @@ def test_lumped_step_response(built_fmus, tip_velocity):
             currents.append(h.get_vector("i_shunt", 8)[0])
         expected = _linear_response(p, np.array(times), u0, (200.0, 0, 0, 0), (tip_velocity, 0, 0, 0))
         step = 200.0 - u0
-        assert np.abs(np.array(values) - expected).max() / step < 1e-3
+        assert np.abs(np.array(values) - expected).max() / step < 1e-13  # achieved: 1e-15
         np.testing.assert_allclose(currents, (200.0 - np.array(values)) / p["Rs"] * 1e6, rtol=1e-9)
-        assert values[-1] == pytest.approx(expected[-1], abs=1e-3)  # settled after 120 us
 
 
 @pytest.mark.parametrize("tip_amplitude", [0.0, 0.015], ids=["no-motion", "moving-tip"])
@@ -73,7 +76,9 @@ def test_lumped_10hz_sinusoid(built_fmus, tip_amplitude):
             times.append(h.time)
             values.append(h.get_vector("u_act", 8)[0])
         expected = _linear_response(p, np.array(times), u0, (NEUTRAL, 100.0, 0, w), (0, 0, tip_amplitude, w))
-        assert np.abs(np.array(values) - expected).max() / 100.0 < 1e-3
+        # The circuit is exact for the drive it is given, the tangent of the sinusoid over each
+        # step, whose error is at most (w dt)^2 / 2 of the amplitude (3.2e-4); achieved 2.9e-4.
+        assert np.abs(np.array(values) - expected).max() / 100.0 < 0.6 * (w * dt) ** 2
 
 
 def test_mechanical_current_changes_the_shunt_current(built_fmus):
@@ -148,9 +153,47 @@ def test_first_order_hold_makes_a_sampled_drive_continuous(built_fmus):
             currents.append(h.get_vector("i_shunt", 8)[0])
         t = np.array(times) - dt  # one step late
         expected = _linear_response(p, t, u0, (NEUTRAL, 100.0, 0, w), (0, 0, 0, w))
-        assert np.abs(np.array(values) - expected)[10:].max() / 100.0 < 1e-3
+        assert np.abs(np.array(values) - expected)[10:].max() / 100.0 < 3e-5  # achieved 1.0e-5
         # and the shunt current carries the capacitive current of the ramp (the secant slope) and u/R
         drive = NEUTRAL + 100 * np.sin(w * t)
         slope = 100 * (np.sin(w * t) - np.sin(w * (t - dt))) / dt
         current = (p["zeta"] * p["C"] * 1e-9 * slope + drive / (p["R"] * 1e6)) * 1e6
         assert np.abs(np.array(currents) - current)[10:].max() < 1e-3 * np.abs(current).max()
+
+
+def test_nonlinear_drive_against_an_independent_integration(built_fmus):
+    """The non-linear circuit under the default first-order hold (a continuous drive: CVODE keeps
+    its history from step to step) against scipy's Radau on the equations of the model's
+    docstring, restated here, with the same ramped drive."""
+    from scipy.integrate import solve_ivp
+
+    w, dt, n = 2 * np.pi * 10, 4e-4, 250
+    samples = NEUTRAL + 100 * np.sin(w * dt * np.arange(n + 1))
+    with FmuHarness(built_fmus["piezo_nonlinear"]) as h:
+        p = _params(h)
+        f_b, slew, k_c = h.get("bandwidth"), h.get("slew_rate"), h.get("C_voltage_coefficient")
+        start = h.get_vector("u_act", 8)[0]
+        values = []
+        for k in range(n):
+            h.set_vector("u_sig", np.full(8, samples[k]))
+            h.step(dt)
+            values.append(h.get_vector("u_act", 8)[0])
+    cap, res, zeta, rs = p["C"] * 1e-9, p["R"] * 1e6, p["zeta"], p["Rs"]
+
+    def drive(t):  # one step late: the ramp from the previous sample to the current one
+        s = t / dt
+        k = min(int(s), n - 1)
+        return samples[max(k - 1, 0)] + (samples[k] - samples[max(k - 1, 0)]) * (s - k)
+
+    def rhs(t, x):
+        v_amp, u_act = x
+        c_u = cap * (1 + k_c * ((u_act - NEUTRAL) / NEUTRAL) ** 2)
+        return [slew * np.tanh(2 * np.pi * f_b * (drive(t) - v_amp) / slew),
+                ((v_amp - u_act) / rs - u_act / res) / (zeta * c_u)]
+
+    reference = [start]
+    x = [samples[0], start]
+    for k in range(n):  # piece by piece: the drive's slope jumps at every sample
+        x = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="Radau", rtol=1e-11, atol=1e-9).y[:, -1]
+        reference.append(x[1])
+    assert np.abs(np.array(values) - np.array(reference[1:])).max() / 100.0 < 5e-8  # achieved 9e-9

@@ -7,6 +7,9 @@
  *     ode_jac(x, u, p) -> d(dx/dt)/dx (dense)      ode_out(x, u, p) -> y
  *   discrete models (HAMR_DISCRETE_STATES > 0), advanced once per communication step:
  *     disc_x0(u, p) -> x0     disc_step(x, u, p, dt) -> x_next (dt in s)     disc_out(x, u, p) -> y
+ *   with HAMR_DISC_STEP_SEES_STEP_END defined, disc_step(x, u, u_end, p, dt) also gets the inputs
+ *   at the step's end: within a step they are linear in time (held, ramped or given slopes), so a
+ *   linear model can be stepped exactly from the two ends.
  * So a model made of equations needs no C of its own. */
 #include <stdlib.h>
 #include <string.h>
@@ -17,6 +20,7 @@
 typedef struct {
     double u[HAMR_N_INPUTS + 1], p[HAMR_N_PARAMS + 1], y[HAMR_N_OUTPUTS + 1];
 #if HAMR_DISCRETE_STATES > 0
+    double u_end[HAMR_N_INPUTS + 1];
     double xd[HAMR_DISCRETE_STATES], xd_next[HAMR_DISCRETE_STATES];
     HamrCasadiCall step_call;
 #endif
@@ -100,7 +104,12 @@ static int model_step(HamrInstance *inst, double t, double dt) {
     CasadiModel *m = (CasadiModel *)inst->user;
     gather(inst, m, t);
     double dt_arg = dt;
+#ifdef HAMR_DISC_STEP_SEES_STEP_END
+    for (int k = 0; k < HAMR_N_INPUTS; ++k) m->u_end[k] = hamr_input(inst, HAMR_INPUT_VR[k], t + dt);
+    const double *arg[] = {m->xd, m->u, m->u_end, m->p, &dt_arg};
+#else
     const double *arg[] = {m->xd, m->u, m->p, &dt_arg};
+#endif
     double *res[] = {m->xd_next};
     if (hamr_casadi_eval(&m->step_call, arg, res)) {
         hamr_log_error(inst, "the step from t = %g s failed", t);

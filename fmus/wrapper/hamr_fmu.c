@@ -123,6 +123,10 @@ typedef struct {
     N_Vector y;
     SUNMatrix A;
     SUNLinearSolver LS;
+    /* where the last step ended: its time, states and inputs, to tell a continuation from a jump */
+    int has_history;
+    double t_end;
+    double *x_end, *u_end;
 } Integrator;
 
 static int cv_rhs(sunrealtype t, N_Vector y, N_Vector yd, void *user) {
@@ -146,6 +150,9 @@ static int integrator_create(HamrInstance *inst) {
     Integrator *it = (Integrator *)calloc(1, sizeof(Integrator));
     if (!it || SUNContext_Create(NULL, &it->ctx)) return -1;
     it->y = N_VNew_Serial(m->n_states, it->ctx);
+    it->x_end = (double *)calloc((size_t)m->n_states, sizeof(double));
+    it->u_end = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
+    if (!it->y || !it->x_end || !it->u_end) return -1;
     for (int k = 0; k < m->n_states; ++k) NV_Ith_S(it->y, k) = inst->x[k];
     it->mem = CVodeCreate(CV_BDF, it->ctx);
     if (!it->mem || CVodeInit(it->mem, cv_rhs, inst->time, it->y)) return -1;
@@ -169,22 +176,47 @@ static void integrator_free(HamrInstance *inst) {
     SUNLinSolFree(it->LS);
     SUNMatDestroy(it->A);
     N_VDestroy(it->y);
+    free(it->x_end);
+    free(it->u_end);
     SUNContext_Free(&it->ctx);
     free(it);
     inst->integrator = NULL;
 }
 
-/* Integrate to t_end.  Inputs change at every communication point (the master sets new values
- * and slopes), so CVODE restarts there: its history would be wrong across the jump. */
+/* A step continues the last one when it starts where that one ended, from the same states, with
+ * inputs that did not jump (a ramped or continuously sloped drive): CVODE then keeps its history
+ * and step size.  Anything else (a held input that changed, states set, a first step) restarts it,
+ * as its history would be wrong across the jump.  The tolerance absorbs the rounding of a ramp's
+ * end, prev + (now - prev) / dt * dt. */
+static int integrator_continues(const HamrInstance *inst, const Integrator *it) {
+    const HamrModelInfo *m = inst->info;
+    if (!it->has_history || inst->time != it->t_end) return 0;
+    if (memcmp(it->x_end, inst->x, sizeof(double) * (size_t)m->n_states)) return 0;
+    for (int k = 0; k < m->n_real_inputs; ++k) {
+        double now = hamr_input(inst, m->real_input_vr[k], inst->time);
+        if (fabs(now - it->u_end[k]) > 1e-12 * (1 + fabs(now))) return 0;
+    }
+    return 1;
+}
+
+/* Integrate to t_end. */
 static int integrator_advance(HamrInstance *inst, double t_end) {
     Integrator *it = (Integrator *)inst->integrator;
-    for (int k = 0; k < inst->info->n_states; ++k) NV_Ith_S(it->y, k) = inst->x[k];
-    if (CVodeReInit(it->mem, inst->time, it->y)) return -1;
+    const HamrModelInfo *m = inst->info;
+    if (!integrator_continues(inst, it)) {
+        for (int k = 0; k < m->n_states; ++k) NV_Ith_S(it->y, k) = inst->x[k];
+        if (CVodeReInit(it->mem, inst->time, it->y)) return -1;
+    }
+    it->has_history = 0;
     CVodeSetStopTime(it->mem, t_end);
     sunrealtype t_reached = inst->time;
     int flag = CVode(it->mem, t_end, it->y, &t_reached, CV_NORMAL);
     if (flag < 0) return -1;
-    for (int k = 0; k < inst->info->n_states; ++k) inst->x[k] = NV_Ith_S(it->y, k);
+    for (int k = 0; k < m->n_states; ++k) inst->x[k] = NV_Ith_S(it->y, k);
+    memcpy(it->x_end, inst->x, sizeof(double) * (size_t)m->n_states);
+    for (int k = 0; k < m->n_real_inputs; ++k) it->u_end[k] = hamr_input(inst, m->real_input_vr[k], t_end);
+    it->t_end = t_end;
+    it->has_history = 1;
     return 0;
 }
 #else
