@@ -26,6 +26,7 @@ from __future__ import annotations
 import casadi as ca
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.fmu.bordered import bordered_order
 from hamr_cosim.fmu.build import IMPLICIT_MODEL_SOURCE
 from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model import load_model
@@ -68,7 +69,8 @@ def contact_forces(kin, q2, v, p_contact):
 
 
 def equations():
-    """The CasADi functions of hamr_implicit_model.c: x = [q, v], one variational step in (q2, lambda)."""
+    """The CasADi functions of hamr_implicit_model.c (x = [q, v], one variational step in
+    z = (q2, lambda), in the solver's bordered block order) and that order."""
     model = load_model()
     kin, var = model.kinematics, model.variational
     n = kin.n_q
@@ -77,18 +79,32 @@ def equations():
 
     # one variational step with compliant contact: r(z; par) = 0 in z = (q2, lambda)
     z = ca.SX.sym("z", n + n_c)
-    par = ca.SX.sym("par", 2 * n + 8 + 1 + 5 + 1)  # q0, q1, u, h (ms), contact parameters, hold_chassis
+    # q0, q1, u, h (ms), contact parameters, hold_chassis, then the share of the interval q0 -> q1
+    # as a + B lambda (fixed within the step: evaluated once in imp_setup, not per iteration)
+    q0_, q1_, u_, h_ = ca.SX.sym("q0", n), ca.SX.sym("q1", n), ca.SX.sym("u", 8), ca.SX.sym("h")
+    share_fixed, share_coupling = var.previous_interval_share(q0_, q1_, u_, h_)
+    previous_share = ca.Function("previous_share", [q0_, q1_, u_, h_], [share_fixed, share_coupling.nz[:]])
+    n_base = 2 * n + 8 + 1 + 5 + 1
+    par = ca.SX.sym("par", n_base + n + share_coupling.nnz())
     q0, q1, u, h, p_contact = par[:n], par[n:2 * n], par[2 * n:2 * n + 8], par[2 * n + 8], par[2 * n + 9:2 * n + 14]
     hold = par[2 * n + 14]
+    coupling = ca.SX(share_coupling.sparsity(), par[n_base + n:])
     q2, lam = z[:n], z[n:]
     f_n, f_t, _ = contact_forces(kin, q2, (q2 - q1) / h, p_contact)
-    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h)
+    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h,
+                                     from_previous=par[n_base:n_base + n] + coupling @ lam)
     # a held chassis (a test mount): its six coordinates stay where they are instead of obeying
     # their DEL rows (the reaction of the mount)
     base = ca.if_else(hold > 0.5, q2[:6] - q1[:6], dynamics[:6])
     r = ca.vertcat(base, dynamics[6:], c_fn(q2))
-    imp_residual = ca.Function("imp_residual", [z, par], [r])
-    imp_jacobian = ca.Function("imp_jacobian", [z, par], [ca.densify(ca.jacobian(r, z))])
+    # The C side solves in the bordered block order (each leg's coordinates and multipliers, then
+    # the chassis): the step's functions take and give z in that order.
+    order = bordered_order(ca.jacobian(r, z).sparsity(), border=list(range(6)))
+    z_solver = ca.SX.sym("z", n + n_c)
+    z_model = z_solver[[order.order.index(i) for i in range(n + n_c)]]  # back to the model's order
+    r_solver = ca.Function("r", [z, par], [r])(z_model, par)[order.order]
+    imp_residual = ca.Function("imp_residual", [z_solver, par], [r_solver])
+    imp_jacobian = ca.Function("imp_jacobian", [z_solver, par], [ca.densify(ca.jacobian(r_solver, z_solver))])
 
     x = ca.SX.sym("x", 2 * n + 1)  # q, v, and the last step h (ms)
     u_in = ca.SX.sym("u_in", 8)
@@ -99,12 +115,17 @@ def equations():
     h_ms = h_s * 1e3
     q_now = x[:n]
     q_prev = q_now - h_ms * x[n:2 * n]
-    imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s], [
-        ca.vertcat(2 * q_now - q_prev, ca.DM.zeros(n_c)),  # constant-velocity predictor
-        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5], p[6 + 2 * n]),
+    z_last = ca.SX.sym("z_last", n + n_c)  # the last step's solution (solver order), zero at first
+    lam_last = z_last[[order.order.index(i) for i in range(n, n + n_c)]]
+    # predictor: constant velocity, and the loop forces of the last step (they change little from
+    # step to step; from zero Newton needed 2 % more iterations)
+    imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s, z_last], [
+        ca.vertcat(2 * q_now - q_prev, lam_last)[order.order],
+        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5], p[6 + 2 * n], *previous_share(q_prev, q_now, u_in, h_ms)),
     ])
-    imp_finish = ca.Function("imp_finish", [x, z, par], [
-        ca.vertcat(z[:n], (z[:n] - par[n:2 * n]) / par[2 * n + 8], par[2 * n + 8])])
+    q_solved = z_model[:n]
+    imp_finish = ca.Function("imp_finish", [x, z_solver, par], [
+        ca.vertcat(q_solved, (q_solved - par[n:2 * n]) / par[2 * n + 8], par[2 * n + 8])])
 
     # initial state: start_q (default the standing equilibrium) raised by the drop height, moving
     # with start_v (default at rest)
@@ -138,7 +159,7 @@ def equations():
         energy,
     )
     disc_out = ca.Function("disc_out", [x, u_in, p], [y])
-    return [imp_x0, imp_setup, imp_residual, imp_jacobian, imp_finish, disc_out]
+    return [imp_x0, imp_setup, imp_residual, imp_jacobian, imp_finish, disc_out], order
 
 
 def variables() -> list[Variable]:
@@ -189,21 +210,23 @@ def variables() -> list[Variable]:
                         description="variational steps per communication step (split further where Newton fails)"))
     out.append(Variable("newton_iterations", "local", "1", description="Newton iterations so far"))
     out.append(Variable("step_splits", "local", "1", description="steps split because Newton did not converge"))
+    out.append(Variable("jacobian_evaluations", "local", "1", description="Jacobians evaluated and factored so far"))
     return out
 
 
 def fmu_spec() -> FmuSpec:
+    functions, order = equations()
     return FmuSpec(
         name="sfb_mechanics",
         description="HAMR-VI whole-body mechanics: floating chassis, 4 SFB legs (38 coordinates, 24 loop "
                     "constraints), piezo force model, compliant frictional point-foot contact; variational integrator",
         variables=variables(),
         c_sources=[IMPLICIT_MODEL_SOURCE],
-        casadi_functions=equations(),
+        casadi_functions=functions,
         discrete_states=2 * 38 + 1,
         discrete=True,
-        opt_level="-O1",  # -O2 runs 1.4x faster but compiles for 9 min instead of 1
-        defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": 2 * 38 + 8 + 1 + 5 + 1,
-                 "HAMR_NEWTON_TOL": NEWTON_TOLERANCE},
+        opt_level="-O1",  # -O2 compiles for 2 min instead of 20 s and runs the step functions only 5 % faster
+        defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": functions[2].size1_in(1),
+                 "HAMR_NEWTON_TOL": NEWTON_TOLERANCE, **order.defines()},
     )
 

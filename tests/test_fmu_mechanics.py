@@ -121,3 +121,44 @@ def test_start_state_parameters_set_the_initial_configuration_and_velocity(built
         assert h.get("chassis_x") == pytest.approx(3.0)
         h.step(DT)
         assert h.get("chassis_x") == pytest.approx(3.0 + 0.05 * 0.4, rel=1e-3)  # in the air: it coasts
+
+
+def test_steps_solve_the_model_s_discrete_euler_lagrange_equations(built_fmus, model):
+    """Three steps in contact under an uneven drive, against the DEL equations of the model
+    (model.variational.del_residual with the FMU's contact law) solved here, densely, in the
+    model's own order of unknowns: the FMU's block order, its once-per-step share of the previous
+    interval, its multiplier predictor and its bordered LU must not change the solution."""
+    import casadi as ca
+
+    from hamr_cosim.fmu.build import load_definition
+    from hamr_cosim.paths import REPO_ROOT
+
+    mech = load_definition(REPO_ROOT / "mechanical" / "sfb_mechanics.py")
+    kin, var = model.kinematics, model.variational
+    n, n_c = kin.n_q, kin.n_constraints
+    h_ms = DT * 1e3  # one variational step per communication step
+    volts = np.array([150.0, 90.0, 112.5, 130.0, 100.0, 112.5, 140.0, 80.0])
+    with FmuHarness(built_fmus["sfb_mechanics"], {"substeps": 1}) as h:
+        contact = [h.get(name) for name in mech.CONTACT_PARAMETERS]
+        h.set_vector("u_act", volts)
+        fmu = []
+        for _ in range(3):
+            h.step(DT)
+            fmu.append([h.get(f"chassis_{a}") for a in ("x", "y", "z", "roll", "pitch", "yaw")]
+                       + list(h.get_vector("tip_deflection", 8)))
+        iterations = h.fmu.getReal([h.vars["newton_iterations"].valueReference])[0]
+
+    z, q0, q1 = ca.SX.sym("z", n + n_c), ca.SX.sym("q0", n), ca.SX.sym("q1", n)
+    q2, lam = z[:n], z[n:]
+    f_n, f_t, _ = mech.contact_forces(kin, q2, (q2 - q1) / h_ms, ca.DM(contact))
+    r = ca.vertcat(var.del_residual(q0, q1, q2, volts, volts, lam, f_n, f_t, h_ms), kin.functions["c"](q2))
+    solve = ca.rootfinder("step", "newton", ca.Function("r", [z, ca.vertcat(q0, q1)], [r]),
+                          {"abstol": 1e-12, "max_iter": 50})
+    q_prev = q_now = model.statics.standing_equilibrium.q.copy()  # at rest
+    act = model.dynamics.actuator_index
+    for k in range(3):
+        sol = np.asarray(solve(np.concatenate([2 * q_now - q_prev, np.zeros(n_c)]),
+                               np.concatenate([q_prev, q_now]))).ravel()
+        q_prev, q_now = q_now, sol[:n]
+        np.testing.assert_allclose(fmu[k], np.concatenate([q_now[:6], q_now[act]]), rtol=0, atol=1e-9)
+    assert iterations <= 35  # Newton converges as fast as with the dense LU of the earlier implementation (31)

@@ -3,7 +3,8 @@
  * The FMU's CasADi-generated code provides, with x the discrete state, u the real inputs and p
  * the real parameters (declaration order):
  *   imp_x0(u, p) -> x0
- *   imp_setup(x, u, p, h) -> (z0, par)       predictor and the residual's parameters for a step h
+ *   imp_setup(x, u, p, h, z_last) -> (z0, par)   predictor and the residual's parameters for a step h
+ *                                            (z_last: the last step's solution, zero before the first)
  *   imp_residual(z, par) -> r                the step's equations r(z) = 0
  *   imp_jacobian(z, par) -> dr/dz (dense)
  *   imp_finish(x, z, par) -> x_next
@@ -23,12 +24,15 @@
 #define HAMR_NEWTON_TOL 1e-10
 #endif
 #define MAX_ITER 60
+#ifndef HAMR_SLOW_NEWTON
+#define HAMR_SLOW_NEWTON 0.25 /* a residual falling slower than this asks for a fresh Jacobian */
+#endif
 #define MAX_SPLIT 8
 
 typedef struct {
     double u[HAMR_N_INPUTS + 1], p[HAMR_N_PARAMS + 1], y[HAMR_N_OUTPUTS + 1];
     double x[HAMR_DISCRETE_STATES], x_next[HAMR_DISCRETE_STATES];
-    double z[HAMR_N_UNKNOWNS], z_try[HAMR_N_UNKNOWNS], dz[HAMR_N_UNKNOWNS];
+    double z[HAMR_N_UNKNOWNS], z_try[HAMR_N_UNKNOWNS], dz[HAMR_N_UNKNOWNS], z_last[HAMR_N_UNKNOWNS];
     double r[HAMR_N_UNKNOWNS], r_try[HAMR_N_UNKNOWNS];
     double jac[HAMR_N_UNKNOWNS * HAMR_N_UNKNOWNS];
     double par[HAMR_N_PARAMETERS_IMPLICIT];
@@ -47,43 +51,112 @@ static double norm_inf(const double *v, int n) {
     return m;
 }
 
-/* In-place LU with partial pivoting of the column-major n x n matrix a (P a = L U). */
-static int lu_factor(double *a, int *piv, int n) {
-    for (int k = 0; k < n; ++k) {
+/* The step's Jacobian is bordered block-diagonal when the model orders its unknowns so:
+ * HAMR_ARROW_BLOCKS diagonal blocks of HAMR_ARROW_BLOCK unknowns that couple only to themselves
+ * and to the last HAMR_ARROW_BORDER unknowns (for the mechanics: each leg's coordinates and loop
+ * multipliers, then the chassis, through which alone the legs interact):
+ *
+ *     [ D_1          C_1 ]
+ *     [      ...     ... ]      factored as D_b = L_b U_b (pivoting within the block), X_b = D_b^-1 C_b,
+ *     [          D_B C_B ]      and the Schur complement S - sum R_b X_b (pivoting within the border).
+ *     [ R_1  ... R_B S   ]
+ *
+ * That is exact (the same solution as dense LU, up to rounding) and costs B (s^3/3 + 2 s^2 m) +
+ * m^3/3 instead of n^3/3: 5x fewer operations for 4 legs of 14 around a chassis of 6.  Without
+ * the macros the whole matrix is the border: dense LU. */
+#ifndef HAMR_ARROW_BLOCKS
+#define HAMR_ARROW_BLOCKS 0
+#define HAMR_ARROW_BLOCK 0
+#define HAMR_ARROW_BORDER HAMR_N_UNKNOWNS
+#endif
+#if HAMR_ARROW_BLOCKS * HAMR_ARROW_BLOCK + HAMR_ARROW_BORDER != HAMR_N_UNKNOWNS
+#error "the Jacobian's blocks and border must add up to HAMR_N_UNKNOWNS"
+#endif
+#define N_ (HAMR_N_UNKNOWNS)
+#define BORDER0 (HAMR_ARROW_BLOCKS * HAMR_ARROW_BLOCK) /* the border's first row and column */
+
+/* In-place LU with partial pivoting of the n x n diagonal block at (off, off) of the column-major
+ * N_ x N_ matrix a; each row swap is applied to the block's columns and to the border's (the
+ * rest of those rows is zero).  piv[off + k] is the row swapped with row off + k. */
+static int lu_factor_block(double *a, int off, int n, int *piv) {
+    const int end = off + n;
+    for (int k = off; k < end; ++k) {
         int p = k;
-        double best = fabs(a[k + k * n]);
-        for (int i = k + 1; i < n; ++i)
-            if (fabs(a[i + k * n]) > best) best = fabs(a[i + k * n]), p = i;
+        double best = fabs(a[k + k * N_]);
+        for (int i = k + 1; i < end; ++i)
+            if (fabs(a[i + k * N_]) > best) best = fabs(a[i + k * N_]), p = i;
         if (!(best > 0)) return -1;
         piv[k] = p;
-        if (p != k)
-            for (int j = 0; j < n; ++j) {
-                double t = a[k + j * n];
-                a[k + j * n] = a[p + j * n];
-                a[p + j * n] = t;
+        if (p != k) {
+            for (int j = off; j < end; ++j) {
+                double t = a[k + j * N_];
+                a[k + j * N_] = a[p + j * N_];
+                a[p + j * N_] = t;
             }
-        for (int i = k + 1; i < n; ++i) {
-            double f = a[i + k * n] /= a[k + k * n];
+            if (off < BORDER0)
+                for (int j = BORDER0; j < N_; ++j) {
+                    double t = a[k + j * N_];
+                    a[k + j * N_] = a[p + j * N_];
+                    a[p + j * N_] = t;
+                }
+        }
+        const double inv = 1.0 / a[k + k * N_];
+        for (int i = k + 1; i < end; ++i) a[i + k * N_] *= inv;
+        for (int j = k + 1; j < end; ++j) { /* column by column: contiguous in memory */
+            const double f = a[k + j * N_];
             if (f != 0)
-                for (int j = k + 1; j < n; ++j) a[i + j * n] -= f * a[k + j * n];
+                for (int i = k + 1; i < end; ++i) a[i + j * N_] -= a[i + k * N_] * f;
         }
     }
     return 0;
 }
 
+/* Solve with the factors of the block at (off, off): b[off .. off+n) is overwritten by the
+ * solution (b indexed like the matrix's rows); pivots applied unless they already were. */
+static void lu_solve_block(const double *a, int off, int n, const int *piv, double *b, int apply_pivots) {
+    const int end = off + n;
+    if (apply_pivots)
+        for (int k = off; k < end; ++k) { /* the row swaps in the order they were made */
+            double t = b[k];
+            b[k] = b[piv[k]];
+            b[piv[k]] = t;
+        }
+    for (int k = off; k < end; ++k)
+        for (int i = k + 1; i < end; ++i) b[i] -= a[i + k * N_] * b[k];
+    for (int k = end - 1; k >= off; --k) {
+        b[k] /= a[k + k * N_];
+        for (int i = off; i < k; ++i) b[i] -= a[i + k * N_] * b[k];
+    }
+}
+
+/* Factor the bordered block-diagonal matrix a in place (see above). */
+static int lu_factor(double *a, int *piv) {
+    for (int b = 0; b < HAMR_ARROW_BLOCKS; ++b) {
+        const int off = b * HAMR_ARROW_BLOCK;
+        if (lu_factor_block(a, off, HAMR_ARROW_BLOCK, piv)) return -1;
+        for (int j = BORDER0; j < N_; ++j) /* X_b = D_b^-1 C_b, in place of C_b */
+            lu_solve_block(a, off, HAMR_ARROW_BLOCK, piv, a + j * N_, 0);
+        for (int j = BORDER0; j < N_; ++j) /* S -= R_b X_b */
+            for (int k = off; k < off + HAMR_ARROW_BLOCK; ++k) {
+                const double x = a[k + j * N_];
+                if (x != 0)
+                    for (int i = BORDER0; i < N_; ++i) a[i + j * N_] -= a[i + k * N_] * x;
+            }
+    }
+    return lu_factor_block(a, BORDER0, HAMR_ARROW_BORDER, piv);
+}
+
 /* Solve a x = b with the factors of lu_factor; b is overwritten by x. */
-static void lu_solve(const double *a, const int *piv, double *b, int n) {
-    for (int k = 0; k < n; ++k) { /* P b: the row swaps in the order they were made */
-        double t = b[k];
-        b[k] = b[piv[k]];
-        b[piv[k]] = t;
+static void lu_solve(const double *a, const int *piv, double *b) {
+    for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_) {
+        const int off = b_ * HAMR_ARROW_BLOCK;
+        lu_solve_block(a, off, HAMR_ARROW_BLOCK, piv, b, 1); /* y_b = D_b^-1 b_b */
+        for (int k = off; k < off + HAMR_ARROW_BLOCK; ++k) /* b_border -= R_b y_b */
+            for (int i = BORDER0; i < N_; ++i) b[i] -= a[i + k * N_] * b[k];
     }
-    for (int k = 0; k < n; ++k)
-        for (int i = k + 1; i < n; ++i) b[i] -= a[i + k * n] * b[k];
-    for (int k = n - 1; k >= 0; --k) {
-        for (int j = k + 1; j < n; ++j) b[k] -= a[k + j * n] * b[j];
-        b[k] /= a[k + k * n];
-    }
+    lu_solve_block(a, BORDER0, HAMR_ARROW_BORDER, piv, b, 1); /* the border's unknowns */
+    for (int j = BORDER0; j < N_; ++j) /* x_b = y_b - X_b x_border */
+        for (int k = 0; k < BORDER0; ++k) b[k] -= a[k + j * N_] * b[j];
 }
 
 static int fresh_enough(const ImplicitModel *m) { return !m->stale; }
@@ -98,9 +171,10 @@ static int residual(ImplicitModel *m, const double *z, double *r) {
 static int solve_step(ImplicitModel *m, double h) {
     const int n = HAMR_N_UNKNOWNS;
     double h_arg = h;
-    m->stale = 1; /* a new step: a new Jacobian */
+    m->stale = 1; /* a new step: a new Jacobian (one kept across steps cost more iterations and
+                     in a replayed walk led Newton to a root that the next step could not leave) */
     {
-        const double *arg[] = {m->x, m->u, m->p, &h_arg};
+        const double *arg[] = {m->x, m->u, m->p, &h_arg, m->z_last};
         double *res[] = {m->z, m->par};
         if (hamr_casadi_eval(&m->setup_call, arg, res)) return -1;
     }
@@ -112,16 +186,16 @@ static int solve_step(ImplicitModel *m, double h) {
     int fresh = 0;
     for (int it = 0; it < MAX_ITER && !(norm < HAMR_NEWTON_TOL); ++it) {
         m->newton_iterations++;
-        if (it == 0 || !fresh_enough(m)) {
+        if (!fresh_enough(m)) {
             const double *arg[] = {m->z, m->par};
             double *res[] = {m->jac};
             if (hamr_casadi_eval(&m->jac_call, arg, res)) return -1;
-            if (lu_factor(m->jac, m->pivot, n)) return -1;
+            if (lu_factor(m->jac, m->pivot)) return -1;
             fresh = 1;
             m->jacobians++;
         }
         for (int k = 0; k < n; ++k) m->dz[k] = -m->r[k];
-        lu_solve(m->jac, m->pivot, m->dz, n);
+        lu_solve(m->jac, m->pivot, m->dz);
         double alpha = 1.0, trial = INFINITY;
         for (int ls = 0; ls < 12; ++ls, alpha *= 0.5) {
             for (int k = 0; k < n; ++k) m->z_try[k] = m->z[k] + alpha * m->dz[k];
@@ -129,12 +203,12 @@ static int solve_step(ImplicitModel *m, double h) {
             trial = norm_inf(m->r_try, n);
             if (trial <= (1.0 - 1e-4 * alpha) * norm) break;
         }
-        if (!(trial < INFINITY)) return -1;
-        if (!(trial <= 0.25 * norm)) {
+        if (!(trial <= HAMR_SLOW_NEWTON * norm)) {
             if (!fresh && !(trial < norm)) { /* an old Jacobian that no longer descends: refresh, retry */
                 m->stale = 1;
                 continue;
             }
+            if (!(trial < INFINITY)) return -1;
             m->stale = 1; /* slow: refresh for the next iteration */
         } else {
             m->stale = 0;
@@ -148,6 +222,7 @@ static int solve_step(ImplicitModel *m, double h) {
     const double *arg[] = {m->x, m->z, m->par};
     double *res[] = {m->x_next};
     if (hamr_casadi_eval(&m->finish_call, arg, res)) return -1;
+    memcpy(m->z_last, m->z, sizeof m->z);
     m->steps++;
     return 0;
 }
@@ -220,6 +295,7 @@ static int model_outputs(HamrInstance *inst, double t, const double *x_unused) {
 #ifdef VR_NEWTON_ITERATIONS
     inst->r[VR_NEWTON_ITERATIONS] = (double)m->newton_iterations;
     inst->r[VR_STEP_SPLITS] = (double)m->splits;
+    inst->r[VR_JACOBIAN_EVALUATIONS] = (double)m->jacobians;
 #endif
     return 0;
 }

@@ -68,10 +68,24 @@ class Variational:
         n_t, d_t = self._contact_jacobian(q)
         return h * (n_t @ gamma) + h * (d_t @ b)
 
-    def del_residual_expr(self, q0, q1, q2, u0, u1, lam, gamma, b, h, external_forces: bool = True):
-        _, from_previous = self.interval_terms(q0, q1, u0, h, lam, lam, external_forces)
+    def del_residual_expr(self, q0, q1, q2, u0, u1, lam, gamma, b, h, external_forces: bool = True,
+                          from_previous=None):
+        """r_k; `from_previous`, the share of the interval q0 -> q1, may be given (a time stepper
+        computes it once per step: it is fixed by the step's start but for lambda, see
+        `previous_interval_share`)."""
+        if from_previous is None:
+            _, from_previous = self.interval_terms(q0, q1, u0, h, lam, lam, external_forces)
         from_next, _ = self.interval_terms(q1, q2, u1, h, lam, lam, external_forces)
         return from_previous + from_next + self.contact_term(q2, gamma, b, h)
+
+    def previous_interval_share(self, q0, q1, u0, h):
+        """The interval q0 -> q1's share of r_k as (a, B) with share = a + B lambda_k: a stepper
+        that knows q0 and q1 evaluates them once per step instead of at every Newton iteration
+        (half the residual's cost: the Lagrangian's gradient at the first midpoint)."""
+        lam = ca.SX.sym("lam", self.n_lambda)
+        _, share = self.interval_terms(q0, q1, u0, h, lam, lam)
+        coupling = ca.jacobian(share, lam)  # h/2 C(q_mid)^T, sparse
+        return ca.substitute(share, lam, ca.SX.zeros(self.n_lambda)), coupling
 
     @cached_property
     def del_residual(self) -> ca.Function:
