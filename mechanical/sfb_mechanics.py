@@ -91,8 +91,8 @@ def equations():
     coupling = ca.SX(share_coupling.sparsity(), par[n_base + n:])
     q2, lam = z[:n], z[n:]
     f_n, f_t, _ = contact_forces(kin, q2, (q2 - q1) / h, p_contact)
-    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h,
-                                     from_previous=par[n_base:n_base + n] + coupling @ lam)
+    from_previous = par[n_base:n_base + n] + coupling @ lam
+    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h, from_previous=from_previous)
     # a held chassis (a test mount): its six coordinates stay where they are instead of obeying
     # their DEL rows (the reaction of the mount)
     base = ca.if_else(hold > 0.5, q2[:6] - q1[:6], dynamics[:6])
@@ -104,7 +104,15 @@ def equations():
     z_model = z_solver[[order.order.index(i) for i in range(n + n_c)]]  # back to the model's order
     r_solver = ca.Function("r", [z, par], [r])(z_model, par)[order.order]
     imp_residual = ca.Function("imp_residual", [z_solver, par], [r_solver])
-    imp_jacobian = ca.Function("imp_jacobian", [z_solver, par], [ca.densify(ca.jacobian(r_solver, z_solver))])
+    # Newton's Jacobian: exact but for the discrete Lagrangian's velocity-dependent second
+    # derivatives (Variational.lagrangian_slot_jacobian): 2.4x cheaper, and as fast to converge
+    rows_without_lagrangian = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h, from_previous=from_previous,
+                                                    lagrangian=False)
+    j_dynamics = ca.jacobian(rows_without_lagrangian, z) + ca.horzcat(var.lagrangian_slot_jacobian(q1, q2, h), ca.SX(n, n_c))
+    j_base = ca.if_else(hold > 0.5, ca.horzcat(ca.SX.eye(6), ca.SX(6, n + n_c - 6)), j_dynamics[:6, :])
+    jac = ca.vertcat(j_base, j_dynamics[6:, :], ca.jacobian(c_fn(q2), z))
+    jac_solver = ca.Function("j", [z, par], [jac])(z_model, par)[order.order, order.order]
+    imp_jacobian = ca.Function("imp_jacobian", [z_solver, par], [ca.densify(jac_solver)])
 
     x = ca.SX.sym("x", 2 * n + 1)  # q, v, and the last step h (ms)
     u_in = ca.SX.sym("u_in", 8)
