@@ -154,8 +154,19 @@ class CoSim2(RunningFMU):
         self.fmu.fmi2SetReal(self.fmu.component, vr, n, buf)
 
     def set_input_derivatives(self, vrs, slopes) -> None:
-        """First derivatives (per s) of Real inputs for the next step (canInterpolateInputs)."""
-        self.fmu.setRealInputDerivatives(list(vrs), [1] * len(vrs), [float(v) for v in slopes])
+        """First derivatives (per s) of Real inputs for the next step (canInterpolateInputs); the
+        call's arrays are built once per list of inputs (the loop sends the same one every step)."""
+        from ctypes import c_double, c_int, c_uint32
+
+        if getattr(self, "_slope_vrs", None) != vrs:
+            n = len(vrs)
+            self._slope_vrs, self._slope_n = list(vrs), n
+            self._slope_vr, self._slope_order = (c_uint32 * max(n, 1))(*vrs), (c_int * max(n, 1))(*([1] * n))
+            self._slope_buf = (c_double * max(n, 1))()
+            self._slope_values = np.ctypeslib.as_array(self._slope_buf)[:n]
+        self._slope_values[:] = slopes
+        self.fmu.fmi2SetRealInputDerivatives(self.fmu.component, self._slope_vr, self._slope_n, self._slope_order,
+                                             self._slope_buf)
 
     def _raw_get(self, vr, n, buf) -> None:
         self.fmu.fmi2GetReal(self.fmu.component, vr, n, buf)

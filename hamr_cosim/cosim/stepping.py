@@ -102,11 +102,19 @@ class _Slot:
         self.ext_value = np.zeros(len(self.ext_pos))  # at the source's last communication point
         self.ext_time = np.full(len(self.ext_pos), np.nan)
         self.ext_slope = np.zeros(len(self.ext_pos))
+        self.ext_every_step = bool((self.ext_ratio == 1).all())  # sources that publish at every step
 
     def extrapolate(self, k: int, t: float) -> None:
         """Before the inputs are sent: the slopes of the extrapolated inputs from their sources'
         last two communication points; a source that has not published since holds its value,
         so the input starts from its extrapolation to t."""
+        if self.ext_every_step:  # the common case, without the masks: every source is fresh at t
+            values = self.fmu.in_values[self.ext_pos]
+            if k:
+                np.divide(values - self.ext_value, t - self.ext_time[0], out=self.ext_slope)
+            self.ext_value[:] = values
+            self.ext_time[:] = t
+            return
         fresh = (k % self.ext_ratio) == 0  # the source published a new value at t
         values = self.fmu.in_values[self.ext_pos]
         known = fresh & np.isfinite(self.ext_time) & (t > self.ext_time)
