@@ -144,8 +144,11 @@ static void cv_error(int code, const char *module, const char *function, char *m
 static int integrator_create(HamrInstance *inst) {
     const HamrModelInfo *m = inst->info;
     Integrator *it = (Integrator *)calloc(1, sizeof(Integrator));
-    if (!it || SUNContext_Create(NULL, &it->ctx)) return -1;
+    if (!it) return -1;
+    inst->integrator = it; /* owned from here, so a failure below is freed with the instance */
+    if (SUNContext_Create(NULL, &it->ctx)) return -1;
     it->y = N_VNew_Serial(m->n_states, it->ctx);
+    if (!it->y) return -1;
     for (int k = 0; k < m->n_states; ++k) NV_Ith_S(it->y, k) = inst->x[k];
     it->mem = CVodeCreate(CV_BDF, it->ctx);
     if (!it->mem || CVodeInit(it->mem, cv_rhs, inst->time, it->y)) return -1;
@@ -156,20 +159,19 @@ static int integrator_create(HamrInstance *inst) {
     if (m->max_internal_step > 0) CVodeSetMaxStep(it->mem, m->max_internal_step);
     it->A = SUNDenseMatrix(m->n_states, m->n_states, it->ctx);
     it->LS = SUNLinSol_Dense(it->y, it->A, it->ctx);
-    CVodeSetLinearSolver(it->mem, it->LS, it->A);
+    if (!it->A || !it->LS || CVodeSetLinearSolver(it->mem, it->LS, it->A)) return -1;
     if (m->jacobian) CVodeSetJacFn(it->mem, cv_jac);
-    inst->integrator = it;
     return 0;
 }
 
 static void integrator_free(HamrInstance *inst) {
     Integrator *it = (Integrator *)inst->integrator;
     if (!it) return;
-    CVodeFree(&it->mem);
+    if (it->mem) CVodeFree(&it->mem);
     SUNLinSolFree(it->LS);
     SUNMatDestroy(it->A);
-    N_VDestroy(it->y);
-    SUNContext_Free(&it->ctx);
+    if (it->y) N_VDestroy(it->y);
+    if (it->ctx) SUNContext_Free(&it->ctx);
     free(it);
     inst->integrator = NULL;
 }
@@ -193,14 +195,152 @@ static void integrator_free(HamrInstance *inst) { (void)inst; }
 static int integrator_advance(HamrInstance *inst, double t_end) { (void)inst; (void)t_end; return -1; }
 #endif
 
+/* ------------------------------------------------------------------ FMI state machine */
+/* Where each call is legal (FMI 2.0, section 4.2.4, the Co-Simulation state machine). */
+#define EVERY_STATE (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR | HAMR_FATAL)
+#define STATES_SET_DEBUG_LOGGING (EVERY_STATE & ~HAMR_FATAL)
+#define STATES_SETUP_EXPERIMENT HAMR_INSTANTIATED
+#define STATES_ENTER_INITIALIZATION HAMR_INSTANTIATED
+#define STATES_EXIT_INITIALIZATION HAMR_INITIALIZATION_MODE
+#define STATES_TERMINATE HAMR_STEP_COMPLETE
+#define STATES_RESET (EVERY_STATE & ~HAMR_FATAL)
+#define STATES_GET (HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR)
+/* which variables may be set in which of these states is the variable's kind's business */
+#define STATES_SET (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE)
+#define STATES_SET_INPUT_DERIVATIVES (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE)
+#define STATES_GET_OUTPUT_DERIVATIVES (HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR)
+#define STATES_DO_STEP HAMR_STEP_COMPLETE
+#define STATES_GET_STATUS (HAMR_STEP_COMPLETE | HAMR_TERMINATED)
+#define STATES_FMU_STATE (EVERY_STATE & ~HAMR_FATAL)
+
+static const char *state_name(HamrState state) {
+    switch (state) {
+    case HAMR_INSTANTIATED: return "instantiated";
+    case HAMR_INITIALIZATION_MODE: return "initialization mode";
+    case HAMR_STEP_COMPLETE: return "step mode";
+    case HAMR_TERMINATED: return "terminated";
+    case HAMR_ERROR: return "error";
+    case HAMR_FATAL: return "fatal";
+    }
+    return "unknown";
+}
+
+/* The instance failed (the reason is logged): after fmi2Error only getters, fmi2Reset and
+ * fmi2FreeInstance are legal; fatal stays fatal. */
+static fmi2Status failed(HamrInstance *inst) {
+    if (inst->state != HAMR_FATAL) inst->state = HAMR_ERROR;
+    return fmi2Error;
+}
+
+static fmi2Status fail(HamrInstance *inst, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    hamr_log(inst, fmi2Error, "logStatusError", fmt, ap);
+    va_end(ap);
+    return failed(inst);
+}
+
+static int call_allowed(HamrInstance *inst, const char *function, unsigned states) {
+    if (inst->state & states) return 1;
+    char legal[160] = "";
+    for (unsigned bit = HAMR_INSTANTIATED; bit <= HAMR_FATAL; bit <<= 1) {
+        if (!(states & bit)) continue;
+        if (*legal) strncat(legal, ", ", sizeof legal - strlen(legal) - 1);
+        strncat(legal, state_name((HamrState)bit), sizeof legal - strlen(legal) - 1);
+    }
+    fail(inst, "%s is not allowed in state %s (only in: %s)", function, state_name(inst->state), legal);
+    return 0;
+}
+
+/* The start of every FMI call on an instance: a NULL instance cannot even log. */
+#define BEGIN_CALL(states)                                                   \
+    HamrInstance *inst = (HamrInstance *)c;                                 \
+    if (!inst) return fmi2Error;                                            \
+    if (!call_allowed(inst, __func__, (states))) return fmi2Error
+
+static const char *const KIND_NAME[] = {"an input", "a fixed parameter", "a tunable parameter", "calculated (an output or local)"};
+
+/* FMI 2.0: before and in initialisation every input and parameter may be set; between steps
+ * only inputs and tunable parameters; outputs and locals never. */
+static int in_range(HamrInstance *inst, const char *function, const char *type, fmi2ValueReference vr, int n) {
+    if ((int)vr >= 0 && (int)vr < n) return 1;
+    fail(inst, "%s: value reference %u is out of range (this FMU has %d %s variables)", function, (unsigned)vr, n, type);
+    return 0;
+}
+
+static int settable(HamrInstance *inst, const char *function, const char *type, fmi2ValueReference vr, int n, const unsigned char *kinds) {
+    if (!in_range(inst, function, type, vr, n)) return 0;
+    HamrVariableKind kind = (HamrVariableKind)kinds[vr];
+    int ok = kind == HAMR_INPUT || kind == HAMR_TUNABLE_PARAMETER ||
+             (kind == HAMR_FIXED_PARAMETER && inst->state != HAMR_STEP_COMPLETE);
+    if (!ok) {
+        fail(inst, "%s: %s variable %u is %s, which cannot be set in state %s", function, type, (unsigned)vr,
+             KIND_NAME[kind], state_name(inst->state));
+        return 0;
+    }
+    return 1;
+}
+
+static fmi2Status no_booleans(HamrInstance *inst, const char *function, const fmi2ValueReference vr[], size_t nvr) {
+    if (!nvr) return fmi2OK;
+    return fail(inst, "%s: value reference %u: this FMU has no Boolean variables", function, (unsigned)vr[0]);
+}
+
 /* ------------------------------------------------------------------ FMI: common */
 const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
 const char *fmi2GetVersion(void) { return fmi2Version; }
 
 fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n, const fmi2String categories[]) {
     (void)n; (void)categories;
-    ((HamrInstance *)c)->logging_on = loggingOn;
+    BEGIN_CALL(STATES_SET_DEBUG_LOGGING);
+    inst->logging_on = loggingOn;
     return fmi2OK;
+}
+
+/* The model's data and the integrator, made by fmi2ExitInitializationMode. */
+static void release_model(HamrInstance *inst) {
+    if (inst->user && inst->info->free_model) inst->info->free_model(inst);
+    integrator_free(inst);
+}
+
+/* Every variable back to its start value and every trace of a run gone: the state right after
+ * fmi2Instantiate.  Returns -1 if a string could not be copied. */
+static int restore_start(HamrInstance *inst) {
+    const HamrModelInfo *m = inst->info;
+    memcpy(inst->r, m->real_start, sizeof(double) * (size_t)m->n_real);
+    if (m->n_integer) memcpy(inst->i, m->integer_start, sizeof(int) * (size_t)m->n_integer);
+    int fail_copy = 0;
+    for (int k = 0; k < m->n_string; ++k) {
+        free(inst->s[k]);
+        inst->s[k] = dup_string(m->string_start[k]);
+        fail_copy |= !inst->s[k];
+    }
+    memset(inst->x, 0, sizeof(double) * (size_t)m->n_states);
+    memset(inst->r_input_at_step, 0, sizeof(double) * (size_t)m->n_real_inputs);
+    memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
+    memset(inst->r_input_prev, 0, sizeof(double) * (size_t)m->n_real_inputs);
+    memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)m->n_real_inputs);
+    inst->time = 0;
+    inst->inputs_changed = 0;
+    inst->state = HAMR_INSTANTIATED;
+    return fail_copy ? -1 : 0;
+}
+
+static void free_instance(HamrInstance *inst) {
+    release_model(inst);
+    if (inst->s)
+        for (int k = 0; k < inst->info->n_string; ++k) free(inst->s[k]);
+    free(inst->s);
+    free(inst->r);
+    free(inst->i);
+    free(inst->x);
+    free(inst->r_input_at_step);
+    free(inst->r_input_der);
+    free(inst->r_input_prev);
+    free(inst->r_input_der_set);
+    free(inst->instance_name);
+    free(inst->resource_dir);
+    free(inst);
 }
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
@@ -235,194 +375,182 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     inst->r_input_prev = (double *)calloc((size_t)m->n_real_inputs + 1, sizeof(double));
     inst->r_input_der_set = (int *)calloc((size_t)m->n_real_inputs + 1, sizeof(int));
     inst->x = (double *)calloc((size_t)m->n_states + 1, sizeof(double));
-    if (!inst->r || !inst->i || !inst->s || !inst->x || !inst->r_input_at_step || !inst->r_input_der ||
-        !inst->r_input_prev || !inst->r_input_der_set) return NULL;
-    memcpy(inst->r, m->real_start, sizeof(double) * (size_t)m->n_real);
-    if (m->n_integer) memcpy(inst->i, m->integer_start, sizeof(int) * (size_t)m->n_integer);
-    for (int k = 0; k < m->n_string; ++k) inst->s[k] = dup_string(m->string_start[k]);
+    if (!inst->instance_name || !inst->resource_dir || !inst->r || !inst->i || !inst->s || !inst->x ||
+        !inst->r_input_at_step || !inst->r_input_der || !inst->r_input_prev || !inst->r_input_der_set ||
+        restore_start(inst)) {
+        if (functions && functions->logger)
+            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
+                              "%s: out of memory", m->model_identifier);
+        free_instance(inst);
+        return NULL;
+    }
     return inst;
 }
 
-static void release_model(HamrInstance *inst) {
-    if (inst->initialized && inst->info->free_model) inst->info->free_model(inst);
-    integrator_free(inst);
-    inst->initialized = 0;
-}
-
+/* Legal in every state: whatever happened, the master must be able to give the memory back. */
 void fmi2FreeInstance(fmi2Component c) {
-    HamrInstance *inst = (HamrInstance *)c;
-    if (!inst) return;
-    release_model(inst);
-    for (int k = 0; k < inst->info->n_string; ++k) free(inst->s[k]);
-    free(inst->s);
-    free(inst->r);
-    free(inst->i);
-    free(inst->x);
-    free(inst->r_input_at_step);
-    free(inst->r_input_der);
-    free(inst->r_input_prev);
-    free(inst->r_input_der_set);
-    free(inst->instance_name);
-    free(inst->resource_dir);
-    free(inst);
+    if (c) free_instance((HamrInstance *)c);
 }
 
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
-    ((HamrInstance *)c)->time = startTime;
+    BEGIN_CALL(STATES_SETUP_EXPERIMENT);
+    inst->time = startTime;
     return fmi2OK;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
+    BEGIN_CALL(STATES_ENTER_INITIALIZATION);
+    inst->state = HAMR_INITIALIZATION_MODE;
+    return fmi2OK;
+}
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_EXIT_INITIALIZATION);
     const HamrModelInfo *m = inst->info;
     for (int k = 0; k < m->n_real_inputs; ++k)
         inst->r_input_prev[k] = inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
-    if (m->input_hold_vr >= 0 && (inst->i[m->input_hold_vr] < 0 || inst->i[m->input_hold_vr] > 1)) {
-        hamr_log_error(inst, "input_hold must be 0 (zero-order) or 1 (first-order), got %d", inst->i[m->input_hold_vr]);
-        return fmi2Error;
-    }
-    if (m->initialize && m->initialize(inst)) return fmi2Error;
-    inst->initialized = 1;
-    if (m->n_states > 0 && integrator_create(inst)) {
-        hamr_log_error(inst, "cannot create the CVODE integrator");
-        return fmi2Error;
-    }
-    if (m->outputs && m->outputs(inst, inst->time, inst->x)) return fmi2Error;
+    if (m->input_hold_vr >= 0 && (inst->i[m->input_hold_vr] < 0 || inst->i[m->input_hold_vr] > 1))
+        return fail(inst, "input_hold must be 0 (zero-order) or 1 (first-order), got %d", inst->i[m->input_hold_vr]);
+    if (m->initialize && m->initialize(inst)) return failed(inst);
+    if (m->n_states > 0 && integrator_create(inst)) return fail(inst, "cannot create the CVODE integrator");
+    if (m->outputs && m->outputs(inst, inst->time, inst->x)) return failed(inst);
+    inst->inputs_changed = 0;
+    inst->state = HAMR_STEP_COMPLETE;
     return fmi2OK;
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) { (void)c; return fmi2OK; }
+fmi2Status fmi2Terminate(fmi2Component c) {
+    BEGIN_CALL(STATES_TERMINATE);
+    inst->state = HAMR_TERMINATED;
+    return fmi2OK;
+}
 
 fmi2Status fmi2Reset(fmi2Component c) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_RESET);
     release_model(inst);
-    memcpy(inst->r, inst->info->real_start, sizeof(double) * (size_t)inst->info->n_real);
-    for (int k = 0; k < inst->info->n_string; ++k) {
-        free(inst->s[k]);
-        inst->s[k] = dup_string(inst->info->string_start[k]);
+    if (restore_start(inst)) {
+        inst->state = HAMR_FATAL;
+        hamr_log_error(inst, "fmi2Reset: out of memory restoring the start values");
+        return fmi2Fatal;
     }
-    memset(inst->r_input_der, 0, sizeof(double) * (size_t)inst->info->n_real_inputs);
-    memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)inst->info->n_real_inputs);
-    inst->time = 0;
     return fmi2OK;
 }
 
 /* ------------------------------------------------------------------ get / set */
-#define CHECK_VR(vr, n)                                                                   \
-    if ((int)(vr) < 0 || (int)(vr) >= (n)) {                                              \
-        hamr_log_error(inst, "value reference %u is out of range", (unsigned)(vr));       \
-        return fmi2Error;                                                                 \
-    }
-
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
-    if (inst->inputs_changed && inst->initialized && inst->info->has_feedthrough && inst->info->outputs) {
+    BEGIN_CALL(STATES_GET);
+    if (inst->inputs_changed && inst->state == HAMR_STEP_COMPLETE && inst->info->has_feedthrough && inst->info->outputs) {
         /* outputs with direct feedthrough follow inputs set since the last step */
-        if (inst->info->outputs(inst, inst->time, inst->x)) return fmi2Error;
+        if (inst->info->outputs(inst, inst->time, inst->x)) return failed(inst);
         inst->inputs_changed = 0;
     }
     for (size_t k = 0; k < nvr; ++k) {
-        CHECK_VR(vr[k], inst->info->n_real);
+        if (!in_range(inst, __func__, "Real", vr[k], inst->info->n_real)) return fmi2Error;
         value[k] = inst->r[vr[k]];
     }
     return fmi2OK;
 }
 
 fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_SET);
+    /* all or nothing: check the whole batch before changing any value */
+    for (size_t k = 0; k < nvr; ++k)
+        if (!settable(inst, __func__, "Real", vr[k], inst->info->n_real, inst->info->real_kind)) return fmi2Error;
     for (size_t k = 0; k < nvr; ++k) {
-        CHECK_VR(vr[k], inst->info->n_real);
         inst->r[vr[k]] = value[k];
         int slot = input_slot(inst, (int)vr[k]);
         if (slot >= 0) {
             inst->r_input_at_step[slot] = value[k];
             inst->r_input_der[slot] = 0.0; /* a new value without a slope is held */
             inst->r_input_der_set[slot] = 0;
-            inst->inputs_changed = 1;
         }
     }
+    if (nvr) inst->inputs_changed = 1;
     return fmi2OK;
 }
 
 fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_GET);
     for (size_t k = 0; k < nvr; ++k) {
-        CHECK_VR(vr[k], inst->info->n_integer);
+        if (!in_range(inst, __func__, "Integer", vr[k], inst->info->n_integer)) return fmi2Error;
         value[k] = inst->i[vr[k]];
     }
     return fmi2OK;
 }
 
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
-    for (size_t k = 0; k < nvr; ++k) {
-        CHECK_VR(vr[k], inst->info->n_integer);
-        inst->i[vr[k]] = value[k];
-    }
+    BEGIN_CALL(STATES_SET);
+    for (size_t k = 0; k < nvr; ++k)
+        if (!settable(inst, __func__, "Integer", vr[k], inst->info->n_integer, inst->info->integer_kind)) return fmi2Error;
+    for (size_t k = 0; k < nvr; ++k) inst->i[vr[k]] = value[k];
+    if (nvr) inst->inputs_changed = 1;
     return fmi2OK;
 }
 
 fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
     (void)value;
-    if (nvr) hamr_log_error(inst, "this FMU has no Boolean variables");
-    (void)vr;
-    return nvr ? fmi2Error : fmi2OK;
+    BEGIN_CALL(STATES_GET);
+    return no_booleans(inst, __func__, vr, nvr);
 }
 
 fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    return fmi2GetBoolean(c, vr, nvr, (fmi2Boolean *)value);
+    (void)value;
+    BEGIN_CALL(STATES_SET);
+    return no_booleans(inst, __func__, vr, nvr);
 }
 
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_GET);
     for (size_t k = 0; k < nvr; ++k) {
-        CHECK_VR(vr[k], inst->info->n_string);
+        if (!in_range(inst, __func__, "String", vr[k], inst->info->n_string)) return fmi2Error;
         value[k] = inst->s[vr[k]];
     }
     return fmi2OK;
 }
 
 fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_SET);
+    for (size_t k = 0; k < nvr; ++k)
+        if (!settable(inst, __func__, "String", vr[k], inst->info->n_string, inst->info->string_kind)) return fmi2Error;
     for (size_t k = 0; k < nvr; ++k) {
-        CHECK_VR(vr[k], inst->info->n_string);
-        if (inst->initialized) {
-            hamr_log_error(inst, "string parameters are fixed after initialization");
-            return fmi2Error;
-        }
+        char *copy = dup_string(value[k]);
+        if (!copy) return fail(inst, "%s: out of memory", __func__);
         free(inst->s[vr[k]]);
-        inst->s[vr[k]] = dup_string(value[k]);
+        inst->s[vr[k]] = copy;
     }
+    if (nvr) inst->inputs_changed = 1;
     return fmi2OK;
 }
 
 /* ------------------------------------------------------------------ unsupported optional parts */
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { (void)s; (void)n; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { (void)s; (void)b; (void)n; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { (void)b; (void)n; (void)s; hamr_log_error((HamrInstance *)c, "FMU state is not supported"); return fmi2Error; }
+/* canGetAndSetFMUstate, canSerializeFMUstate and providesDirectionalDerivative are false */
+#define UNSUPPORTED(what)                 \
+    BEGIN_CALL(STATES_FMU_STATE);         \
+    return fail(inst, "%s: %s", __func__, what)
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; UNSUPPORTED("FMU state is not supported"); }
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; UNSUPPORTED("FMU state is not supported"); }
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; UNSUPPORTED("FMU state is not supported"); }
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { (void)s; (void)n; UNSUPPORTED("FMU state is not supported"); }
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { (void)s; (void)b; (void)n; UNSUPPORTED("FMU state is not supported"); }
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { (void)b; (void)n; (void)s; UNSUPPORTED("FMU state is not supported"); }
 fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) {
     (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
-    hamr_log_error((HamrInstance *)c, "directional derivatives are not provided");
-    return fmi2Error;
+    UNSUPPORTED("directional derivatives are not provided");
 }
 
 /* ------------------------------------------------------------------ Co-Simulation */
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[], const fmi2Real value[]) {
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_SET_INPUT_DERIVATIVES);
     for (size_t k = 0; k < nvr; ++k) {
         int slot = input_slot(inst, (int)vr[k]);
-        if (slot < 0 || order[k] != 1) {
-            hamr_log_error(inst, "input derivative of order %d for value reference %u is not supported", (int)order[k], (unsigned)vr[k]);
-            return fmi2Error;
-        }
+        if (slot < 0 || order[k] != 1)
+            return fail(inst, "%s: input derivative of order %d for value reference %u is not supported (only first "
+                        "derivatives of Real inputs)", __func__, (int)order[k], (unsigned)vr[k]);
+    }
+    for (size_t k = 0; k < nvr; ++k) {
+        int slot = input_slot(inst, (int)vr[k]);
         inst->r_input_der[slot] = value[k];
         inst->r_input_der_set[slot] = 1;
     }
@@ -431,22 +559,15 @@ fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference
 
 fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[], fmi2Real value[]) {
     (void)vr; (void)order; (void)value;
-    if (nvr) hamr_log_error((HamrInstance *)c, "output derivatives are not provided");
-    return nvr ? fmi2Error : fmi2OK;
+    BEGIN_CALL(STATES_GET_OUTPUT_DERIVATIVES);
+    return nvr ? fail(inst, "%s: output derivatives are not provided (maxOutputDerivativeOrder is 0)", __func__) : fmi2OK;
 }
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     (void)noSetFMUStatePriorToCurrentPoint;
-    HamrInstance *inst = (HamrInstance *)c;
+    BEGIN_CALL(STATES_DO_STEP);
     const HamrModelInfo *m = inst->info;
-    if (!inst->initialized) {
-        hamr_log_error(inst, "fmi2DoStep before initialization");
-        return fmi2Error;
-    }
-    if (!(dt > 0)) {
-        hamr_log_error(inst, "communication step size must be positive, got %g s", dt);
-        return fmi2Error;
-    }
+    if (!(dt > 0)) return fail(inst, "communication step size must be positive, got %g s", dt);
     inst->time = t;
     int first_order = m->input_hold_vr >= 0 && inst->i[m->input_hold_vr] == 1;
     for (int k = 0; k < m->n_real_inputs; ++k) {
@@ -460,37 +581,52 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSe
         }
         inst->r_input_prev[k] = now;
     }
-    if (m->n_states > 0) {
-        if (integrator_advance(inst, t + dt)) {
-            hamr_log_error(inst, "integration failed in the step from t = %g s", t);
-            return fmi2Error;
-        }
-    }
-    if (m->step && m->step(inst, t, dt)) return fmi2Error;
+    if (m->n_states > 0 && integrator_advance(inst, t + dt))
+        return fail(inst, "integration failed in the step from t = %g s", t);
+    if (m->step && m->step(inst, t, dt)) return failed(inst);
     /* outputs at the end of the step (inst->time still marks its start, for hamr_input) */
-    if (m->outputs && m->outputs(inst, t + dt, inst->x)) return fmi2Error;
+    if (m->outputs && m->outputs(inst, t + dt, inst->x)) return failed(inst);
     inst->time = t + dt;
     inst->inputs_changed = 0;
     /* a slope applies to the step it was set for only */
     memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
     memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)m->n_real_inputs);
-    for (int k = 0; k < m->n_real; ++k) {
-        if (isnan(inst->r[k])) {
-            hamr_log_error(inst, "value reference %d became NaN at t = %g s", k, inst->time);
-            return fmi2Error;
-        }
-    }
+    for (int k = 0; k < m->n_real; ++k)
+        if (isnan(inst->r[k])) return fail(inst, "value reference %d became NaN at t = %g s", k, inst->time);
     return fmi2OK;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) { (void)c; return fmi2Error; }
-
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) { (void)c; (void)s; *value = fmi2OK; return fmi2Discard; }
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+/* legal only while an asynchronous step is pending, and fmi2DoStep never returns fmi2Pending */
+fmi2Status fmi2CancelStep(fmi2Component c) {
     HamrInstance *inst = (HamrInstance *)c;
+    if (!inst) return fmi2Error;
+    return fail(inst, "%s is only allowed after fmi2DoStep returned fmi2Pending, which this FMU never does", __func__);
+}
+
+/* Status queries: fmi2DoStep never returns fmi2Pending or fmi2Discard, so only the time of the
+ * last completed step has an answer. */
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
+    (void)s; (void)value;
+    BEGIN_CALL(STATES_GET_STATUS);
+    return fmi2Discard;
+}
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    BEGIN_CALL(STATES_GET_STATUS);
     if (s == fmi2LastSuccessfulTime) { *value = inst->time; return fmi2OK; }
     return fmi2Discard;
 }
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) { (void)c; (void)s; (void)value; return fmi2Discard; }
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) { (void)c; (void)s; (void)value; return fmi2Discard; }
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) { (void)c; (void)s; (void)value; return fmi2Discard; }
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
+    (void)s; (void)value;
+    BEGIN_CALL(STATES_GET_STATUS);
+    return fmi2Discard;
+}
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    (void)s; (void)value;
+    BEGIN_CALL(STATES_GET_STATUS);
+    return fmi2Discard;
+}
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
+    (void)s; (void)value;
+    BEGIN_CALL(STATES_GET_STATUS);
+    return fmi2Discard;
+}

@@ -9,6 +9,9 @@
  *     linearly over the step from the input derivatives the master sets (else held);
  *   - discrete models implement `step` and advance themselves.
  * Real variables share one array indexed by value reference; so do integers and strings.
+ * Every FMI call is checked against the FMI 2.0 Co-Simulation state machine (HamrState) and
+ * every set against the variable's kind (HamrVariableKind); an illegal call is logged and
+ * returns fmi2Error.
  */
 #ifndef HAMR_FMU_H
 #define HAMR_FMU_H
@@ -17,6 +20,26 @@
 
 typedef struct HamrInstance HamrInstance;
 
+/* What FMI 2.0 lets a master set, and when (from causality and variability). */
+typedef enum {
+    HAMR_INPUT,             /* before initialisation, in it, and between steps */
+    HAMR_FIXED_PARAMETER,   /* before initialisation and in it only */
+    HAMR_TUNABLE_PARAMETER, /* also between steps */
+    HAMR_CALCULATED         /* outputs and locals: never */
+} HamrVariableKind;
+
+/* The FMI 2.0 Co-Simulation states, one bit each so a call lists where it is legal as a mask.
+ * This FMU never returns fmi2Pending or fmi2Discard from fmi2DoStep, so the standard's
+ * stepInProgress, stepFailed and stepCanceled states cannot be reached. */
+typedef enum {
+    HAMR_INSTANTIATED = 1 << 0,
+    HAMR_INITIALIZATION_MODE = 1 << 1,
+    HAMR_STEP_COMPLETE = 1 << 2,
+    HAMR_TERMINATED = 1 << 3,
+    HAMR_ERROR = 1 << 4,
+    HAMR_FATAL = 1 << 5
+} HamrState;
+
 typedef struct {
     const char *model_identifier;
     const char *guid;
@@ -24,6 +47,8 @@ typedef struct {
     const double *real_start;
     const int *integer_start;
     const char *const *string_start;
+    /* HamrVariableKind of every variable, by value reference */
+    const unsigned char *real_kind, *integer_kind, *string_kind;
     /* value references of the real inputs (for input derivatives) */
     int n_real_inputs;
     const int *real_input_vr;
@@ -60,7 +85,7 @@ struct HamrInstance {
     void *integrator;   /* CVODE memory, owned by the wrapper */
     const void *callbacks;
     int logging_on;
-    int initialized;
+    HamrState state;
     int inputs_changed; /* inputs set since the outputs were last computed */
 };
 

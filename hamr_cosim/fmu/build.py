@@ -75,6 +75,15 @@ def _variability(v: Variable, spec: FmuSpec) -> str:
     return "continuous"
 
 
+def _variable_kind(v: Variable, spec: FmuSpec) -> str:
+    """The wrapper's HamrVariableKind: when FMI 2.0 lets a master set the variable."""
+    if v.causality == "input":
+        return "HAMR_INPUT"
+    if v.causality == "parameter":
+        return {"fixed": "HAMR_FIXED_PARAMETER", "tunable": "HAMR_TUNABLE_PARAMETER"}[_variability(v, spec)]
+    return "HAMR_CALCULATED"
+
+
 def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0",
@@ -188,6 +197,9 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
     lines.append("static const int HAMR_INTEGER_START[] = {" + ", ".join(map(str, ints or [0])) + "};")
     strings = [_c_string(str(v.start or "")) for v in by_type["String"]]
     lines.append("static const char *const HAMR_STRING_START[] = {" + ", ".join(strings or ['""']) + "};")
+    for label, typ in (("REAL", "Real"), ("INTEGER", "Integer"), ("STRING", "String")):
+        kinds = [_variable_kind(v, spec) for v in by_type[typ]]
+        lines.append(f"static const unsigned char HAMR_{label}_KIND[] = {{" + ", ".join(kinds or ["HAMR_CALCULATED"]) + "};")
     for label, causality in (("INPUT", "input"), ("PARAM", "parameter"), ("OUTPUT", "output")):
         refs = [layout.vr[v.name] for v in by_type["Real"] if v.causality == causality]
         lines.append(f"#define HAMR_N_{label}S {len(refs)}")
@@ -201,6 +213,7 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
         f"    .model_identifier = {_c_string(spec.name)}, .guid = {_c_string(guid)}, \\",
         f"    .n_real = {len(by_type['Real'])}, .n_integer = {len(by_type['Integer'])}, .n_string = {len(by_type['String'])}, \\",
         "    .real_start = HAMR_REAL_START, .integer_start = HAMR_INTEGER_START, .string_start = HAMR_STRING_START, \\",
+        "    .real_kind = HAMR_REAL_KIND, .integer_kind = HAMR_INTEGER_KIND, .string_kind = HAMR_STRING_KIND, \\",
         f"    .n_real_inputs = {len(inputs)}, .real_input_vr = HAMR_INPUT_VR, \\",
         f"    .n_states = {spec.n_states}, .rel_tol = {spec.rel_tol!r}, .abs_tol = {spec.abs_tol!r}, "
         f".max_internal_step = {spec.max_internal_step!r}, \\",
