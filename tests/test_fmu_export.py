@@ -84,3 +84,14 @@ def test_feedthrough_is_read_off_the_equations():
     lumped.input_hold = False
     deps = direct_feedthrough(lumped)
     assert deps["u_act[1]"] == [] and deps["i_shunt[3]"] == ["u_sig[3]"]
+
+
+# the design's rates: motion capture at 500 Hz; the controller, the encoder, and with them the
+# circuits and the mechanics, at the 2.5 kHz control rate
+OWN_RATE_HZ = {"mocap": 500.0}
+
+
+@pytest.mark.parametrize("name", list(DEFINITIONS))
+def test_default_experiment_steps_at_the_fmus_own_rate(built_fmus, name):
+    md = read_model_description(str(built_fmus[name]))
+    assert float(md.defaultExperiment.stepSize) == pytest.approx(1.0 / OWN_RATE_HZ.get(name, 2500.0), rel=1e-12)

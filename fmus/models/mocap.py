@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.fmu.spec import sensor_rate
 from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model.description import load_description
 
@@ -24,7 +25,7 @@ def measured(prefix: str, causality: str, text: str) -> list[Variable]:
 
 def fmu_spec() -> FmuSpec:
     sensors = load_description().sidecar.sensors
-    rate = sensors["mocap_rate"].value * conversion_factor(sensors["mocap_rate"].unit, "Hz")
+    rate = sensor_rate("mocap_rate")
     latency = sensors["mocap_latency"].value * conversion_factor(sensors["mocap_latency"].unit, "s")
     variables = [
         *measured("", "input", "true"),
@@ -42,4 +43,5 @@ def fmu_spec() -> FmuSpec:
         variables=variables,
         c_sources=[HERE / "mocap.c"],
         discrete=True,
+        step_size=1.0 / rate,
     )

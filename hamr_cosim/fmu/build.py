@@ -115,7 +115,7 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
         if UNITS[name].factor != 1.0:
             attrs["factor"] = repr(UNITS[name].factor)
         ET.SubElement(unit, "BaseUnit", attrs)
-    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": "0.0004"})
+    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(spec.default_step_size)})
     variables = ET.SubElement(root, "ModelVariables")
     outputs = []
     for index, v in enumerate(spec.all_variables, start=1):

@@ -46,6 +46,15 @@ def vector(name: str, n: int, causality: str, unit: str = "1", start=None, descr
     return out
 
 
+def sensor_rate(key: str) -> float:
+    """A rate of the sidecar's [sensors] table (control_rate, mocap_rate), in Hz."""
+    from hamr_cosim.fmu.units import conversion_factor
+    from hamr_cosim.model.description import load_description
+
+    rate = load_description().sidecar.sensors[key]
+    return rate.value * conversion_factor(rate.unit, "Hz")
+
+
 def c_macro(name: str) -> str:
     return "VR_" + "".join(ch if ch.isalnum() else "_" for ch in name).upper()
 
@@ -75,6 +84,13 @@ class FmuSpec:
     # sampled drive becomes continuous, one step late). Outputs then describe the end of the last
     # step and have no direct feedthrough.
     input_hold: bool = False
+    # DefaultExperiment stepSize (s): the FMU's own rate. None: the control rate, at which the loop
+    # runs the circuits, the mechanics, the encoder and the controller.
+    step_size: float | None = None
+
+    @property
+    def default_step_size(self) -> float:
+        return self.step_size if self.step_size is not None else 1.0 / sensor_rate("control_rate")
 
     @property
     def all_variables(self) -> list[Variable]:
