@@ -94,7 +94,7 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
         "variableNamingConvention": "structured",
         "numberOfEventIndicators": "0",
     })
-    ET.SubElement(root, "CoSimulation", {
+    cs = ET.SubElement(root, "CoSimulation", {
         "modelIdentifier": spec.name,
         "needsExecutionTool": "false",
         "canHandleVariableCommunicationStepSize": "true",
@@ -107,6 +107,9 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
         "canSerializeFMUstate": "false",
         "providesDirectionalDerivative": "false",
     })
+    files = ET.SubElement(cs, "SourceFiles")
+    for name in source_files(spec):
+        ET.SubElement(files, "File", {"name": name})
     used = sorted({v.unit for v in spec.all_variables if v.type == "Real"})
     units = ET.SubElement(root, "UnitDefinitions")
     for name in used:
@@ -233,6 +236,62 @@ def _fmi_headers() -> Path:
     return path
 
 
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+GENERATED_CASADI = "hamr_casadi_gen.c"
+# SUNDIALS for CVODE: linked statically into the shipped binary, so it needs only libc and libm
+CVODE_LIBRARIES = ("sundials_cvode", "sundials_sunlinsoldense", "sundials_sunmatrixdense", "sundials_nvecserial")
+
+
+def source_files(spec: FmuSpec) -> list[str]:
+    """The C files in the FMU's sources/ that compile into its binary (all in one folder)."""
+    return ["hamr_fmu.c", *(src.name for src in spec.c_sources)] + ([GENERATED_CASADI] if spec.casadi_functions else [])
+
+
+def preprocessor_definitions(spec: FmuSpec) -> dict[str, str]:
+    return {"_POSIX_C_SOURCE": "200809L", "HAMR_WITH_CVODE": str(int(spec.uses_cvode))}
+
+
+def libraries(spec: FmuSpec) -> list[str]:
+    return [*(CVODE_LIBRARIES if spec.uses_cvode else ()), "m"]
+
+
+def _sundials_version() -> str | None:
+    config = Path("/usr/include/sundials/sundials_config.h")
+    if config.is_file():
+        for line in config.read_text().splitlines():
+            if line.startswith("#define SUNDIALS_VERSION "):
+                return line.split('"')[1]
+    return None
+
+
+def build_description_xml(spec: FmuSpec) -> bytes:
+    """sources/buildDescription.xml in the FMI 3.0 format (FMI 2 tools read it too): everything an
+    importer needs to compile the sources/ folder into the binary on another platform."""
+    root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
+    config = ET.SubElement(root, "BuildConfiguration", {
+        "modelIdentifier": spec.name,
+        "description": f"{spec.name}: compile the C99 files below into one shared library {spec.name}"
+                       " exporting the FMI 2.0 functions"})
+    files = ET.SubElement(config, "SourceFileSet", {"language": "C99", "compilerOptions": spec.opt_level})
+    for name in source_files(spec):
+        ET.SubElement(files, "SourceFile", {"name": name})
+    for name, value in preprocessor_definitions(spec).items():
+        ET.SubElement(files, "PreprocessorDefinition", {"name": name, "value": value})
+    ET.SubElement(files, "IncludeDirectory", {"name": "."})  # every header ships beside the C files
+    version = _sundials_version()
+    for name in libraries(spec):
+        attrs = {"name": name, "external": "true"}
+        if name in CVODE_LIBRARIES:
+            attrs["description"] = "SUNDIALS (Debian: libsundials-dev); the shipped binary links it statically"
+            if version:
+                attrs["version"] = version
+        else:
+            attrs["description"] = "the C maths library"
+        ET.SubElement(config, "Library", attrs)
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
 def _compiler() -> str:
     cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
     if not cc:
@@ -246,6 +305,28 @@ def _existing_guid(path: Path) -> str | None:
             return ET.fromstring(z.read("modelDescription.xml")).get("guid")
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
         return None
+
+
+def write_sources(spec: FmuSpec, layout: Layout, guid: str, folder: Path) -> None:
+    """The FMU's sources/: wrapper, model hooks, generated value references and CasADi code, the
+    FMI 2 headers and buildDescription.xml. The shipped binary is compiled from exactly these."""
+    folder.mkdir(parents=True, exist_ok=True)
+    for src in [WRAPPER_DIR / "hamr_fmu.c", WRAPPER_DIR / "hamr_fmu.h", *spec.c_sources]:
+        shutil.copyfile(src, folder / src.name)
+    for header in FMI_HEADERS:
+        shutil.copyfile(_fmi_headers() / header, folder / header)
+    (folder / "hamr_vars.h").write_text(vars_header(spec, layout, guid))
+    if spec.casadi_functions:
+        gen = ca.CodeGenerator(GENERATED_CASADI, {"with_header": True, "casadi_int": "long long int"})
+        for fn in spec.casadi_functions:
+            gen.add(fn)
+        cwd = os.getcwd()
+        os.chdir(folder)
+        try:
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+    (folder / "buildDescription.xml").write_bytes(build_description_xml(spec))
 
 
 def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
@@ -263,6 +344,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
     for name, data in sorted(spec.resources.items()):
         digest.update(name.encode() + data)
     digest.update(repr((spec.opt_level, sorted(spec.defines.items()), spec.uses_cvode)).encode())
+    digest.update(build_description_xml(spec))
     guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
     xml = model_description_xml(spec, layout, guid)
     fmu_path = out_dir / f"{spec.name}.fmu"
@@ -271,29 +353,14 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
 
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"hamr_fmu_{spec.name}_") as tmp:
-        tmp = Path(tmp)
-        (tmp / "hamr_vars.h").write_text(vars_header(spec, layout, guid))
-        sources = [WRAPPER_DIR / "hamr_fmu.c", *spec.c_sources]
-        if spec.casadi_functions:
-            gen = ca.CodeGenerator("hamr_casadi_gen.c", {"with_header": True, "casadi_int": "long long int"})
-            for fn in spec.casadi_functions:
-                gen.add(fn)
-            cwd = os.getcwd()
-            os.chdir(tmp)
-            try:
-                gen.generate()
-            finally:
-                os.chdir(cwd)
-            sources.append(tmp / "hamr_casadi_gen.c")
-        library = tmp / f"{spec.name}.so"
-        cmd = [_compiler(), "-shared", "-fPIC", spec.opt_level, "-std=c99", "-D_POSIX_C_SOURCE=200809L",
-               f"-DHAMR_WITH_CVODE={int(spec.uses_cvode)}",
-               "-I", str(_fmi_headers()), "-I", str(WRAPPER_DIR), "-I", str(tmp), "-I", str(REPO_ROOT / "fmus" / "models"),
-               *map(str, sources), "-o", str(library)]
+        sources = Path(tmp) / "sources"
+        write_sources(spec, layout, guid, sources)
+        library = Path(tmp) / f"{spec.name}.so"
+        cmd = [_compiler(), "-shared", "-fPIC", spec.opt_level, "-std=c99",
+               *(f"-D{name}={value}" for name, value in preprocessor_definitions(spec).items()),
+               "-I", str(sources), *(str(sources / name) for name in source_files(spec)), "-o", str(library)]
         if spec.uses_cvode:
-            # SUNDIALS statically, so the FMU needs nothing beyond libc and libm at run time
-            cmd += ["-Wl,-Bstatic", "-lsundials_cvode", "-lsundials_sunlinsoldense", "-lsundials_sunmatrixdense",
-                    "-lsundials_nvecserial", "-Wl,-Bdynamic"]
+            cmd += ["-Wl,-Bstatic", *(f"-l{name}" for name in CVODE_LIBRARIES), "-Wl,-Bdynamic"]
         cmd += ["-lm"]
         result = subprocess.run(cmd, capture_output=True, text=True)
         if result.returncode != 0:
@@ -305,7 +372,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
             z.write(library, f"binaries/{PLATFORM}/{spec.name}.so")
             for name, data in spec.resources.items():
                 z.writestr(f"resources/{name}", data)
-            for src in spec.c_sources:
+            for src in sorted(sources.iterdir()):
                 z.write(src, f"sources/{src.name}")
     return fmu_path
 
