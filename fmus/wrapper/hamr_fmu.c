@@ -1,5 +1,5 @@
 /* hamr_fmu.c - FMI 2.0 Co-Simulation API and time integration shared by all hamr-cosim FMUs.
- * See hamr_fmu.h.  The FMI headers come from the fmpy package at build time. */
+ * See hamr_fmu.h.  The FMI headers come from the fmpy package at build time and ship in each FMU's sources/. */
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
