@@ -10,8 +10,6 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from ctypes import byref
-
 import numpy as np
 import pytest
 from fmpy import extract, read_model_description
@@ -31,7 +29,6 @@ class Instance:
         from fmpy import calloc, free
         from fmpy.fmi2 import (fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions,
                                fmi2CallbackLoggerTYPE)
-        from fmpy.logging import addLoggerProxy
 
         self.md = read_model_description(str(path))
         self.vars = {v.name: v for v in self.md.modelVariables}
@@ -39,13 +36,15 @@ class Instance:
         self.messages: list[tuple[int, str, str]] = []
 
         def logger(env, name, status, category, message):
-            self.messages.append((status, category.decode(), message.decode()))
+            # our FMUs pass the finished text as the format string, '%' doubled
+            self.messages.append((status, category.decode(), message.decode().replace("%%", "%")))
 
         cb = fmi2CallbackFunctions()
         cb.logger = fmi2CallbackLoggerTYPE(logger)
         cb.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         cb.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(cb))  # the FMU's printf-style message arrives formatted
+        # without fmpy's logger proxy, which keeps one Python logger for the whole process (the
+        # master's, in the tests that run it) and would send the master's messages here
         self._callbacks = cb
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self._dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName="states")
@@ -240,6 +239,22 @@ def test_getters_answer_after_terminate(open_fmu):
     fmu.fmu.terminate()
     assert fmu.fmu.getReal([fmu.vr("u_act[1]")]) == value
     assert fmu.fmu.getRealStatus(kind=2) == pytest.approx(STEP)  # fmi2LastSuccessfulTime
+
+
+def test_initial_outputs_are_computed_in_initialization_mode(open_fmu):
+    """FMI 2.0: the initial unknowns (here the outputs) can be read in initialisation mode and
+    follow what was set there. The lumped circuit starts at rest, where C carries no current and
+    u_act divides u_sig between Rs and R: u_act = u_sig R / (R + Rs)."""
+    fmu = _in_initialization_mode(open_fmu("piezo_lumped"))
+    r_ohm = fmu.fmu.getReal([fmu.vr("R")])[0] * 1e6  # R is in MOhm, Rs in Ohm
+    rs_ohm = fmu.fmu.getReal([fmu.vr("Rs")])[0]
+    u_sig = float(fmu.vars["u_sig[1]"].start)
+    assert fmu.fmu.getReal([fmu.vr("u_act[1]")])[0] == pytest.approx(u_sig * r_ohm / (r_ohm + rs_ohm), rel=1e-12)
+    fmu.fmu.setReal([fmu.vr("u_sig[1]")], [200.0])
+    assert fmu.fmu.getReal([fmu.vr("u_act[1]")])[0] == pytest.approx(200.0 * r_ohm / (r_ohm + rs_ohm), rel=1e-12)
+    fmu.fmu.exitInitializationMode()
+    assert fmu.fmu.getReal([fmu.vr("u_act[1]")])[0] == pytest.approx(200.0 * r_ohm / (r_ohm + rs_ohm), rel=1e-12)
+    assert fmu.error_log() == ""
 
 
 # ------------------------------------------------------------------ reset and a second run

@@ -18,12 +18,34 @@
 #endif
 
 /* ------------------------------------------------------------------ logging */
-static void hamr_log(HamrInstance *inst, fmi2Status status, const char *category, const char *fmt, va_list ap) {
-    const fmi2CallbackFunctions *cb = (const fmi2CallbackFunctions *)inst->callbacks;
-    char message[1024];
+/* The logger gets the finished text as its format string, with '%' doubled: a logger that
+ * formats it (as FMI 2.0 says it may) prints the text unchanged, and one that cannot (a ctypes
+ * callback, variadic arguments out of its reach) still gets the text instead of "%s". */
+static void emit(const fmi2CallbackFunctions *cb, const char *instance_name, fmi2Status status, const char *category,
+                 const char *fmt, va_list ap) {
+    if (!cb || !cb->logger) return;
+    char message[1024], escaped[2 * sizeof message];
     vsnprintf(message, sizeof message, fmt, ap);
-    if (cb && cb->logger && (inst->logging_on || status >= fmi2Warning))
-        cb->logger(cb->componentEnvironment, inst->instance_name, status, category, "%s", message);
+    size_t w = 0;
+    for (const char *r = message; *r; ++r) {
+        if (*r == '%') escaped[w++] = '%';
+        escaped[w++] = *r;
+    }
+    escaped[w] = 0;
+    cb->logger(cb->componentEnvironment, instance_name, status, category, escaped);
+}
+
+static void hamr_log(HamrInstance *inst, fmi2Status status, const char *category, const char *fmt, va_list ap) {
+    if (inst->logging_on || status >= fmi2Warning)
+        emit((const fmi2CallbackFunctions *)inst->callbacks, inst->instance_name, status, category, fmt, ap);
+}
+
+/* An error before there is an instance to log through (fmi2Instantiate refusing). */
+static void log_instantiation_error(const fmi2CallbackFunctions *cb, const char *instance_name, const char *fmt, ...) {
+    va_list ap;
+    va_start(ap, fmt);
+    emit(cb, instance_name, fmi2Error, "logStatusError", fmt, ap);
+    va_end(ap);
 }
 
 void hamr_log_error(HamrInstance *inst, const char *fmt, ...) {
@@ -301,6 +323,7 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n,
 static void release_model(HamrInstance *inst) {
     if (inst->user && inst->info->free_model) inst->info->free_model(inst);
     integrator_free(inst);
+    inst->model_started = 0;
 }
 
 /* Every variable back to its start value and every trace of a run gone: the state right after
@@ -349,15 +372,12 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     (void)visible;
     const HamrModelInfo *m = &HAMR_MODEL;
     if (fmuType != fmi2CoSimulation) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                              "%s supports Co-Simulation only", m->model_identifier);
+        log_instantiation_error(functions, instanceName, "%s supports Co-Simulation only", m->model_identifier);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, m->guid) != 0) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                              "GUID %s does not match this binary's %s: rebuild the FMU", fmuGUID ? fmuGUID : "(null)", m->guid);
+        log_instantiation_error(functions, instanceName, "GUID %s does not match this binary's %s: rebuild the FMU",
+                                fmuGUID ? fmuGUID : "(null)", m->guid);
         return NULL;
     }
     HamrInstance *inst = (HamrInstance *)calloc(1, sizeof(HamrInstance));
@@ -378,9 +398,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!inst->instance_name || !inst->resource_dir || !inst->r || !inst->i || !inst->s || !inst->x ||
         !inst->r_input_at_step || !inst->r_input_der || !inst->r_input_prev || !inst->r_input_der_set ||
         restore_start(inst)) {
-        if (functions && functions->logger)
-            functions->logger(functions->componentEnvironment, instanceName, fmi2Error, "logStatusError",
-                              "%s: out of memory", m->model_identifier);
+        log_instantiation_error(functions, instanceName, "%s: out of memory", m->model_identifier);
         free_instance(inst);
         return NULL;
     }
@@ -406,9 +424,11 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     return fmi2OK;
 }
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    BEGIN_CALL(STATES_EXIT_INITIALIZATION);
+/* The model set up from the values set so far, and its outputs at the start time: at the end of
+ * initialisation, and before, when a master reads the initial unknowns in initialisation mode. */
+static fmi2Status start_model(HamrInstance *inst) {
     const HamrModelInfo *m = inst->info;
+    release_model(inst);
     for (int k = 0; k < m->n_real_inputs; ++k)
         inst->r_input_prev[k] = inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
     if (m->input_hold_vr >= 0 && (inst->i[m->input_hold_vr] < 0 || inst->i[m->input_hold_vr] > 1))
@@ -417,8 +437,15 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     if (m->n_states > 0 && integrator_create(inst)) return fail(inst, "cannot create the CVODE integrator");
     if (m->outputs && m->outputs(inst, inst->time, inst->x)) return failed(inst);
     inst->inputs_changed = 0;
-    inst->state = HAMR_STEP_COMPLETE;
+    inst->model_started = 1;
     return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
+    BEGIN_CALL(STATES_EXIT_INITIALIZATION);
+    fmi2Status status = start_model(inst);
+    if (status == fmi2OK) inst->state = HAMR_STEP_COMPLETE;
+    return status;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
@@ -441,6 +468,10 @@ fmi2Status fmi2Reset(fmi2Component c) {
 /* ------------------------------------------------------------------ get / set */
 fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
     BEGIN_CALL(STATES_GET);
+    if (inst->state == HAMR_INITIALIZATION_MODE && (!inst->model_started || inst->inputs_changed)) {
+        /* the initial unknowns (the outputs) from the values set so far */
+        if (start_model(inst) != fmi2OK) return fmi2Error;
+    }
     if (inst->inputs_changed && inst->state == HAMR_STEP_COMPLETE && inst->info->has_feedthrough && inst->info->outputs) {
         /* outputs with direct feedthrough follow inputs set since the last step */
         if (inst->info->outputs(inst, inst->time, inst->x)) return failed(inst);

@@ -86,6 +86,7 @@ struct HamrInstance {
     const void *callbacks;
     int logging_on;
     HamrState state;
+    int model_started;  /* the initialize hook has run (user data, integrator and outputs exist) */
     int inputs_changed; /* inputs set since the outputs were last computed */
 };
 
