@@ -1,27 +1,51 @@
-"""Co-simulation benchmarks: real-time factor of the heuristic trot trial, the cost of running
-the FMUs in the supervised worker process (`[master] isolation = "process"`, the default) against
-the master's own process (`"none"`), side by side and interleaved, and the master's overhead
-against stepping the same FMUs with no exchange.
+"""Co-simulation benchmark: where a closed-loop trial's wall time goes, before and after, in one
+run, and the cost of running the FMUs in the supervised worker process.
 
-    .venv/bin/python benchmarks/bench_cosim.py [--repeats N] [--scenario PATH]
+    .venv/bin/python benchmarks/bench_cosim.py [--repeats N] [--scenario PATH] [--baseline REF]
 
-Default scenario: scenarios/trot_10hz_cardstock_heuristic.toml when our FMUs are built
-(fmus/build/), else the toy loop of the test suite (hand-written C FMUs with the same roles and
-rates), so the master's own cost can be measured before the real FMUs exist.
-Prints medians over N repeats (the machine is shared: medians, not single runs).
+"Before" is the project at git ref REF (default: the implementation before the speed work,
+BASELINE_REF below): checked out once into build/bench-baseline/REF (a git worktree) with its own
+FMUs built by its own code; "after" is this checkout.  Each repeat runs the scenario once with
+each, interleaved, each in a fresh Python process started with its own tree first on the path,
+so the two see the same machine load.  Both run with full logging (results file and trial.rrd).
+Prints medians over N repeats (the machine is shared: medians of interleaved runs, not single
+runs) as a table of seconds per trial:
+
+    whole trial (and its real-time factor), inside each FMU's doStep, and the master's own share
+    (exchange, checks, recording, set-up: the trial's wall time less the time inside the FMUs)
+
+Then, for this checkout only: the supervision's cost (`[master] isolation = "process"`, the
+default, against `"none"`, interleaved).
+Default scenario: scenarios/trot_10hz_cardstock_heuristic.toml (its path within each tree).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
+import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+BASELINE_REF = "7d5d8f4"  # main before the exact circuits, the block-LU mechanics and the leaner master
+DEFAULT_SCENARIO = "scenarios/trot_10hz_cardstock_heuristic.toml"
+
+# One trial in a fresh process of the tree at sys.argv[1]: its wall time and the time in each doStep.
+_TRIAL = """
+import json, sys
+from pathlib import Path
+from hamr_cosim.cosim import run_scenario
+r = run_scenario(Path(sys.argv[2]), Path(sys.argv[3]), isolation=sys.argv[4])
+if r.status != "ok":
+    raise SystemExit(f"run failed: {r.failure}")
+doc = json.loads(r.files["metrics"].read_text())
+print(json.dumps({"wall": r.wall_time, "sim": r.sim_time,
+                  "inside": {n: f["step_wall_s"] for n, f in doc["fmus"].items()}}))
+"""
 
 
 def _toy_scenario(tmp: Path, extra: str = "") -> Path:
@@ -34,80 +58,88 @@ def _toy_scenario(tmp: Path, extra: str = "") -> Path:
 
 
 def default_scenario(tmp: Path, toy_extra: str = "") -> Path:
-    """The heuristic trot on our FMUs when they are built, else the toy loop of the tests."""
-    real = ROOT / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
+    """For the other benchmarks: the heuristic trot on our FMUs when they are built, else the toy
+    loop of the tests (hand-written C FMUs with the same roles and rates)."""
+    real = ROOT / DEFAULT_SCENARIO
     built = all((ROOT / "fmus" / "build" / f"{n}.fmu").exists()
                 for n in ("controller", "piezo_lumped", "sfb_mechanics", "mocap", "encoder"))
     return real if built else _toy_scenario(tmp, toy_extra)
 
 
-def _bare_stepping(scenario: Path, workdir: Path) -> float:
-    """Wall time to step the scenario's FMUs over its duration with no exchange, recording or checks."""
-    from hamr_cosim.cosim.fmu import open_fmu
-    from hamr_cosim.cosim.master import resolve_plan
-    from hamr_cosim.cosim.system import build_system
-    from hamr_cosim.scenario import load_scenario
+def baseline_tree(ref: str) -> Path:
+    """A worktree of `ref` with its FMUs built by its own code (made once, then reused)."""
+    tree = ROOT / "build" / "bench-baseline" / ref
+    if not (tree / ".git").exists():
+        tree.parent.mkdir(parents=True, exist_ok=True)
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), ref], check=True,
+                       capture_output=True)
+    build = "from hamr_cosim.fmu.build import build_fmus; build_fmus()"
+    subprocess.run([sys.executable, "-c", build], cwd=tree, env=_env(tree), check=True)
+    return tree
 
-    sc = load_scenario(scenario)
-    system = build_system(sc, resolve_plan(sc, workdir))
-    fmus = []
-    for name, role in system.roles.items():
-        f = open_fmu(role.path, role.md, role.interface, name, workdir, role.tolerance)
-        f.instantiate(0.0, role.parameters, [(role.vr(n), "Real", v) for n, v in role.input_starts.items()])
-        fmus.append((f, role.ratio, role.step))
-    H = sc.spec.master.step
-    t0 = time.perf_counter()
-    for k in range(sc.n_steps):
-        for f, ratio, h in fmus:
-            if k % ratio == 0:
-                f.step(k * H, h)
-    wall = time.perf_counter() - t0
-    for f, _, _ in fmus:
-        f.close()
-    return wall
+
+def _env(tree: Path) -> dict:
+    return {**os.environ, "PYTHONPATH": str(tree)}
+
+
+def trial(tree: Path, scenario: str, out: Path, isolation: str = "process") -> dict:
+    done = subprocess.run([sys.executable, "-c", _TRIAL, str(tree), str(tree / scenario), str(out), isolation],
+                          cwd=tree, env=_env(tree), capture_output=True, text=True)
+    if done.returncode != 0:
+        raise SystemExit(f"trial in {tree} failed:\n{done.stderr[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def shares(runs: list[dict]) -> dict[str, float]:
+    """Median seconds per trial of each part."""
+    def med(f):
+        return statistics.median(f(r) for r in runs)
+
+    roles = runs[0]["inside"]
+    drive = next((n for n in roles if n.startswith("piezo")), "piezo_drive")
+    rest = [n for n in roles if n not in ("mechanics", drive)]
+    return {
+        "whole trial": med(lambda r: r["wall"]),
+        "mechanics doStep": med(lambda r: r["inside"].get("mechanics", 0.0)),
+        f"{drive} doStep": med(lambda r: r["inside"].get(drive, 0.0)),
+        "master's own share": med(lambda r: r["wall"] - sum(r["inside"].values())),
+        " + ".join(rest) + " doStep": med(lambda r: sum(r["inside"][n] for n in rest)),
+    }
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__)
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--repeats", type=int, default=3)
-    parser.add_argument("--scenario", type=Path, default=None)
+    parser.add_argument("--scenario", default=DEFAULT_SCENARIO, help="path within each tree")
+    parser.add_argument("--baseline", default=BASELINE_REF, help="git ref of the 'before' implementation")
     args = parser.parse_args()
 
-    from hamr_cosim.cosim import run_scenario
-
+    before_tree = baseline_tree(args.baseline)
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        scenario = args.scenario or default_scenario(tmp)
-        rtf, walls, sims, inside = [], [], [], []
-        rtf_in_process = []
+        before, after, in_process = [], [], []
         for i in range(args.repeats):
-            r = run_scenario(scenario, tmp / f"run{i}")
-            if r.status != "ok":
-                raise SystemExit(f"run failed: {r.failure}")
-            walls.append(r.wall_time)
-            sims.append(r.sim_time)
-            rtf.append(r.sim_time / r.wall_time)
-            doc = json.loads(r.files["metrics"].read_text())
-            inside.append({n: f["step_wall_s"] for n, f in doc["fmus"].items()})
-            r = run_scenario(scenario, tmp / f"inproc{i}", isolation="none")
-            rtf_in_process.append(r.sim_time / r.wall_time)
-        bare = [_bare_stepping(scenario, tmp / f"bare{i}") for i in range(args.repeats)]
-        master_wall, bare_wall = statistics.median(walls), statistics.median(bare)
-        print(f"scenario: {scenario}")
-        print(f"simulated time per trial:         {sims[0]:.3f} s")
-        print(f"real-time factor (sim s / wall s): {statistics.median(rtf):.3f}   (median of {args.repeats})")
-        print(f"master wall time per trial:        {master_wall:.3f} s")
-        supervised, unsupervised = statistics.median(rtf), statistics.median(rtf_in_process)
-        print(f"supervision: RTF {supervised:.3f} in the worker process vs {unsupervised:.3f} in the master's own "
-              f"(isolation = \"none\"): {(1 - supervised / unsupervised) * 100:+.1f} % cost (interleaved runs)")
-        in_fmus = {n: statistics.median(d[n] for d in inside) for n in inside[0]}
-        in_total = sum(in_fmus.values())
-        print("time inside each FMU's doStep:     " + ", ".join(f"{n} {v:.3f} s" for n, v in in_fmus.items()))
-        print(f"master's own share (exchange, checks, recording, set-up): {master_wall - in_total:.3f} s "
-              f"({(master_wall - in_total) / master_wall * 100:.0f} % of the trial)")
-        print(f"bare stepping, no exchange:        {bare_wall:.3f} s  (inputs held at their start values: an idle robot,")
-        print(f"                                   so the FMUs do less work than in the trial; overhead vs it: "
-              f"{(master_wall / bare_wall - 1) * 100:.0f} %)")
+            before.append(trial(before_tree, args.scenario, tmp / f"before{i}"))
+            after.append(trial(ROOT, args.scenario, tmp / f"after{i}"))
+            in_process.append(trial(ROOT, args.scenario, tmp / f"inproc{i}", isolation="none"))
+    sim = after[0]["sim"]
+    b, a = shares(before), shares(after)
+    print(f"scenario: {args.scenario}, {sim:.3f} s simulated, full logging; medians of {args.repeats} interleaved runs")
+    print(f"before = git {args.baseline}, after = this checkout\n")
+    print(f"| part | before: wall s per trial | after | speed-up |")
+    print("|---|---|---|---|")
+    for (name, vb), va in zip(b.items(), a.values()):
+        extra = ""
+        if name == "whole trial":
+            extra = f" (real-time factor {sim / vb:.2f} -> {sim / va:.2f})"
+        elif name == "master's own share":
+            extra = f" ({vb / b['whole trial'] * 100:.0f} % -> {va / a['whole trial'] * 100:.0f} % of the trial)"
+        speedup = f"{vb / va:.1f}x" if va > 0 else "-"
+        print(f"| {name} | {vb:.3f} | {va:.3f} | {speedup}{extra} |")
+    supervised = statistics.median(r["sim"] / r["wall"] for r in after)
+    unsupervised = statistics.median(r["sim"] / r["wall"] for r in in_process)
+    print(f"\nsupervision (after): RTF {supervised:.2f} in the worker process vs {unsupervised:.2f} in the master's own "
+          f"(isolation = \"none\"): {(1 - supervised / unsupervised) * 100:+.1f} % cost (interleaved runs)")
 
 
 if __name__ == "__main__":
