@@ -13,6 +13,12 @@
  * Newton's method with a backtracking line search on |r|_inf (robust where contact friction
  * changes direction: plain Newton cycles there).  A step that still fails is split in two,
  * recursively, before the FMU reports an error. */
+/* The Newton iteration and its block LU are a small share of the code and most of the time
+ * outside the generated functions: they are optimised fully whatever the level the (large)
+ * generated code is compiled at. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC optimize("O3")
+#endif
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
