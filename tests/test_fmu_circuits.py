@@ -197,3 +197,23 @@ def test_nonlinear_drive_against_an_independent_integration(built_fmus):
         x = solve_ivp(rhs, (k * dt, (k + 1) * dt), x, method="Radau", rtol=1e-11, atol=1e-9).y[:, -1]
         reference.append(x[1])
     assert np.abs(np.array(values) - np.array(reference[1:])).max() / 100.0 < 5e-8  # achieved 9e-9
+
+
+def test_lumped_time_constant_is_the_documented_circuit_s(built_fmus):
+    """The magnitudes, not only the shape: with its default parameters the circuit is the one of
+    ../shared/reference/hamr_parameters.md section 6 (estimates C 15 nF, zeta 0.95, R 50 MOhm,
+    Rs 1 kOhm), so after one time constant tau = zeta C (Rs || R) = 14.25 us a step is 63.2 % done,
+    and it settles at R / (R + Rs) of the drive.  Numbers by hand, not read from the FMU."""
+    tau = 0.95 * 15e-9 * (1e3 * 50e6 / (1e3 + 50e6))
+    settled = 200.0 * 50e6 / (50e6 + 1e3)
+    with FmuHarness(built_fmus["piezo_lumped"], {"input_hold": 0}) as h:
+        start = h.get_vector("u_act", 8)[0]
+        assert start == pytest.approx(NEUTRAL * 50e6 / (50e6 + 1e3), rel=1e-9)
+        h.set_vector("u_sig", np.full(8, 200.0))
+        h.step(tau)
+        after_tau = h.get_vector("u_act", 8)[0]
+        for _ in range(40):
+            h.step(tau)
+        final = h.get_vector("u_act", 8)[0]
+    assert (after_tau - start) / (settled - start) == pytest.approx(1 - np.exp(-1), rel=1e-9)
+    assert final == pytest.approx(settled, rel=1e-12)
