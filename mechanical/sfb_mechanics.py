@@ -68,6 +68,43 @@ def contact_forces(kin, q2, v, p_contact):
     return f_n, ca.vec(f_t), delta
 
 
+_MODEL = load_model()
+# The robot as built may differ from the model the planner and the controller use (the paper's
+# manufacturing imperfections): its actuators' force constants C0 (Fs = orientation C0 (Vb - 2 u))
+# and flexure stiffnesses are FMU parameters, nominally the model's.  The model is linear in both,
+# so the difference enters the step exactly as extra terms (`_as_built_rows`).
+FORCE_CONSTANT_NOMINAL = _MODEL.description.actuator_force_per_volt  # N/V, actuator order
+FLEXURE_STIFFNESS_NOMINAL = _MODEL.dynamics.flexure_stiffness  # N mm/rad, description.flexure_coordinates
+
+
+def _as_built_spring_gradient(model, q, stiffness):
+    """d/dq of the extra flexure energy 1/2 sum (k - k_model) theta^2."""
+    dyn = model.dynamics
+    grad = ca.SX.zeros(model.kinematics.n_q)
+    grad[dyn.flexure_index] = (stiffness - ca.DM(FLEXURE_STIFFNESS_NOMINAL)) * q[dyn.flexure_index]
+    return grad
+
+
+def _as_built_spring_energy(model, q, built):
+    theta = q[model.dynamics.flexure_index]
+    stiffness = built[len(FORCE_CONSTANT_NOMINAL):]
+    return 0.5 * ca.dot(stiffness - ca.DM(FLEXURE_STIFFNESS_NOMINAL), theta**2)
+
+
+def _as_built_rows(model, q0, q1, q2, u, h, built):
+    """What C0 and k differing from the model's add to the DEL residual r_k: the actuators' extra
+    force over the two half intervals (h dF, the drive held) and the extra spring force at the two
+    midpoints (the discrete Lagrangian's -h/2 dV_q at each)."""
+    dyn, d = model.dynamics, model.description
+    force_constant, stiffness = built[:len(FORCE_CONSTANT_NOMINAL)], built[len(FORCE_CONSTANT_NOMINAL):]
+    vb = d.sidecar.actuator.bias_voltage.value
+    extra_force = ca.DM(dyn.B.T) @ ((force_constant - ca.DM(FORCE_CONSTANT_NOMINAL)) * ca.DM(d.actuator_orientation)
+                                    * (vb - 2 * u))
+    springs = (_as_built_spring_gradient(model, 0.5 * (q0 + q1), stiffness)
+               + _as_built_spring_gradient(model, 0.5 * (q1 + q2), stiffness))
+    return h * extra_force - 0.5 * h * springs
+
+
 def equations():
     """The CasADi functions of hamr_implicit_model.c (x = [q, v], one variational step in
     z = (q2, lambda), in the solver's bordered block order) and that order."""
@@ -84,15 +121,19 @@ def equations():
     q0_, q1_, u_, h_ = ca.SX.sym("q0", n), ca.SX.sym("q1", n), ca.SX.sym("u", 8), ca.SX.sym("h")
     share_fixed, share_coupling = var.previous_interval_share(q0_, q1_, u_, h_)
     previous_share = ca.Function("previous_share", [q0_, q1_, u_, h_], [share_fixed, share_coupling.nz[:]])
-    n_base = 2 * n + 8 + 1 + 5 + 1
+    # ... and the robot's own actuator force constants and flexure stiffnesses (FMU parameters)
+    n_built = len(FORCE_CONSTANT_NOMINAL) + len(FLEXURE_STIFFNESS_NOMINAL)
+    n_base = 2 * n + 8 + 1 + 5 + 1 + n_built
     par = ca.SX.sym("par", n_base + n + share_coupling.nnz())
     q0, q1, u, h, p_contact = par[:n], par[n:2 * n], par[2 * n:2 * n + 8], par[2 * n + 8], par[2 * n + 9:2 * n + 14]
     hold = par[2 * n + 14]
+    built = par[2 * n + 15:n_base]
     coupling = ca.SX(share_coupling.sparsity(), par[n_base + n:])
     q2, lam = z[:n], z[n:]
     f_n, f_t, _ = contact_forces(kin, q2, (q2 - q1) / h, p_contact)
     from_previous = par[n_base:n_base + n] + coupling @ lam
-    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h, from_previous=from_previous)
+    as_built = _as_built_rows(model, q0, q1, q2, u, h, built)
+    dynamics = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h, from_previous=from_previous) + as_built
     # a held chassis (a test mount): its six coordinates stay where they are instead of obeying
     # their DEL rows (the reaction of the mount)
     base = ca.if_else(hold > 0.5, q2[:6] - q1[:6], dynamics[:6])
@@ -107,7 +148,7 @@ def equations():
     # Newton's Jacobian: exact but for the discrete Lagrangian's velocity-dependent second
     # derivatives (Variational.lagrangian_slot_jacobian): 2.4x cheaper, and as fast to converge
     rows_without_lagrangian = var.del_residual_expr(q0, q1, q2, u, u, lam, f_n, f_t, h, from_previous=from_previous,
-                                                    lagrangian=False)
+                                                    lagrangian=False) + as_built
     j_dynamics = ca.jacobian(rows_without_lagrangian, z) + ca.horzcat(var.lagrangian_slot_jacobian(q1, q2, h), ca.SX(n, n_c))
     j_base = ca.if_else(hold > 0.5, ca.horzcat(ca.SX.eye(6), ca.SX(6, n + n_c - 6)), j_dynamics[:6, :])
     jac = ca.vertcat(j_base, j_dynamics[6:, :], ca.jacobian(c_fn(q2), z))
@@ -117,8 +158,8 @@ def equations():
     x = ca.SX.sym("x", 2 * n + 1)  # q, v, and the last step h (ms)
     u_in = ca.SX.sym("u_in", 8)
     # FMU real parameters, in declaration order: the contact parameters, initial_height_offset,
-    # start_q (38), start_v (38), hold_chassis
-    p = ca.SX.sym("p", 6 + 2 * n + 1)
+    # start_q (38), start_v (38), hold_chassis, actuator_force_constant (8), flexure_stiffness (24)
+    p = ca.SX.sym("p", 6 + 2 * n + 1 + n_built)
     h_s = ca.SX.sym("h_s")  # step in s
     h_ms = h_s * 1e3
     q_now = x[:n]
@@ -129,7 +170,8 @@ def equations():
     # step to step; from zero Newton needed 2 % more iterations)
     imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s, z_last], [
         ca.vertcat(2 * q_now - q_prev, lam_last)[order.order],
-        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5], p[6 + 2 * n], *previous_share(q_prev, q_now, u_in, h_ms)),
+        ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5], p[6 + 2 * n], p[7 + 2 * n:],
+                   *previous_share(q_prev, q_now, u_in, h_ms)),
     ])
     q_solved = z_model[:n]
     imp_finish = ca.Function("imp_finish", [x, z_solver, par], [
@@ -153,7 +195,8 @@ def equations():
     q_mid = q - 0.5 * x[2 * n] * v
     energy = (ca.substitute(model.dynamics.kinetic_energy, ca.vertcat(kin.q, kin.qd), ca.vertcat(q_mid, v))
               + ca.substitute(model.dynamics.potential_energy, kin.q, q_mid)
-              + 0.5 * p[1] * ca.sumsqr(_softplus(delta, p[3])))
+              + 0.5 * p[1] * ca.sumsqr(_softplus(delta, p[3]))
+              + _as_built_spring_energy(model, q_mid, p[7 + 2 * n:]))
     f_t_xy = ca.reshape(f_t, 2, 4)
     y = ca.vertcat(
         q[0:3], q[3:6], v[0:3], v[3:6] * 1e3,  # pose; velocity (mm/ms = m/s; rad/ms -> rad/s)
@@ -214,6 +257,12 @@ def variables() -> list[Variable]:
     out.append(Variable("hold_chassis", "parameter", "1", 0.0,
                         "1: the chassis is held where it starts (a test mount: legs in the air with "
                         "initial_height_offset), 0: free"))
+    out += vector("actuator_force_constant", 8, "parameter", "N/V", [float(v) for v in FORCE_CONSTANT_NOMINAL],
+                  "C0 of the actuator force Fs = orientation C0 (Vb - 2 u) (default: the model's, from the bender "
+                  "geometry)", labels_act)
+    out += vector("flexure_stiffness", len(FLEXURE_STIFFNESS_NOMINAL), "parameter", "N.mm/rad",
+                  [float(v) for v in FLEXURE_STIFFNESS_NOMINAL], "flexure joint stiffness (default: the sidecar's)",
+                  list(model.description.flexure_coordinates))
     out.append(Variable("substeps", "parameter", start=SUBSTEPS, type="Integer",
                         description="variational steps per communication step (split further where Newton fails)"))
     out.append(Variable("newton_iterations", "local", "1", description="Newton iterations so far"))

@@ -123,42 +123,90 @@ def test_start_state_parameters_set_the_initial_configuration_and_velocity(built
         assert h.get("chassis_x") == pytest.approx(3.0 + 0.05 * 0.4, rel=1e-3)  # in the air: it coasts
 
 
-def test_steps_solve_the_model_s_discrete_euler_lagrange_equations(built_fmus, model):
-    """Three steps in contact under an uneven drive, against the DEL equations of the model
-    (model.variational.del_residual with the FMU's contact law) solved here, densely, in the
-    model's own order of unknowns: the FMU's block order, its once-per-step share of the previous
-    interval, its multiplier predictor and its bordered LU must not change the solution."""
-    import casadi as ca
+VOLTS = np.array([150.0, 90.0, 112.5, 130.0, 100.0, 112.5, 140.0, 80.0])
 
+
+def _fmu_steps(fmu, params, steps=3):
+    """The chassis pose and actuator deflections after each of `steps` steps in contact under an
+    uneven drive, one variational step per communication step; and Newton's iterations."""
     from hamr_cosim.fmu.build import load_definition
     from hamr_cosim.paths import REPO_ROOT
 
     mech = load_definition(REPO_ROOT / "mechanical" / "sfb_mechanics.py")
-    kin, var = model.kinematics, model.variational
-    n, n_c = kin.n_q, kin.n_constraints
-    h_ms = DT * 1e3  # one variational step per communication step
-    volts = np.array([150.0, 90.0, 112.5, 130.0, 100.0, 112.5, 140.0, 80.0])
-    with FmuHarness(built_fmus["sfb_mechanics"], {"substeps": 1}) as h:
+    with FmuHarness(fmu, {"substeps": 1, **params}) as h:
         contact = [h.get(name) for name in mech.CONTACT_PARAMETERS]
-        h.set_vector("u_act", volts)
-        fmu = []
-        for _ in range(3):
+        h.set_vector("u_act", VOLTS)
+        out = []
+        for _ in range(steps):
             h.step(DT)
-            fmu.append([h.get(f"chassis_{a}") for a in ("x", "y", "z", "roll", "pitch", "yaw")]
+            out.append([h.get(f"chassis_{a}") for a in ("x", "y", "z", "roll", "pitch", "yaw")]
                        + list(h.get_vector("tip_deflection", 8)))
         iterations = h.fmu.getReal([h.vars["newton_iterations"].valueReference])[0]
+    return np.array(out), contact, iterations, mech
 
+
+def _del_reference(model, start_q, contact, mech, steps=3):
+    """The same steps from the DEL equations of `model` (model.variational.del_residual with the
+    FMU's contact law), solved here densely in the model's own order of unknowns."""
+    import casadi as ca
+
+    kin, var = model.kinematics, model.variational
+    n, n_c = kin.n_q, kin.n_constraints
+    h_ms = DT * 1e3
     z, q0, q1 = ca.SX.sym("z", n + n_c), ca.SX.sym("q0", n), ca.SX.sym("q1", n)
     q2, lam = z[:n], z[n:]
     f_n, f_t, _ = mech.contact_forces(kin, q2, (q2 - q1) / h_ms, ca.DM(contact))
-    r = ca.vertcat(var.del_residual(q0, q1, q2, volts, volts, lam, f_n, f_t, h_ms), kin.functions["c"](q2))
+    r = ca.vertcat(var.del_residual(q0, q1, q2, VOLTS, VOLTS, lam, f_n, f_t, h_ms), kin.functions["c"](q2))
     solve = ca.rootfinder("step", "newton", ca.Function("r", [z, ca.vertcat(q0, q1)], [r]),
                           {"abstol": 1e-12, "max_iter": 50})
-    q_prev = q_now = model.statics.standing_equilibrium.q.copy()  # at rest
+    q_prev = q_now = np.asarray(start_q, float)  # at rest
     act = model.dynamics.actuator_index
-    for k in range(3):
+    out = []
+    for _ in range(steps):
         sol = np.asarray(solve(np.concatenate([2 * q_now - q_prev, np.zeros(n_c)]),
                                np.concatenate([q_prev, q_now]))).ravel()
         q_prev, q_now = q_now, sol[:n]
-        np.testing.assert_allclose(fmu[k], np.concatenate([q_now[:6], q_now[act]]), rtol=0, atol=1e-9)
+        out.append(np.concatenate([q_now[:6], q_now[act]]))
+    return np.array(out)
+
+
+def test_steps_solve_the_model_s_discrete_euler_lagrange_equations(built_fmus, model):
+    """Three steps in contact against a dense solve of the model's own DEL equations: the FMU's
+    block order, its once-per-step share of the previous interval, its approximate Newton
+    Jacobian, its multiplier predictor and its bordered LU must not change the solution."""
+    fmu, contact, iterations, mech = _fmu_steps(built_fmus["sfb_mechanics"], {})
+    reference = _del_reference(model, model.statics.standing_equilibrium.q, contact, mech)
+    np.testing.assert_allclose(fmu, reference, rtol=0, atol=1e-9)
     assert iterations <= 35  # Newton converges as fast as with the dense LU of the earlier implementation (31)
+
+
+def test_a_robot_built_otherwise_is_the_model_of_its_own_parameters(built_fmus, model, tmp_path):
+    """actuator_force_constant and flexure_stiffness (the manufacturing imperfections a sweep
+    draws) make the FMU the model of a sidecar with those values: here a bender geometry factor
+    10 % up (every C0 +10 %) and the FL_qs1 flexure 30 % stiffer, written into a copy of the
+    robot's files and loaded as a model of its own."""
+    import re
+    import shutil
+
+    from hamr_cosim.model import load_model
+    from hamr_cosim.paths import ROBOT_DIR
+
+    robot = tmp_path / "robot"
+    shutil.copytree(ROBOT_DIR, robot)
+    sidecar = robot / "hamr_vi.toml"
+    text = sidecar.read_text()
+    text, n_geometry = re.subn(r"geometry_factor = \{ value = 1\.0524", "geometry_factor = { value = 1.15764", text)
+    text, n_flexure = re.subn(r"stiffness = \{ value = 0\.092,", "stiffness = { value = 0.1196,", text)
+    assert n_geometry == 1 and n_flexure >= 1
+    sidecar.write_text(text)
+    built = load_model(sidecar)
+    c0, k = built.description.actuator_force_per_volt, built.dynamics.flexure_stiffness
+    np.testing.assert_allclose(c0, 1.1 * model.description.actuator_force_per_volt, rtol=1e-12)
+    assert (k != model.dynamics.flexure_stiffness).any()
+    params = {**{f"actuator_force_constant[{i + 1}]": float(v) for i, v in enumerate(c0)},
+              **{f"flexure_stiffness[{i + 1}]": float(v) for i, v in enumerate(k)}}
+    fmu, contact, _, mech = _fmu_steps(built_fmus["sfb_mechanics"], params)
+    reference = _del_reference(built, model.statics.standing_equilibrium.q, contact, mech)
+    np.testing.assert_allclose(fmu, reference, rtol=0, atol=1e-9)
+    nominal, _, _, _ = _fmu_steps(built_fmus["sfb_mechanics"], {})
+    assert np.abs(fmu - nominal).max() > 1e3 * 1e-9  # and the difference is not within the tolerance

@@ -35,6 +35,8 @@ UNITS: dict[str, UnitDef] = {
     "N/mm": UnitDef({"kg": 1, "s": -2}, 1e3),
     "s/m": UnitDef({"s": 1, "m": -1}),
     "N.mm": UnitDef({"kg": 1, "m": 2, "s": -2}, 1e-3),
+    "N.mm/rad": UnitDef({"kg": 1, "m": 2, "s": -2, "rad": -1}, 1e-3),
+    "N/V": UnitDef({"m": -1, "s": 1, "A": 1}),
     "V": UnitDef(_VOLT),
     "V/s": UnitDef({**_VOLT, "s": -4}),
     "V/mm": UnitDef({"kg": 1, "m": 1, "s": -3, "A": -1}, 1e3),
