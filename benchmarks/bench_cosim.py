@@ -53,7 +53,7 @@ def _bare_stepping(scenario: Path, workdir: Path) -> float:
     fmus = []
     for name, role in system.roles.items():
         f = open_fmu(role.path, role.md, role.interface, name, workdir, role.tolerance)
-        f.instantiate(0.0, role.parameters, [(role.vr(n), "Real", v) for n, v in role.input_starts.items()])
+        f.instantiate(0.0, role.parameters, role.start_values(role.input_starts))
         fmus.append((f, role.ratio, role.step))
     H = sc.spec.master.step
     t0 = time.perf_counter()

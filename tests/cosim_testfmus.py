@@ -59,6 +59,9 @@ class Var:
     max: float | None = None
     initial: str | None = None  # FMI 2 `initial` of an output ("exact": its start value is settable)
     variability: str | None = None  # FMI 2 variability of an input ("discrete": set in event mode only, ME)
+    dims: int | str | None = None  # FMI 3 array: its size, or the name of the structural parameter that sizes it
+    items: tuple[str, ...] | None = None  # Enumeration: its items' names, valued 1, 2, ... (type `enum_type`)
+    enum_type: str = "Mode"
 
 
 def vec(base: str, n: int, causality: str, unit: str | None, start: float | None = 0.0, deps=None, type="Real"):
@@ -68,6 +71,11 @@ def vec(base: str, n: int, causality: str, unit: str | None, start: float | None
 def _cname(name: str) -> str:
     return re.sub(r"\W", "_", name.replace("]", ""))
 
+
+# type codes of the runtimes' TYPE table
+TYPE_CODES = {"Real": 0, "Float64": 0, "Float32": 1, "Int8": 2, "UInt8": 3, "Int16": 4, "UInt16": 5, "Int32": 6,
+              "Integer": 6, "UInt32": 7, "Int64": 8, "UInt64": 9, "Boolean": 10, "String": 11, "Enumeration": 12}
+_TYPE_ENUM = ("enum { T_F64, T_F32, T_I8, T_U8, T_I16, T_U16, T_I32, T_U32, T_I64, T_U64, T_BOOL, T_STR, T_ENUM };\n")
 
 # the model's macros and hooks, shared by both runtimes (the Inst struct comes before it)
 _MODEL_GLUE = r"""
@@ -103,6 +111,7 @@ typedef struct { fmi2Boolean newDiscreteStatesNeeded, terminateSimulation,
 typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time;
   const fmi2CallbackFunctions* cb; char name[128]; char* s[NR + 1]; int me, event_mode; } Inst;
 static const int DISCRETE_INPUT[NR + 1] = { DISCRETE_INPUTS 0 };
+static const int TYPE[NV + 1] = { TYPES 0 };  /* the declared type of each value reference (T_*) */
 #define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
 """ + _MODEL_GLUE + r"""const char* fmi2GetTypesPlatform(void) { return "default"; }
 const char* fmi2GetVersion(void) { return "2.0"; }
@@ -120,25 +129,32 @@ int fmi2EnterInitializationMode(void* c) { return 0; }
 int fmi2ExitInitializationMode(void* c) { model_init((Inst*)c); outputs((Inst*)c); return 0; }
 int fmi2Terminate(void* c) { return 0; }
 int fmi2Reset(void* c) { return 0; }
-int fmi2GetReal(void* c, const fmi2ValueReference vr[], size_t n, double v[]) {
-  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
+static int wrong(Inst* m, const char* call, unsigned vr, const char* why) {
+  if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logStatusError", "%s: value reference %u %s", call, vr, why);
+  return 3; }
+/* each call checks the type it moves, as a real FMU does: the master must pick the right one */
+#define ACCESS2(NAME, CT, CODE, CODE2) \
+int fmi2Get##NAME(void* c, const fmi2ValueReference vr[], size_t n, CT v[]) { \
+  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { \
+    if (vr[i] >= NR || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return wrong(m, "fmi2Get" #NAME, vr[i], "is not of this type"); \
+    v[i] = (CT)m->r[vr[i]]; } \
+  return 0; } \
+int fmi2Set##NAME(void* c, const fmi2ValueReference vr[], size_t n, const CT v[]) { \
+  Inst* m = c; for (size_t i = 0; i < n; i++) { \
+    if (vr[i] >= NR || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return wrong(m, "fmi2Set" #NAME, vr[i], "is not of this type"); \
+    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]])  /* FMI 2.0 ME: only in event mode */ \
+      return wrong(m, "fmi2Set" #NAME, vr[i], "is a discrete input set in continuous-time mode"); \
+    m->r[vr[i]] = (double)v[i]; } \
   return 0; }
-int fmi2SetReal(void* c, const fmi2ValueReference vr[], size_t n, const double v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3;
-    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]]) {  /* FMI 2.0 ME: only in event mode */
-      if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logStatusError",
-          "fmi2SetReal: discrete input %u set in continuous-time mode", vr[i]);
-      return 3; }
-    m->r[vr[i]] = v[i]; }
-  return 0; }
-int fmi2GetInteger(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
-int fmi2SetInteger(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
-int fmi2GetBoolean(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
-int fmi2SetBoolean(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
+ACCESS2(Real, double, T_F64, T_F64)
+ACCESS2(Integer, int, T_I32, T_ENUM)
+ACCESS2(Boolean, int, T_BOOL, T_BOOL)
 int fmi2GetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->s[vr[i]] ? m->s[vr[i]] : ""; } return 0; }
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR || TYPE[vr[i]] != T_STR) return wrong(m, "fmi2GetString", vr[i], "is not a String");
+    v[i] = m->s[vr[i]] ? m->s[vr[i]] : ""; } return 0; }
 int fmi2SetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; free(m->s[vr[i]]); m->s[vr[i]] = strdup(v[i]); } return 0; }
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR || TYPE[vr[i]] != T_STR) return wrong(m, "fmi2SetString", vr[i], "is not a String");
+    free(m->s[vr[i]]); m->s[vr[i]] = strdup(v[i]); } return 0; }
 static void rhs(Inst* m, const double* x, double* k) {
   double save[NX + 1]; memcpy(save, m->x, sizeof save); memcpy(m->x, x, sizeof save);
   model_derivatives(m); memcpy(k, m->dx, sizeof save); memcpy(m->x, save, sizeof save); }
@@ -192,25 +208,45 @@ FMI3_RUNTIME = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; } Inst;
-""" + _MODEL_GLUE + r"""const char* fmi3GetVersion(void) { return "3.0"; }
+typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; char* s[NR + 1]; } Inst;
+static const int OFF[NV + 1] = { OFFSETS 0 };  /* value reference -> first slot in r */
+static const int SIZE[NV + 1] = { SIZES 0 };  /* value reference -> number of elements (arrays) */
+static const int TYPE[NV + 1] = { TYPES 0 };
+#define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
+""" + _MODEL_GLUE + r"""/* each call checks the type it moves and the number of values, as a real FMU does */
+#define ACCESS3(NAME, CT, CODE, CODE2) \
+int fmi3Get##NAME(void* c, const uint32_t vr[], size_t n, CT v[], size_t nv) { \
+  Inst* m = c; outputs(m); size_t k = 0; \
+  for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return 3; \
+    for (int j = 0; j < SIZE[vr[i]]; j++) { if (k >= nv) return 3; v[k++] = (CT)m->r[OFF[vr[i]] + j]; } } \
+  return k == nv ? 0 : 3; } \
+int fmi3Set##NAME(void* c, const uint32_t vr[], size_t n, const CT v[], size_t nv) { \
+  Inst* m = c; size_t k = 0; \
+  for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return 3; \
+    for (int j = 0; j < SIZE[vr[i]]; j++) { if (k >= nv) return 3; m->r[OFF[vr[i]] + j] = (double)v[k++]; } } \
+  return k == nv ? 0 : 3; }
+ACCESS3(Float64, double, T_F64, T_F64) ACCESS3(Float32, float, T_F32, T_F32)
+ACCESS3(Int8, int8_t, T_I8, T_I8) ACCESS3(UInt8, uint8_t, T_U8, T_U8) ACCESS3(Int16, int16_t, T_I16, T_I16)
+ACCESS3(UInt16, uint16_t, T_U16, T_U16) ACCESS3(Int32, int32_t, T_I32, T_I32) ACCESS3(UInt32, uint32_t, T_U32, T_U32)
+ACCESS3(Int64, int64_t, T_I64, T_ENUM) ACCESS3(UInt64, uint64_t, T_U64, T_U64) ACCESS3(Boolean, bool, T_BOOL, T_BOOL)
+int fmi3GetString(void* c, const uint32_t vr[], size_t n, const char* v[], size_t nv) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || TYPE[vr[i]] != T_STR) return 3;
+    v[i] = m->s[OFF[vr[i]]] ? m->s[OFF[vr[i]]] : ""; } return 0; }
+int fmi3SetString(void* c, const uint32_t vr[], size_t n, const char* const v[], size_t nv) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || TYPE[vr[i]] != T_STR) return 3;
+    free(m->s[OFF[vr[i]]]); m->s[OFF[vr[i]]] = strdup(v[i]); } return 0; }
+const char* fmi3GetVersion(void) { return "3.0"; }
 int fmi3SetDebugLogging(void* c, bool l, size_t n, const char* cat[]) { return 0; }
 void* fmi3InstantiateCoSimulation(const char* name, const char* token, const char* res, bool vis,
     bool log, bool evm, bool early, const uint32_t* req, size_t nreq, void* env, void* logm, void* upd) {
   Inst* m = calloc(1, sizeof(Inst));
   START_VALUES
   model_init(m); return m; }
-void fmi3FreeInstance(void* c) { free(c); }
+void fmi3FreeInstance(void* c) { Inst* m = c; for (int i = 0; i <= NR; i++) free(m->s[i]); free(c); }
 int fmi3EnterInitializationMode(void* c, bool td, double tol, double t0, bool sd, double t1) {
   ((Inst*)c)->time = t0; return 0; }
 int fmi3ExitInitializationMode(void* c) { model_init((Inst*)c); outputs((Inst*)c); return 0; }
 int fmi3Terminate(void* c) { return 0; }
-int fmi3GetFloat64(void* c, const uint32_t vr[], size_t n, double v[], size_t nv) {
-  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
-  return 0; }
-int fmi3SetFloat64(void* c, const uint32_t vr[], size_t n, const double v[], size_t nv) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; m->r[vr[i]] = v[i]; }
-  return 0; }
 int fmi3DoStep(void* c, double t, double h, bool noSet, bool* ev, bool* term, bool* early, double* last) {
   Inst* m = c; *ev = false; *term = false; *early = false;
   if (V(fail_at) >= 0 && t >= V(fail_at) - 1e-12) { *last = t; return 3; }
@@ -246,19 +282,33 @@ def build_test_fmu(
     build = out_dir / f"{model_id}_src"
     build.mkdir(parents=True, exist_ok=True)
     index = {v.name: i for i, v in enumerate(variables)}
-    first_output = next(i for i, v in enumerate(variables) if v.causality == "output")
-    defines = [f"#define VR_{_cname(v.name)} {i}" for i, v in enumerate(variables)]
-    starts = "\n  ".join(
-        (f"m->s[{i}] = strdup({json.dumps(v.start)});" if v.type == "String" else f"m->r[{i}] = {v.start!r};")
-        for i, v in enumerate(variables) if v.start is not None)
+    sizes = [_size(v, variables) for v in variables]
+    if fmi == 2:
+        assert all(n == 1 for n in sizes), "FMI 2 has no arrays: declare vectors of scalars (vec)"
+    offsets = [sum(sizes[:i]) for i in range(len(variables))]
+    first_output = offsets[next(i for i, v in enumerate(variables) if v.causality == "output")]
+    defines = [f"#define VR_{_cname(v.name)} {offsets[i]}" for i, v in enumerate(variables)]
+    defines += [f"#define VR_{_cname(v.name)}_1 {offsets[i]}" for i, v in enumerate(variables) if v.dims is not None]
+    starts = []
+    for i, v in enumerate(variables):
+        if v.start is None:
+            continue
+        if v.type == "String":
+            starts.append(f"m->s[{offsets[i]}] = strdup({json.dumps(v.start)});")
+            continue
+        values = list(v.start) if isinstance(v.start, (list, tuple)) else [v.start] * sizes[i]
+        starts += [f"m->r[{offsets[i] + j}] = {float(x)!r};" for j, x in enumerate(values)]
     header = "\n".join(
-        [f"#define NR {len(variables)}", f"#define NX {n_states}", f"#define SUBSTEPS {substeps}",
-         f"#define FIRST_OUTPUT {first_output}", *defines]
+        [f"#define NR {sum(sizes)}", f"#define NV {len(variables)}", f"#define NX {n_states}", f"#define SUBSTEPS {substeps}",
+         f"#define FIRST_OUTPUT {first_output}", _TYPE_ENUM, *defines]
     )
     runtime = FMI2_RUNTIME if fmi == 2 else FMI3_RUNTIME
+    discrete_inputs = "".join(f"{int(v.variability == 'discrete' or TYPE_CODES[v.type] != 0)}, " for v in variables)
     for key, text in {"MODEL_INIT": init, "MODEL_DERIVATIVES": derivatives, "MODEL_OUTPUTS": outputs,
-                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": starts,
-                      "DISCRETE_INPUTS": "".join(f"{int(v.variability == 'discrete')}, " for v in variables)}.items():
+                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": "\n  ".join(starts),
+                      "DISCRETE_INPUTS": discrete_inputs, "OFFSETS": "".join(f"{o}, " for o in offsets),
+                      "SIZES": "".join(f"{n}, " for n in sizes),
+                      "TYPES": "".join(f"{TYPE_CODES[v.type]}, " for v in variables)}.items():
         runtime = runtime.replace(key, text)
     # fmpy binds every function of the FMI API; the ones these FMUs do not need return fmi2Error.
     from fmpy.fmi2 import FMU2Model, FMU2Slave
@@ -266,7 +316,9 @@ def build_test_fmu(
 
     prefix = "fmi2" if fmi == 2 else "fmi3"
     api = sorted({n for cls in ((FMU2Model, FMU2Slave) if fmi == 2 else (FMU3Slave,)) for n in dir(cls) if n.startswith(prefix)})
-    stubs = "\n".join(f"int {n}(void) {{ return 3; }}" for n in api if not re.search(rf"\b{n}\(", runtime))
+    generated = {f"{prefix}{op}{name}" for name in re.findall(r"ACCESS[23]\((\w+),", runtime) for op in ("Get", "Set")}
+    stubs = "\n".join(f"int {n}(void) {{ return 3; }}" for n in api
+                       if n not in generated and not re.search(rf"\b{n}\(", runtime))
     src = build / f"{model_id}.c"
     src.write_text(header + "\n" + runtime + "\n" + stubs + "\n")
     platform = "linux64" if fmi == 2 else "x86_64-linux"
@@ -280,6 +332,40 @@ def build_test_fmu(
         z.write(so, f"binaries/{platform}/{model_id}.so")
         z.write(src, f"sources/{model_id}.c")
     return fmu
+
+
+def _size(v: Var, variables: list[Var]) -> int:
+    if v.dims is None:
+        return 1
+    if isinstance(v.dims, int):
+        return v.dims
+    return int(next(w.start for w in variables if w.name == v.dims))
+
+
+def _start_text(v: Var) -> str:
+    """A start value as modelDescription.xml writes it (arrays: the elements, space-separated)."""
+    if v.type == "String":
+        return str(v.start)
+    values = list(v.start) if isinstance(v.start, (list, tuple)) else [v.start]
+    if v.type == "Boolean":
+        return " ".join("true" if x else "false" for x in values)
+    if v.type in ("Real", "Float64", "Float32"):
+        return " ".join(repr(float(x)) for x in values)
+    return " ".join(str(int(x)) for x in values)
+
+
+def _enumeration_types(variables: list[Var], fmi: int) -> str:
+    types = {}
+    for v in variables:
+        if v.type == "Enumeration":
+            types[v.enum_type] = "".join(f'<Item name="{n}" value="{i}"/>' for i, n in enumerate(v.items, 1))
+    if not types:
+        return ""
+    if fmi == 2:
+        return "<TypeDefinitions>" + "".join(f'<SimpleType name="{n}"><Enumeration>{items}</Enumeration></SimpleType>'
+                                             for n, items in types.items()) + "</TypeDefinitions>"
+    return "<TypeDefinitions>" + "".join(f'<EnumerationType name="{n}">{items}</EnumerationType>'
+                                         for n, items in types.items()) + "</TypeDefinitions>"
 
 
 def _model_description(model_id, variables, index, n_states, fmi, interfaces, unit_defs) -> str:
@@ -300,13 +386,14 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
             initial = f' initial="{v.initial}"' if v.initial else (
                 ' initial="exact"' if v.causality in ("parameter", "local") else "")
             unit = f' unit="{v.unit}"' if v.unit else ""
-            start = (f' start="{v.start!r}"' if v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
+            start = (f' start="{_start_text(v)}"' if v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
                      else "")
             if v.type == "String":
                 start = f' start="{v.start}"'
             bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
+            declared = f' declaredType="{v.enum_type}"' if v.type == "Enumeration" else ""
             sv.append(f'<ScalarVariable name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
-                      f'{variability}{initial}><{v.type}{unit}{start}{bounds}/></ScalarVariable>')
+                      f'{variability}{initial}><{v.type}{declared}{unit}{start}{bounds}/></ScalarVariable>')
         outs = []
         for v in outputs:
             deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d] + 1) for d in v.deps)}"'
@@ -329,17 +416,26 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
         return (
             f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="2.0" modelName="{model_id}" '
             f'guid="{token}" variableNamingConvention="structured" numberOfEventIndicators="0">{kinds}'
-            f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(sv)}</ModelVariables>'
-            f'<ModelStructure><Outputs>{"".join(outs)}</Outputs>{derivs}</ModelStructure></fmiModelDescription>'
+            f'<UnitDefinitions>{"".join(units)}</UnitDefinitions>{_enumeration_types(variables, 2)}'
+            f'<ModelVariables>{"".join(sv)}</ModelVariables><ModelStructure><Outputs>{"".join(outs)}</Outputs>{derivs}</ModelStructure></fmiModelDescription>'
         )
     fv = [f'<Float64 name="time" valueReference="{len(variables)}" causality="independent" variability="continuous"/>']
-    for v in variables:
-        variability = ' variability="fixed"' if v.causality == "parameter" else ""
-        unit = f' unit="{v.unit}"' if v.unit else ""
-        start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
-        kind = "Float32" if v.type == "Float32" else "Float64"  # the runtime keeps doubles; the type is declared
+    for v in variables:  # the runtime keeps doubles (and strings); the type is declared and checked by each call
+        kind = "Float64" if v.type == "Real" else v.type
+        variability = (' variability="fixed"' if v.causality in ("parameter", "structuralParameter") else
+                       ' variability="discrete"' if kind not in ("Float64", "Float32") or v.variability == "discrete" else "")
+        unit = f' unit="{v.unit}"' if v.unit and kind in ("Float64", "Float32") else ""
+        declared = f' declaredType="{v.enum_type}"' if kind == "Enumeration" else ""
+        shows_start = v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
+        initial = f' initial="{v.initial}"' if v.initial else ""
+        start = f' start="{_start_text(v)}"' if shows_start and kind != "String" else ""
+        bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
+        inner = f'<Start value="{v.start}"/>' if kind == "String" and shows_start else ""
+        if v.dims is not None:
+            inner += (f'<Dimension start="{v.dims}"/>' if isinstance(v.dims, int)
+                      else f'<Dimension valueReference="{index[v.dims]}"/>')
         fv.append(f'<{kind} name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
-                  f'{variability}{unit}{start}/>')
+                  f'{variability}{initial}{declared}{unit}{start}{bounds}' + (f'>{inner}</{kind}>' if inner else '/>'))
     outs = []
     for v in outputs:
         deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d]) for d in v.deps)}"'
@@ -350,7 +446,8 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
         + (f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
            if "cs" in interfaces else "")
         + (f'<ScheduledExecution modelIdentifier="{model_id}"/>' if "se" in interfaces else "")
-        + f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(fv)}</ModelVariables>'
+        + f'<UnitDefinitions>{"".join(units)}</UnitDefinitions>{_enumeration_types(variables, 3)}'
+        f'<ModelVariables>{"".join(fv)}</ModelVariables>'
         f'<ModelStructure>{"".join(outs)}</ModelStructure></fmiModelDescription>'
     )
 

@@ -10,11 +10,13 @@ from __future__ import annotations
 
 import math
 import shutil
-from ctypes import byref
+from ctypes import byref, c_uint32
 from pathlib import Path
 
 import numpy as np
 from fmpy import extract
+
+from hamr_cosim.cosim.fmitypes import EXACT_IN_DOUBLE, FLOAT, STRING, fmi_type
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -52,41 +54,72 @@ class RunningFMU:
     def __init__(self, path: Path, md, instance_name: str, workdir: Path):
         self.path, self.md, self.name = path, md, instance_name
         self.log = _LogSink()
+        self.major = int(str(md.fmiVersion).split(".")[0])
         self.unzipdir = Path(extract(str(path), unzipdir=str(workdir / instance_name)))
         self.fmu = None
 
-    # parameters: list of (valueReference, type, value) in the FMU's own units
+    # parameters: list of (valueReference, type, value) in the FMU's own units; an FMI 3 array's
+    # value is the list of its elements (row-major)
     def set_start_values(self, values) -> None:
         for vr, typ, value in values:
-            if typ in ("Real", "Float64"):
-                self._set_real([vr], [float(value)])
-            elif typ in ("Integer", "Int32", "Int64", "Enumeration"):
-                self._set_int([vr], [int(value)])
-            elif typ == "Boolean":
-                self.fmu.setBoolean([vr], [bool(value)])
-            elif typ == "String":
-                self.fmu.setString([vr], [str(value)])
+            elements = value if isinstance(value, (list, tuple)) else [value]
+            t = fmi_type(self.major, typ)
+            if t.kind == STRING:
+                buf = (t.ctype * len(elements))(*[str(v).encode("utf-8") for v in elements])
+            else:
+                buf = (t.ctype * len(elements))(*[t.ctype(v).value if t.kind != FLOAT else float(v) for v in elements])
+            self._fmi_set(t, (c_uint32 * 1)(vr), 1, buf, len(elements))
+
+    def _fmi_set(self, t, vr, n_vr, buf, n_values) -> None:
+        call = getattr(self.fmu, f"fmi{self.major}Set{t.call}")
+        if self.major == 2:
+            call(self.fmu.component, vr, n_vr, buf)
+        else:
+            call(self.fmu.component, vr, n_vr, buf, n_values)
+
+    def _fmi_get(self, t, vr, n_vr, buf, n_values) -> None:
+        call = getattr(self.fmu, f"fmi{self.major}Get{t.call}")
+        if self.major == 2:
+            call(self.fmu.component, vr, n_vr, buf)
+        else:
+            call(self.fmu.component, vr, n_vr, buf, n_values)
 
     # Fast exchange: value-reference and value buffers built once, so a communication point costs
-    # one FMI call per direction instead of fmpy's per-call array building.
-    def bind_io(self, in_vrs: list[int], out_vrs: list[int]) -> None:
-        from ctypes import c_double, c_uint32
+    # one FMI call per type and direction instead of fmpy's per-call array building. A port is
+    # (valueReference, type, element index, array size): the values are a float64 vector with one
+    # entry per port, and an FMI 3 array is moved whole (every element of an input array is a port:
+    # the system checks it).
+    def bind_io(self, in_ports: list[tuple], out_ports: list[tuple]) -> None:
+        self._n_in, self._n_out = len(in_ports), len(out_ports)
+        self.in_values = np.zeros(self._n_in)
+        self.out_values = np.zeros(self._n_out)
+        self._in_groups = self._groups(in_ports)
+        self._out_groups = self._groups(out_ports)
+        self._in_vrs = [p[0] for p in in_ports]
 
-        self._n_in, self._n_out = len(in_vrs), len(out_vrs)
-        self._in_vr = (c_uint32 * max(self._n_in, 1))(*in_vrs)
-        self._out_vr = (c_uint32 * max(self._n_out, 1))(*out_vrs)
-        self._in_buf = (c_double * max(self._n_in, 1))()
-        self._out_buf = (c_double * max(self._n_out, 1))()
-        self.in_values = np.ctypeslib.as_array(self._in_buf)[: self._n_in]
-        self.out_values = np.ctypeslib.as_array(self._out_buf)[: self._n_out]
+    def _groups(self, ports) -> list["_TypedBuffer"]:
+        by_type: dict[str, list[int]] = {}
+        for pos, (_, typ, _, _) in enumerate(ports):
+            by_type.setdefault(typ, []).append(pos)
+        return [_TypedBuffer(fmi_type(self.major, typ), [ports[p] for p in positions], positions)
+                for typ, positions in by_type.items()]
 
     def push_inputs(self) -> None:
         """Send `in_values` (already filled) to the bound inputs."""
-        self._raw_set(self._in_vr, self._n_in, self._in_buf)
+        for g in self._in_groups:
+            g.values[g.slots] = self.in_values[g.positions]
+            self._fmi_set(g.type, g.vr, g.n_vr, g.buf, g.n_values)
 
     def pull_outputs(self) -> np.ndarray:
         """Read the bound outputs into `out_values` (a view: copy it out before the next read)."""
-        self._raw_get(self._out_vr, self._n_out, self._out_buf)
+        for g in self._out_groups:
+            self._fmi_get(g.type, g.vr, g.n_vr, g.buf, g.n_values)
+            got = g.values[g.slots]
+            if g.wide and np.any(np.abs(got.astype(float)) > EXACT_IN_DOUBLE):
+                bad = g.names[int(np.flatnonzero(np.abs(got.astype(float)) > EXACT_IN_DOUBLE)[0])]
+                raise RuntimeError(f"the {g.type.name} output with value reference {bad} is beyond 2**53: "
+                                   "the master exchanges and records integers exactly only up to 2**53")
+            self.out_values[g.positions] = got
         return self.out_values
 
     def close(self) -> None:
@@ -101,6 +134,29 @@ class RunningFMU:
                 pass
             self.fmu = None
         shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+
+class _TypedBuffer:
+    """The ports of one FMI type: their distinct value references and a C buffer of all their
+    elements; `slots` are the buffer entries of the ports at `positions` of the values vector."""
+
+    def __init__(self, t, ports, positions):
+        self.type = t
+        vrs, offsets = [], {}
+        n = 0
+        for vr, _, _, size in ports:
+            if vr not in offsets:
+                offsets[vr] = n
+                vrs.append(vr)
+                n += size
+        self.vr = (c_uint32 * max(len(vrs), 1))(*vrs)
+        self.n_vr, self.n_values = len(vrs), n
+        self.buf = (t.ctype * max(n, 1))()
+        self.values = np.ctypeslib.as_array(self.buf)
+        self.slots = np.array([offsets[vr] + index for vr, _, index, _ in ports], dtype=int)
+        self.positions = np.array(positions, dtype=int)
+        self.names = [vr for vr, _, _, _ in ports]
+        self.wide = t.kind != FLOAT and t.hi > 2**53
 
 
 class CoSim2(RunningFMU):
@@ -138,27 +194,15 @@ class CoSim2(RunningFMU):
         self.set_start_values(inputs)
         self.fmu.exitInitializationMode()
 
-    def _set_real(self, vrs, values):
-        self.fmu.setReal(vrs, values)
-
-    def _set_int(self, vrs, values):
-        self.fmu.setInteger(vrs, values)
-
     def set_real(self, vrs, values) -> None:
         self.fmu.setReal(vrs, values)
 
     def get_real(self, vrs) -> list[float]:
         return self.fmu.getReal(vrs)
 
-    def _raw_set(self, vr, n, buf) -> None:
-        self.fmu.fmi2SetReal(self.fmu.component, vr, n, buf)
-
     def set_input_derivatives(self, vrs, slopes) -> None:
         """First derivatives (per s) of Real inputs for the next step (canInterpolateInputs)."""
         self.fmu.setRealInputDerivatives(list(vrs), [1] * len(vrs), [float(v) for v in slopes])
-
-    def _raw_get(self, vr, n, buf) -> None:
-        self.fmu.fmi2GetReal(self.fmu.component, vr, n, buf)
 
     def step(self, t: float, h: float) -> None:
         self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
@@ -176,23 +220,11 @@ class CoSim3(RunningFMU):
         self.set_start_values(inputs)
         self.fmu.exitInitializationMode()
 
-    def _set_real(self, vrs, values):
-        self.fmu.setFloat64(vrs, values)
-
-    def _set_int(self, vrs, values):
-        self.fmu.setInt32(vrs, values)
-
     def set_real(self, vrs, values) -> None:
         self.fmu.setFloat64(vrs, values)
 
     def get_real(self, vrs) -> list[float]:
         return self.fmu.getFloat64(vrs)
-
-    def _raw_set(self, vr, n, buf) -> None:
-        self.fmu.fmi3SetFloat64(self.fmu.component, vr, n, buf, n)
-
-    def _raw_get(self, vr, n, buf) -> None:
-        self.fmu.fmi3GetFloat64(self.fmu.component, vr, n, buf, n)
 
     def step(self, t: float, h: float) -> None:
         _, terminate, early, last = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
@@ -245,10 +277,12 @@ class ModelExchange2(CoSim2):
         self.fmu.enterContinuousTimeMode()
         self.time = start_time
 
-    def bind_io(self, in_vrs: list[int], out_vrs: list[int]) -> None:
-        super().bind_io(in_vrs, out_vrs)
-        variability = {v.valueReference: v.variability for v in self.md.modelVariables}
-        self._discrete_in = np.array([variability.get(vr) == "discrete" for vr in in_vrs], bool)
+    def bind_io(self, in_ports: list[tuple], out_ports: list[tuple]) -> None:
+        super().bind_io(in_ports, out_ports)
+        variables = {v.valueReference: v for v in self.md.modelVariables}
+        # FMI: only Real/Float variables can be continuous; the other types are discrete
+        self._discrete_in = np.array([variables[vr].variability == "discrete" or fmi_type(self.major, typ).kind != FLOAT
+                                      for vr, typ, _, _ in in_ports], bool)
         self._pushed = None
 
     def push_inputs(self) -> None:

@@ -86,8 +86,9 @@ class _Slot:
     """One FMU in the loop with its exchange index arrays."""
 
     def __init__(self, role, fmu, in_vrs, src_idx, delayed, factor, out_vrs, out_slice, extrapolated=None,
-                 src_ratio=None):
+                 src_ratio=None, in_ports=(), out_ports=()):
         self.role, self.fmu = role, fmu
+        self.in_ports, self.out_ports = list(in_ports), list(out_ports)
         self.in_vrs, self.src_idx, self.delayed, self.factor = in_vrs, src_idx, delayed, factor
         self.out_vrs, self.out_slice = out_vrs, out_slice
         self.any_delayed = bool(delayed.any()) if len(delayed) else False
@@ -151,10 +152,11 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
             slot = _Slot(
                 role, None,
                 in_vrs=[role.vr(ln.dst) for ln, _ in slot_inputs],
+                in_ports=[role.port(ln.dst) for ln, _ in slot_inputs],
                 src_idx=np.array([i for _, i in slot_inputs], dtype=int),
                 delayed=np.array([ln.delay for ln, _ in slot_inputs], dtype=bool),
                 factor=np.array([ln.factor for ln, _ in slot_inputs]),
-                out_vrs=[role.vr(n) for n in out_names], out_slice=sl,
+                out_vrs=[role.vr(n) for n in out_names], out_ports=[role.port(n) for n in out_names], out_slice=sl,
                 extrapolated=[ln.extrapolate for ln, _ in slot_inputs],
                 src_ratio=[system.roles[ln.src_role].ratio for ln, _ in slot_inputs],
             )
@@ -162,9 +164,8 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
             slots.append(slot)
             try:
                 slot.fmu = open_fmu(role.path, role.md, role.interface, name, workdir, role.tolerance)
-                starts = [(role.vr(n), "Real", v) for n, v in role.input_starts.items()]
-                slot.fmu.instantiate(t0, role.parameters, starts)
-                slot.fmu.bind_io(slot.in_vrs, slot.out_vrs)
+                slot.fmu.instantiate(t0, role.parameters, role.start_values(role.input_starts))
+                slot.fmu.bind_io(slot.in_ports, slot.out_ports)
             except Exception as err:  # noqa: BLE001 - any FMI/fmpy failure is reported, not raised
                 raise _failure(slot, t0, err) from None
         step_order = [s for name in system.roles for s in slots if s.role.name == name]

@@ -8,7 +8,12 @@ Nothing is instantiated here (so `hamr-cosim validate` is cheap); every problem 
   different types or incompatible units (scale-only differences are converted), vectors of
   different sizes, an input fed twice;
 * inputs left unconnected with neither a start value in the FMU nor a value in the scenario;
-* parameters that do not exist, are not parameters, or get a value of the wrong type;
+* parameters and constant inputs that do not exist, are not parameters (inputs), or get a value
+  that is not of the variable's type (`fmitypes`: an Integer takes whole numbers, a Boolean true
+  or false, an Enumeration an item's name or value) or lies outside its type's range or the
+  min/max the model description declares;
+* FMI 3 arrays by their dimensions: a value list of the wrong length, an input array partly
+  connected (it is set whole), a structural parameter set (the master keeps the declared sizes);
 * algebraic loops: a cycle of direct feedthrough (ModelStructure dependencies; none declared means
   "depends on every input", as FMI says) through connections without `delay = true`.
 """
@@ -24,13 +29,12 @@ from pathlib import Path
 import fmpy
 from fmpy.model_description import read_model_description
 
+from hamr_cosim.cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type, is_float
 from hamr_cosim.cosim.units import Unit, conversion, unit_table, variable_unit
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import ENDPOINT, LoadedScenario
 
-REAL_TYPES = ("Real", "Float64")
 ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
-INTEGER_RANGES = {"Integer": (-2**31, 2**31 - 1), "Int32": (-2**31, 2**31 - 1), "Int64": (-2**63, 2**63 - 1)}  # FMI's C types
 RESULTS_BUFFER_BYTES = 256 * 2**20  # the rows of one output.flush_s, buffered twice (results file and recording)
 
 
@@ -43,17 +47,39 @@ class Role:
     fmi_major: int
     variables: dict  # name -> fmpy ModelVariable
     units: dict[str, Unit]
-    inputs: list[str]  # Real inputs, in value-reference order of the model description
+    inputs: list[str]  # inputs (FMI 3 arrays by their elements), in model-description order
     outputs: list[str]
     feedthrough: dict[str, set[str]]  # output -> the inputs it depends on directly
     step: float
     ratio: int
     tolerance: float
-    parameters: list[tuple[int, str, object]] = field(default_factory=list)  # (vr, type, value)
-    input_starts: dict[str, float] = field(default_factory=dict)  # unconnected inputs -> value
+    parameters: list[tuple[int, str, object]] = field(default_factory=list)  # (vr, type, value or array's list)
+    input_starts: dict[str, object] = field(default_factory=dict)  # unconnected inputs -> value
+    elements: dict[str, tuple[str, int, int]] = field(default_factory=dict)  # FMI 3 array element -> (array, index, size)
+    parameter_values: dict[str, object] = field(default_factory=dict)  # variable or element -> value
 
     def vr(self, name: str) -> int:
         return self.variables[name].valueReference
+
+    def port(self, name: str) -> tuple[int, str, int, int]:
+        """(valueReference, FMI type, index in its array, array size) of a variable or an array element."""
+        var = self.variables[name]
+        _, index, size = self.elements.get(name, (name, 0, 1))
+        return var.valueReference, var.type, index, size
+
+    def start_values(self, values: dict) -> list[tuple[int, str, object]]:
+        """(vr, type, value) to set before initialisation, an FMI 3 array's elements gathered into
+        one list (the array is set whole; elements not in `values` keep their declared start)."""
+        out: dict[int, list] = {}
+        for name, value in values.items():
+            var = self.variables[name]
+            if name not in self.elements:
+                out[var.valueReference] = [var.valueReference, var.type, value]
+                continue
+            _, index, size = self.elements[name]
+            entry = out.setdefault(var.valueReference, [var.valueReference, var.type, _declared_starts(var, size)])
+            entry[2][index] = value
+        return [tuple(e) for e in out.values()]
 
     def unit(self, name: str) -> Unit:
         return variable_unit(self.variables[name], self.units)
@@ -112,6 +138,16 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
         if plan_file is not None:
             _set_parameter(file, role, spec.plan.parameter, str(plan_file), "plan")
 
+    for role in roles.values():
+        role.parameters = role.start_values(role.parameter_values)
+        if any(v is None for _, _, value in role.parameters if isinstance(value, list) for v in value):
+            vr = next(vr for vr, _, value in role.parameters if isinstance(value, list) and None in value)
+            var = next(v for v in role.md.modelVariables if v.valueReference == vr)
+            raise ScenarioError(file, f"fmus.{role.name}.parameters",
+                                f"some elements of the array '{var.name}' of {role.path.name} are set and it declares no "
+                                f"start value for the others (an FMI 3 array is set whole).",
+                                f"give all {len(value)} values: `{var.name} = [ … ]`.")
+
     # Inputs: each must be fed, or have a value (scenario, else the FMU's start value).
     for name, rs in spec.fmus.items():
         role = roles[name]
@@ -122,14 +158,10 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
                 if var.causality != "input":
                     raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a {var.causality}, not an input.",
                                         "give values of inputs only; parameters go under `parameters`.")
-                if var.type not in REAL_TYPES:
-                    raise ScenarioError(file, key, f"input '{n}' of {role.path.name} is {var.type}; constant inputs are Real.",
-                                        "give the value as a parameter of the FMU, or use a Real input.")
                 if (name, n) in fed:
                     raise ScenarioError(file, key, f"input '{n}' is both connected and given a constant value.",
                                         "remove it from inputs or remove the connection.")
-                _check_range(file, role, n, v, key)
-                role.input_starts[n] = float(v)
+                role.input_starts[n] = _checked_value(file, role, n, v, key)
         for iname in role.inputs:
             if (name, iname) in fed or iname in role.input_starts:
                 continue
@@ -140,6 +172,8 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
             raise ScenarioError(file, f"fmus.{name}",
                                 f"input '{iname}' of {role.path.name} is not connected and the scenario gives it no default ({shown}).",
                                 f"connect it in [[connections]] or give it a value: `inputs = {{ \"{iname}\" = … }}` under [fmus.{name}].")
+
+        _check_arrays_set_whole(file, role, fed)
 
     order = _exchange_order(file, roles, links)
     recorded = _recorded(sc, roles, links)
@@ -198,17 +232,34 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
         raise ScenarioError(file, key, f"{path.name} has no binary for this platform ({wanted}; it has {platforms or 'none'}).",
                             f"rebuild the FMU for {wanted}.")
 
+    for v in md.modelVariables:
+        if v.causality in ("input", "output") and (v.type == "Clock" or v.clocks):
+            raise ScenarioError(file, key, f"{path.name} has the clocked {v.causality} '{v.name}': the master does not "
+                                           "support FMI 3 clocks (it has no event mode to tick them in).",
+                                "use an FMU without clocks (or one exported with its clocks turned into time events).")
     variables = {v.name: v for v in md.modelVariables}
-    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
-    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    elements: dict[str, tuple[str, int, int]] = {}
+    names_of: dict[str, list[str]] = {}  # a variable -> the names the scenario gives it (an array: its elements)
+    for v in md.modelVariables:
+        if v.dimensions:  # FMI 3 array: size from <Dimension start> or its structural parameter's start
+            size = int(math.prod(v.shape))
+            names_of[v.name] = [f"{v.name}[{i}]" for i in range(1, size + 1)]
+            for i, element in enumerate(names_of[v.name]):
+                elements[element] = (v.name, i, size)
+                variables.setdefault(element, v)
+        else:
+            names_of[v.name] = [v.name]
+    inputs = [n for v in md.modelVariables if v.causality == "input" for n in names_of[v.name]]
+    outputs = [n for v in md.modelVariables if v.causality == "output" for n in names_of[v.name]]
     feedthrough: dict[str, set[str]] = {}
     input_set = set(inputs)
     for unknown in md.outputs:
-        out = unknown.variable.name
         if unknown.dependencies is None:  # FMI: no dependency list means "depends on all inputs"
-            feedthrough[out] = set(inputs)
+            depends = set(inputs)
         else:
-            feedthrough[out] = {d.name for d in unknown.dependencies if d.name in input_set}
+            depends = {n for d in unknown.dependencies for n in names_of[d.name] if n in input_set}
+        for out in names_of[unknown.variable.name]:
+            feedthrough[out] = depends
     for out in outputs:
         feedthrough.setdefault(out, set(inputs))
     if rs.direct_feedthrough == "none":  # the scenario vouches that outputs only change in doStep
@@ -220,7 +271,37 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
                                            f"not valid FMI (a BaseUnit's factor is a finite, non-zero number, its offset finite).",
                                 "correct <UnitDefinitions> in the FMU's modelDescription.xml, or use another FMU.")
     return Role(name, path, md, interface, major, variables, units, inputs, outputs, feedthrough,
-                sc.steps[name], sc.ratios[name], rs.tolerance)
+                sc.steps[name], sc.ratios[name], rs.tolerance, elements=elements)
+
+
+def _declared_starts(var, size: int) -> list:
+    """The start values of an FMI 3 array's elements (None where it declares none)."""
+    t = fmi_type(3, var.type)
+    text = str(var.start).split() if var.start is not None else []
+    if len(text) == 1:
+        text = text * size  # one start value for every element
+    if len(text) != size or t is None:
+        return [None] * size
+    parse = {FLOAT: float, INTEGER: int, ENUMERATION: int, BOOLEAN: lambda x: x in ("true", "1"), STRING: str}[t.kind]
+    return [parse(x) for x in text]
+
+
+def _check_arrays_set_whole(file: Path, role: Role, fed: set) -> None:
+    """An FMI 3 array input is set by one call with all its elements: they are all connected or all
+    constant, never a mix (the master would have no value for the rest at each step)."""
+    arrays: dict[str, list[str]] = {}
+    for element, (array, _, _) in role.elements.items():
+        if role.variables[array].causality == "input":
+            arrays.setdefault(array, []).append(element)
+    for array, names in arrays.items():
+        connected = [n for n in names if (role.name, n) in fed]
+        if connected and len(connected) < len(names):
+            given = [n for n in names if n in role.input_starts]
+            raise ScenarioError(file, f"fmus.{role.name}.inputs.{array}" if given else "connections",
+                                f"the input array '{array}' of {role.path.name} ({len(names)} elements) is partly connected "
+                                f"({', '.join(connected)}): FMI 3 sets an array whole.",
+                                f"connect all of {array}[1..{len(names)}] (a vector of {len(names)} outputs by its base name), "
+                                f"or none and give `inputs = {{ {array} = [ … ] }}`.")
 
 
 def _expand_values(file: Path, role: Role, name: str, value, key: str, want: str) -> list[tuple[str, object]]:
@@ -280,14 +361,10 @@ def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list
                 if dv.causality != "input":
                     raise ScenarioError(file, tkey, f"'{dst_role_name}.{d}' is a {dv.causality}, not an input.",
                                         "connect to an input; parameters are set under [fmus.<role>] parameters.")
-                if _type_kind(sv.type) != _type_kind(dv.type):
-                    raise ScenarioError(file, tkey, f"types differ: '{src_role_name}.{s}' is {sv.type}, '{dst_role_name}.{d}' is {dv.type}.",
-                                        "connect variables of the same type.")
-                for end, var in ((f"{src_role_name}.{s}", sv), (f"{dst_role_name}.{d}", dv)):  # both ends: Float32 too
-                    if var.type not in REAL_TYPES:
-                        raise ScenarioError(file, tkey, f"'{end}' is {var.type}; the master exchanges Real (Float64) signals only.",
-                                            "connect Real (FMI 3: Float64) variables.")
+                _check_connection_types(file, tkey, (src_role, f"{src_role_name}.{s}", sv), (dst_role, f"{dst_role_name}.{d}", dv))
                 su, du = src_role.unit(s), dst_role.unit(d)
+                if not (is_float(src_role.fmi_major, sv.type) and is_float(dst_role.fmi_major, dv.type)):
+                    su = du = Unit(None, None)  # integers, Booleans and enumerations carry no unit: the value passes as it is
                 factor = conversion(su, du)
                 if factor is None and (su.name is None or du.name is None):
                     raise ScenarioError(file, tkey,
@@ -320,14 +397,39 @@ def _interpolates_inputs(role: Role) -> bool:
     return role.fmi_major == 2 and role.interface == "cs" and bool(cs is not None and cs.canInterpolateInputs)
 
 
-def _type_kind(fmi_type: str) -> str:
-    """FMI 2 `Real` and FMI 3 `Float64` are the same kind of signal (likewise Integer/Int32)."""
-    return {"Float64": "Real", "Float32": "Real", "Int32": "Integer", "Int64": "Integer"}.get(fmi_type, fmi_type)
+def _check_connection_types(file: Path, key: str, src: tuple, dst: tuple) -> None:
+    """A connection passes a value only where the input's type holds every value of the output's
+    type exactly: the same type, or a widening (Int8 -> Int32, Int32 -> Float64, Float32 -> Float64,
+    FMI 2 Integer -> Real); an Enumeration only into the same enumeration type. Anything that
+    could round, wrap or reinterpret a value (Float64 -> Float32, Real -> Integer, Boolean -> Real,
+    Int64 -> Float64) is refused: the FMU exporting the model can convert explicitly."""
+    (src_role, src_name, sv), (dst_role, dst_name, dv) = src, dst
+    st, dt = fmi_type(src_role.fmi_major, sv.type), fmi_type(dst_role.fmi_major, dv.type)
+    for end, var, t in ((src_name, sv, st), (dst_name, dv, dt)):
+        if t is None or t.kind == STRING:
+            raise ScenarioError(file, key, f"'{end}' is {var.type}: the master exchanges numbers, Booleans and "
+                                           f"enumerations between FMUs, not {var.type} values.",
+                                "give the input a constant value under `inputs` instead, or connect another variable.")
+    same_enumeration = (st.kind == dt.kind == ENUMERATION
+                        and getattr(sv.declaredType, "name", None) == getattr(dv.declaredType, "name", None))
+    if (st.kind == ENUMERATION or dt.kind == ENUMERATION) and not same_enumeration:
+        raise ScenarioError(file, key, f"types differ: '{src_name}' is {sv.type} {getattr(sv.declaredType, 'name', '')}, "
+                                       f"'{dst_name}' is {dv.type} {getattr(dv.declaredType, 'name', '')}.",
+                            "connect an enumeration only to an input of the same enumeration type.")
+    if not same_enumeration and not dt.holds_every_value_of(st):
+        raise ScenarioError(file, key, f"types differ: '{src_name}' is {sv.type}, '{dst_name}' is {dv.type}, which cannot "
+                                       f"hold every {sv.type} value exactly.",
+                            "connect variables of the same type, or a narrower type into a wider one "
+                            "(an integer into a Real/Float64, Float32 into Float64, Int16 into Int32).")
 
 
 def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:
     for n, v in _expand_values(file, role, pname, value, key, "parameter"):
         var = role.variables[n]
+        if var.causality == "structuralParameter":
+            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a structural parameter (it sizes arrays); the "
+                                           f"master hosts the FMU with the sizes its model description declares.",
+                                "remove it, or export the FMU with the size you need as its start value.")
         settable_start = var.causality in ("output", "local") and var.initial in ("exact", "approx")
         if var.causality != "parameter" and not settable_start:  # FMI: a start value set before initialisation
             why = (f"an {var.causality} whose start value the FMU computes (initial = {var.initial or 'calculated'})"
@@ -337,59 +439,72 @@ def _set_parameter(file: Path, role: Role, pname: str, value, key: str) -> None:
                                 "start values of variables with initial = \"exact\" or \"approx\" (e.g. states).")
         if var.variability == "constant":
             raise ScenarioError(file, key, f"'{n}' of {role.path.name} is a constant.", "remove it; constants cannot be changed.")
-        ok = {
-            "Real": isinstance(v, (int, float)) and not isinstance(v, bool),
-            "Float64": isinstance(v, (int, float)) and not isinstance(v, bool),
-            "Integer": isinstance(v, int) and not isinstance(v, bool),
-            "Int32": isinstance(v, int) and not isinstance(v, bool),
-            "Boolean": isinstance(v, bool),
-            "String": isinstance(v, str),
-        }.get(var.type)
-        if not ok:
-            raise ScenarioError(file, key, f"'{n}' of {role.path.name} is {var.type}, got {v!r}.",
-                                f"give a {var.type} value in the unit the FMU declares ({role.unit(n).describe()}).")
-        if var.type == "String" and "\0" in v:
-            raise ScenarioError(file, key, f"the String '{n}' of {role.path.name} contains a NUL byte (FMI strings are C strings).",
-                                "remove the NUL (\\u0000) from the value.")
-        if var.type != "String" and var.type != "Boolean":
-            _check_range(file, role, n, v, key)
-        role.parameters = [p for p in role.parameters if p[0] != var.valueReference or p[1] != var.type]
-        role.parameters.append((var.valueReference, var.type, v))
+        role.parameter_values[n] = _checked_value(file, role, n, v, key)
 
 
-def _check_range(file: Path, role: Role, n: str, v, key: str) -> None:
-    """A number for variable n: representable in its FMI type (Integer: 32-bit signed, Real: a
-    finite double) and within the min/max the model description declares (the variable's own, else
-    its declared type's)."""
+def _checked_value(file: Path, role: Role, n: str, v, key: str):
+    """A scenario value for variable n, checked against its FMI type (`fmitypes`), the type's range
+    and the min/max the model description declares (the variable's own, else its declared type's);
+    returns what the FMU is given (an Enumeration's item name becomes its value)."""
     var = role.variables[n]
-    if var.type in INTEGER_RANGES:
-        lo, hi = INTEGER_RANGES[var.type]
-        if not lo <= v <= hi:
-            raise ScenarioError(file, key, f"{v} is outside the range of '{n}' of {role.path.name} ({var.type}: {lo} ... {hi}); "
-                                           f"it would wrap around.", f"give a value in {lo} ... {hi}.")
-    else:
+    t = fmi_type(role.fmi_major, var.type)
+    where = f"'{n}' of {role.path.name}"
+    if t is None:
+        raise ScenarioError(file, key, f"{where} is {var.type}, a type the master does not host.", "remove the value.")
+    number = isinstance(v, (int, float)) and not isinstance(v, bool)
+    if t.kind == FLOAT and not number:
+        raise ScenarioError(file, key, f"{where} is {var.type}, got {_shown(v)}.",
+                            f"give a {var.type} value (a number) in the unit the FMU declares ({role.unit(n).describe()}).")
+    if t.kind == INTEGER and not (number and isinstance(v, int)):
+        hint = f" (e.g. {int(v)})" if number and math.isfinite(v) else ""
+        raise ScenarioError(file, key, f"{where} is {var.type}, an integer; got {_shown(v)}.",
+                            f"give a whole number without a decimal point{hint}.")
+    if t.kind == BOOLEAN and not isinstance(v, bool):
+        raise ScenarioError(file, key, f"{where} is Boolean, got {_shown(v)}.", "give true or false.")
+    if t.kind == STRING:
+        if not isinstance(v, str):
+            raise ScenarioError(file, key, f"{where} is String, got {_shown(v)}.", "give the value in quotes: \"…\".")
+        if "\0" in v:
+            raise ScenarioError(file, key, f"the String {where} contains a NUL byte (FMI strings are C strings).",
+                                "remove the NUL (\\u0000) from the value.")
+        return v
+    if t.kind == ENUMERATION:
+        items = {it.name: int(it.value) for it in getattr(var.declaredType, "items", None) or []}
+        listing = ", ".join(f"\"{name}\" ({value})" for name, value in items.items())
+        if isinstance(v, str) and v in items:
+            v = items[v]
+        elif not (number and isinstance(v, int) and v in items.values()):
+            raise ScenarioError(file, key, f"{where} is the enumeration {getattr(var.declaredType, 'name', '')}; "
+                                           f"{_shown(v)} is none of its items.", f"give one of its items: {listing}.")
+    if t.kind == BOOLEAN:
+        return v
+    if t.kind in (INTEGER, ENUMERATION) and not t.lo <= v <= t.hi:
+        raise ScenarioError(file, key, f"{v} is outside the range of {where} ({var.type}: {t.lo} ... {t.hi}); "
+                                       f"it would wrap around.", f"give a value in {t.lo} ... {t.hi}.")
+    if t.kind == FLOAT:
         try:
             x = float(v)
         except OverflowError:
             x = math.inf
-        if not math.isfinite(x):
-            raise ScenarioError(file, key, f"{_shown(v)} is not a finite {var.type} value for '{n}' of {role.path.name}.",
-                                "give a finite number.")
-    lo, hi = _bound(var, "min"), _bound(var, "max")
+        if not math.isfinite(x) or abs(x) > t.hi:
+            raise ScenarioError(file, key, f"{_shown(v)} is not a finite {var.type} value for {where}.",
+                                f"give a finite number (a {var.type} is at most {t.hi:.7g} in magnitude).")
+    lo, hi = _bound(role, var, "min"), _bound(role, var, "max")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
         rng = f"{lo if lo is not None else '-inf'} ... {hi if hi is not None else 'inf'}"
         raise ScenarioError(file, key, f"{_shown(v)} is outside the range {rng} that {role.path.name} declares for '{n}' "
                                        f"({role.unit(n).describe()}).", f"give a value in {rng}.")
+    return v
 
 
-def _bound(var, which: str) -> float | None:
+def _bound(role: Role, var, which: str) -> float | None:
     text = getattr(var, which, None)
     if text is None and var.declaredType is not None:
         text = getattr(var.declaredType, which, None)
     if text is None:
         return None
     try:
-        value = int(text) if var.type in INTEGER_RANGES else float(text)
+        value = float(text) if is_float(role.fmi_major, var.type) else int(text)
     except (TypeError, ValueError):
         return None  # not a number: fmpy's validation reports broken model descriptions
     return value if isinstance(value, int) or math.isfinite(value) else None
@@ -489,8 +604,11 @@ def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> 
                 fix = (f"record its source output '{source}' instead." if source is not None else
                        "it is a constant input, given in the scenario: its value is already in the scenario file.")
                 raise ScenarioError(sc.file, key, f"'{role_name}.{n}' is an input: its recorded value would lag its source by one step.", fix)
-            if v.type not in REAL_TYPES:
-                raise ScenarioError(sc.file, key, f"'{role_name}.{n}' is not a Real variable.", "record Real outputs.")
+            t = fmi_type(roles[role_name].fmi_major, v.type)
+            if t is None or t.kind == STRING:
+                raise ScenarioError(sc.file, key, f"'{role_name}.{n}' is {v.type}: the results hold numbers "
+                                                  "(floats, integers, Booleans as 0/1, enumerations by value).",
+                                    "record numeric, Boolean or enumeration outputs.")
             cols.append((role_name, n))
     metrics = sc.spec.metrics
     for name, text in metrics.model_dump().items():
@@ -507,7 +625,7 @@ def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> 
         role = roles[m.group(1)]
         names = [m.group(2)] if m.group(2) in role.variables else [
             f"{m.group(2)}[{i}]" for i in range(1, 100) if f"{m.group(2)}[{i}]" in role.variables]
-        usable = [n for n in names if role.variables[n].causality == "output" and role.variables[n].type in REAL_TYPES]
+        usable = [n for n in names if role.variables[n].causality == "output" and is_float(role.fmi_major, role.variables[n].type)]
         if explicit and (not names or len(usable) < len(names)):
             if not names:
                 _expand(sc.file, role, m.group(2), f"metrics.{name}", "output")  # raises, with the outputs it has
