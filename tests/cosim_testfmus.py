@@ -427,7 +427,7 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
         unit = f' unit="{v.unit}"' if v.unit and kind in ("Float64", "Float32") else ""
         declared = f' declaredType="{v.enum_type}"' if kind == "Enumeration" else ""
         shows_start = v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
-        initial = f' initial="{v.initial}"' if v.initial else ""
+        initial = f' initial="{v.initial}"' if v.initial else (' initial="exact"' if v.causality == "local" and shows_start else "")
         start = f' start="{_start_text(v)}"' if shows_start and kind != "String" else ""
         bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
         inner = f'<Start value="{v.start}"/>' if kind == "String" and shows_start else ""

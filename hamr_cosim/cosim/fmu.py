@@ -116,9 +116,10 @@ class RunningFMU:
             self._fmi_get(g.type, g.vr, g.n_vr, g.buf, g.n_values)
             got = g.values[g.slots]
             if g.wide and np.any(np.abs(got.astype(float)) > EXACT_IN_DOUBLE):
-                bad = g.names[int(np.flatnonzero(np.abs(got.astype(float)) > EXACT_IN_DOUBLE)[0])]
-                raise RuntimeError(f"the {g.type.name} output with value reference {bad} is beyond 2**53: "
-                                   "the master exchanges and records integers exactly only up to 2**53")
+                vr = g.vrs[int(np.flatnonzero(np.abs(got.astype(float)) > EXACT_IN_DOUBLE)[0])]
+                name = next(v.name for v in self.md.modelVariables if v.valueReference == vr)
+                raise RuntimeError(f"the {g.type.name} output '{name}' is {got[np.abs(got.astype(float)) > EXACT_IN_DOUBLE][0]}, "
+                                   "beyond 2**53: the master exchanges and records integers exactly only up to 2**53")
             self.out_values[g.positions] = got
         return self.out_values
 
@@ -155,7 +156,7 @@ class _TypedBuffer:
         self.values = np.ctypeslib.as_array(self.buf)
         self.slots = np.array([offsets[vr] + index for vr, _, index, _ in ports], dtype=int)
         self.positions = np.array(positions, dtype=int)
-        self.names = [vr for vr, _, _, _ in ports]
+        self.vrs = [vr for vr, _, _, _ in ports]
         self.wide = t.kind != FLOAT and t.hi > 2**53
 
 

@@ -316,8 +316,8 @@ def _expand_values(file: Path, role: Role, name: str, value, key: str, want: str
 
 
 def _expand(file: Path, role: Role, name: str, key: str, want: str) -> list[str]:
-    """A scalar variable, or a vector by its base name -> name[1..n]."""
-    if name in role.variables:
+    """A scalar variable, or a vector (FMI 2 scalars name[1..n], an FMI 3 array) by its base name -> name[1..n]."""
+    if name in role.elements or (name in role.variables and not role.variables[name].dimensions):
         return [name]
     elements = []
     i = 1

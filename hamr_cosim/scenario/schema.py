@@ -11,7 +11,11 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
-ParameterValue = bool | int | float | str | list[float]
+# A value of an FMU variable: its type (Real/Float, Integer/Int*, Boolean, String, an Enumeration's
+# item name or value) is checked against the model description in `hamr_cosim.cosim.system`; a
+# list sets the elements of a vector or an FMI 3 array.
+ScalarValue = bool | int | float | str
+ParameterValue = ScalarValue | list[ScalarValue]
 
 
 # Bounds of the scenario's numbers that no FMU decides (scenarios/README.md, "Bounds").
@@ -37,10 +41,11 @@ class RoleSpec(_Strict):
     )
     step: float | None = Field(None, gt=0, description="Communication step of this FMU, s (default: master.step).")
     parameters: dict[str, ParameterValue] = Field(
-        default_factory=dict, description="Parameter start values in the unit the FMU declares; a list sets name[1..n]."
+        default_factory=dict, description="Parameter start values of the variable's type, in the unit the FMU declares; "
+                                          "a list sets name[1..n]."
     )
-    inputs: dict[str, float | list[float]] = Field(
-        default_factory=dict, description="Constant values of inputs that no connection feeds."
+    inputs: dict[str, ParameterValue] = Field(
+        default_factory=dict, description="Constant values of inputs that no connection feeds, of the input's type."
     )
     tolerance: float = Field(1e-6, gt=0, lt=1, description="Relative tolerance of CVODE (Model Exchange only).")
     direct_feedthrough: Literal["declared", "none"] = Field(
