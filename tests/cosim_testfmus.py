@@ -1,19 +1,23 @@
 """Small hand-written C FMUs for testing the co-simulation master (not made by our exporter).
 
-Each test FMU is a few lines of C model code (derivatives, outputs, discrete update) dropped into a
-generic FMI 2.0 (Co-Simulation + Model Exchange) or FMI 3.0 (Co-Simulation) runtime written here,
+Each test FMU is a few lines of C model code (derivatives, outputs, discrete update, events) dropped
+into a generic FMI 2.0 or FMI 3.0 runtime (Co-Simulation and Model Exchange) written here,
 compiled with gcc and zipped with a modelDescription.xml generated from the variable list. The FMUs
 are loaded by the master through fmpy exactly like third-party FMUs; nothing of the FMI layer is
-mocked.
+mocked. The runtimes keep every value as a double (strings apart), but each Get/Set call checks the
+type it moves (and, FMI 3, the number of values an array holds), and Model Exchange refuses a
+discrete input outside event mode, as a real FMU does.
 
 Every test FMU has extra parameters used by the failure tests: `fail_at` (s; doStep returns
 fmi2Error from that communication point on; < 0: never), `nan_at` (s; the first output becomes
 NaN from that time on; < 0: never) and, in the FMI 2.0 runtime, `crash_at` (s; < 0: never) with
 `crash_mode` (what its doStep then does: 1 segfault, 2 abort(), 3 exit(3), 4 hang forever).
 
-C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` is `VEC(u_sig, 3)`;
-states are `X[i]`, derivatives `DX[i]`, time `TIME`. Model Exchange's event update (`event`, FMI 2.0)
-fills `e` (fmi2EventInfo: e->nextEventTimeDefined, e->nextEventTime, ...).
+C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` (FMI 2 scalars, or an FMI 3
+array `Var(dims=...)`) is `VEC(u_sig, 3)`; a String is `S(k)`; states are `X[i]`, derivatives
+`DX[i]`, time `TIME`. Model Exchange's event update (`event`, FMI 2.0 and 3.0) fills `e`
+(e->nextEventTimeDefined, e->nextEventTime, e->valuesOfContinuousStatesChanged, ...); its event
+indicators (`indicators`, `n_indicators` of them) fill `z[i]`.
 """
 
 from __future__ import annotations
@@ -88,6 +92,7 @@ static void model_init(Inst* m) { (void)m; MODEL_INIT }
 static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
 static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
 static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
+static void model_indicators(Inst* m, double* z) { (void)m; (void)z; MODEL_INDICATORS }
 static void outputs(Inst* m) {
   model_outputs(m);
   if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
@@ -188,7 +193,7 @@ int fmi2SetContinuousStates(void* c, const double x[], size_t n) { memcpy(((Inst
 int fmi2GetContinuousStates(void* c, double x[], size_t n) { memcpy(x, ((Inst*)c)->x, n * sizeof(double)); return 0; }
 int fmi2GetDerivatives(void* c, double dx[], size_t n) { Inst* m = c; model_derivatives(m); memcpy(dx, m->dx, n * sizeof(double)); return 0; }
 int fmi2GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size_t i = 0; i < n; i++) x[i] = 1.0; return 0; }
-int fmi2GetEventIndicators(void* c, double z[], size_t n) { return 0; }
+int fmi2GetEventIndicators(void* c, double z[], size_t n) { model_indicators((Inst*)c, z); return 0; }
 int fmi2EnterEventMode(void* c) { ((Inst*)c)->event_mode = 1; return 0; }
 int fmi2EnterContinuousTimeMode(void* c) { ((Inst*)c)->event_mode = 0; return 0; }
 static void model_event(Inst* m, fmi2EventInfo* e) { (void)m; (void)e; MODEL_EVENT }
@@ -208,7 +213,11 @@ FMI3_RUNTIME = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; char* s[NR + 1]; } Inst;
+typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; char* s[NR + 1];
+  int me, event_mode; } Inst;
+typedef struct { int newDiscreteStatesNeeded, terminateSimulation, nominalsOfContinuousStatesChanged,
+  valuesOfContinuousStatesChanged, nextEventTimeDefined; double nextEventTime; } EventInfo;
+static const int DISCRETE_INPUT[NV + 1] = { DISCRETE_INPUTS 0 };
 static const int OFF[NV + 1] = { OFFSETS 0 };  /* value reference -> first slot in r */
 static const int SIZE[NV + 1] = { SIZES 0 };  /* value reference -> number of elements (arrays) */
 static const int TYPE[NV + 1] = { TYPES 0 };
@@ -223,6 +232,7 @@ int fmi3Get##NAME(void* c, const uint32_t vr[], size_t n, CT v[], size_t nv) { \
 int fmi3Set##NAME(void* c, const uint32_t vr[], size_t n, const CT v[], size_t nv) { \
   Inst* m = c; size_t k = 0; \
   for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return 3; \
+    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]]) return 3;  /* ME: discrete inputs in event mode only */ \
     for (int j = 0; j < SIZE[vr[i]]; j++) { if (k >= nv) return 3; m->r[OFF[vr[i]] + j] = (double)v[k++]; } } \
   return k == nv ? 0 : 3; }
 ACCESS3(Float64, double, T_F64, T_F64) ACCESS3(Float32, float, T_F32, T_F32)
@@ -242,6 +252,28 @@ void* fmi3InstantiateCoSimulation(const char* name, const char* token, const cha
   Inst* m = calloc(1, sizeof(Inst));
   START_VALUES
   model_init(m); return m; }
+void* fmi3InstantiateModelExchange(const char* name, const char* token, const char* res, bool vis, bool log,
+    void* env, void* logm) {
+  Inst* m = calloc(1, sizeof(Inst)); m->me = 1; m->event_mode = 1;  /* instantiated, initialisation: like event mode */
+  START_VALUES
+  model_init(m); return m; }
+int fmi3EnterEventMode(void* c) { ((Inst*)c)->event_mode = 1; return 0; }
+int fmi3EnterContinuousTimeMode(void* c) { ((Inst*)c)->event_mode = 0; return 0; }
+static void model_event(Inst* m, EventInfo* e) { (void)m; (void)e; MODEL_EVENT }
+int fmi3UpdateDiscreteStates(void* c, bool* needed, bool* term, bool* nominals, bool* values, bool* defined, double* next) {
+  EventInfo e; memset(&e, 0, sizeof e); model_event((Inst*)c, &e);
+  *needed = e.newDiscreteStatesNeeded; *term = e.terminateSimulation; *nominals = e.nominalsOfContinuousStatesChanged;
+  *values = e.valuesOfContinuousStatesChanged; *defined = e.nextEventTimeDefined; *next = e.nextEventTime; return 0; }
+int fmi3CompletedIntegratorStep(void* c, bool noSet, bool* ev, bool* term) { *ev = false; *term = false; return 0; }
+int fmi3SetTime(void* c, double t) { ((Inst*)c)->time = t; return 0; }
+int fmi3SetContinuousStates(void* c, const double x[], size_t n) { memcpy(((Inst*)c)->x, x, n * sizeof(double)); return 0; }
+int fmi3GetContinuousStates(void* c, double x[], size_t n) { memcpy(x, ((Inst*)c)->x, n * sizeof(double)); return 0; }
+int fmi3GetContinuousStateDerivatives(void* c, double dx[], size_t n) {
+  Inst* m = c; model_derivatives(m); memcpy(dx, m->dx, n * sizeof(double)); return 0; }
+int fmi3GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size_t i = 0; i < n; i++) x[i] = 1.0; return 0; }
+int fmi3GetEventIndicators(void* c, double z[], size_t n) { model_indicators((Inst*)c, z); return 0; }
+int fmi3GetNumberOfEventIndicators(void* c, size_t* n) { *n = NZ; return 0; }
+int fmi3GetNumberOfContinuousStates(void* c, size_t* n) { *n = NX; return 0; }
 void fmi3FreeInstance(void* c) { Inst* m = c; for (int i = 0; i <= NR; i++) free(m->s[i]); free(c); }
 int fmi3EnterInitializationMode(void* c, bool td, double tol, double t0, bool sd, double t1) {
   ((Inst*)c)->time = t0; return 0; }
@@ -270,6 +302,8 @@ def build_test_fmu(
     outputs: str = "",
     discrete: str = "",
     event: str = "",
+    indicators: str = "",
+    n_indicators: int = 0,
     substeps: int = 8,
     fmi: int = 2,
     interfaces: tuple[str, ...] = ("cs", "me"),
@@ -299,23 +333,23 @@ def build_test_fmu(
         values = list(v.start) if isinstance(v.start, (list, tuple)) else [v.start] * sizes[i]
         starts += [f"m->r[{offsets[i] + j}] = {float(x)!r};" for j, x in enumerate(values)]
     header = "\n".join(
-        [f"#define NR {sum(sizes)}", f"#define NV {len(variables)}", f"#define NX {n_states}", f"#define SUBSTEPS {substeps}",
+        [f"#define NR {sum(sizes)}", f"#define NV {len(variables)}", f"#define NX {n_states}", f"#define NZ {n_indicators}", f"#define SUBSTEPS {substeps}",
          f"#define FIRST_OUTPUT {first_output}", _TYPE_ENUM, *defines]
     )
     runtime = FMI2_RUNTIME if fmi == 2 else FMI3_RUNTIME
     discrete_inputs = "".join(f"{int(v.variability == 'discrete' or TYPE_CODES[v.type] != 0)}, " for v in variables)
     for key, text in {"MODEL_INIT": init, "MODEL_DERIVATIVES": derivatives, "MODEL_OUTPUTS": outputs,
-                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": "\n  ".join(starts),
+                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "MODEL_INDICATORS": indicators, "START_VALUES": "\n  ".join(starts),
                       "DISCRETE_INPUTS": discrete_inputs, "OFFSETS": "".join(f"{o}, " for o in offsets),
                       "SIZES": "".join(f"{n}, " for n in sizes),
                       "TYPES": "".join(f"{TYPE_CODES[v.type]}, " for v in variables)}.items():
         runtime = runtime.replace(key, text)
     # fmpy binds every function of the FMI API; the ones these FMUs do not need return fmi2Error.
     from fmpy.fmi2 import FMU2Model, FMU2Slave
-    from fmpy.fmi3 import FMU3Slave
+    from fmpy.fmi3 import FMU3Model, FMU3Slave
 
     prefix = "fmi2" if fmi == 2 else "fmi3"
-    api = sorted({n for cls in ((FMU2Model, FMU2Slave) if fmi == 2 else (FMU3Slave,)) for n in dir(cls) if n.startswith(prefix)})
+    api = sorted({n for cls in ((FMU2Model, FMU2Slave) if fmi == 2 else (FMU3Model, FMU3Slave)) for n in dir(cls) if n.startswith(prefix)})
     generated = {f"{prefix}{op}{name}" for name in re.findall(r"ACCESS[23]\((\w+),", runtime) for op in ("Get", "Set")}
     stubs = "\n".join(f"int {n}(void) {{ return 3; }}" for n in api
                        if n not in generated and not re.search(rf"\b{n}\(", runtime))
@@ -325,7 +359,7 @@ def build_test_fmu(
     so = build / "binaries" / platform / f"{model_id}.so"
     so.parent.mkdir(parents=True, exist_ok=True)
     subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", str(so), str(src), "-lm"], check=True)
-    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces, {**UNITS, **(units or {})})
+    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces, {**UNITS, **(units or {})}, n_indicators)
     fmu = out_dir / f"{model_id}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
         z.writestr("modelDescription.xml", xml)
@@ -368,7 +402,7 @@ def _enumeration_types(variables: list[Var], fmi: int) -> str:
                                          for n, items in types.items()) + "</TypeDefinitions>"
 
 
-def _model_description(model_id, variables, index, n_states, fmi, interfaces, unit_defs) -> str:
+def _model_description(model_id, variables, index, n_states, fmi, interfaces, unit_defs, n_indicators=0) -> str:
     token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, model_id)) + "}"
     used = sorted({v.unit for v in variables if v.unit})
     units = []
@@ -415,7 +449,7 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
             kinds += f'<ModelExchange modelIdentifier="{model_id}"/>'
         return (
             f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="2.0" modelName="{model_id}" '
-            f'guid="{token}" variableNamingConvention="structured" numberOfEventIndicators="0">{kinds}'
+            f'guid="{token}" variableNamingConvention="structured" numberOfEventIndicators="{n_indicators}">{kinds}'
             f'<UnitDefinitions>{"".join(units)}</UnitDefinitions>{_enumeration_types(variables, 2)}'
             f'<ModelVariables>{"".join(sv)}</ModelVariables><ModelStructure><Outputs>{"".join(outs)}</Outputs>{derivs}</ModelStructure></fmiModelDescription>'
         )
@@ -440,11 +474,20 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
     for v in outputs:
         deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d]) for d in v.deps)}"'
         outs.append(f'<Output valueReference="{index[v.name]}"{deps}/>')
+    if "me" in interfaces:  # Model Exchange: states, derivatives, event indicators (past the runtime's table)
+        for i in range(n_states):
+            fv.append(f'<Float64 name="_x[{i + 1}]" valueReference="{10000 + i}" causality="local"/>')
+            fv.append(f'<Float64 name="der(_x[{i + 1}])" valueReference="{20000 + i}" causality="local" derivative="{10000 + i}"/>')
+            outs.append(f'<ContinuousStateDerivative valueReference="{20000 + i}"/>')
+        for i in range(n_indicators):
+            fv.append(f'<Float64 name="_z[{i + 1}]" valueReference="{30000 + i}" causality="local"/>')
+            outs.append(f'<EventIndicator valueReference="{30000 + i}"/>')
     return (
         f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="3.0" modelName="{model_id}" '
         f'instantiationToken="{token}" variableNamingConvention="structured">'
         + (f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
            if "cs" in interfaces else "")
+        + (f'<ModelExchange modelIdentifier="{model_id}"/>' if "me" in interfaces else "")
         + (f'<ScheduledExecution modelIdentifier="{model_id}"/>' if "se" in interfaces else "")
         + f'<UnitDefinitions>{"".join(units)}</UnitDefinitions>{_enumeration_types(variables, 3)}'
         f'<ModelVariables>{"".join(fv)}</ModelVariables>'

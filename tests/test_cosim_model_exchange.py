@@ -1,7 +1,8 @@
-"""Model Exchange FMUs hosted as FMI 2.0 says: CVODE keeps its history across communication points
-where nothing jumps (accuracy), and time events from newDiscreteStates are taken (issue 11, items
-1 and 2). The FMUs are hand-written C (tests/cosim_testfmus.py), the reference solutions
-independent of the master: scipy's DOP853 at 1e-12 and fmpy's own simulate_fmu."""
+"""Model Exchange FMUs hosted as FMI 2.0 and 3.0 say: CVODE keeps its history across communication
+points where nothing jumps (accuracy), time events from the discrete-state update and state events
+from the event indicators are taken. The FMUs are hand-written C (tests/cosim_testfmus.py), the
+reference solutions independent of the master: scipy's DOP853 at 1e-12, closed forms and fmpy's own
+simulate_fmu."""
 
 import numpy as np
 import pytest
@@ -13,11 +14,11 @@ from hamr_cosim.cosim import read_results, run_scenario
 MU, X0, T_END = 1.0, (2.0, 0.0), 10.0
 
 
-@pytest.fixture(scope="module")
-def vdp_fmu(tmp_path_factory):
+@pytest.fixture(scope="module", params=[2, 3], ids=["fmi2", "fmi3"])
+def vdp_fmu(tmp_path_factory, request):
     d = tmp_path_factory.mktemp("me")
     return build_test_fmu(
-        d, "vdp", [Var("x1", "output", "1", deps=[]), Var("x2", "output", "1", deps=[]), Var("mu", "parameter", "1", MU)],
+        d, f"vdp{request.param}", fmi=request.param, variables=[Var("x1", "output", "1", deps=[]), Var("x2", "output", "1", deps=[]), Var("mu", "parameter", "1", MU)],
         n_states=2, interfaces=("me",), init=f"X[0] = {X0[0]}; X[1] = {X0[1]};",
         derivatives="DX[0] = X[1]; DX[1] = V(mu) * (1 - X[0] * X[0]) * X[1] - X[0];",
         outputs="V(x1) = X[0]; V(x2) = X[1];")
@@ -62,14 +63,15 @@ record = ["vdp.x1", "vdp.x2"]
     assert np.abs(ours - exact).max() < 1e-3
 
 
-def test_time_events_of_a_staircase_are_taken(tmp_path):
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_time_events_of_a_staircase_are_taken(tmp_path, fmi):
     """A counter that a time event raises every 0.1 s (its next event time from newDiscreteStates),
     hosted with a 30 ms communication step that does not divide 0.1: at each recorded t the count
     is floor(t / 0.1), the events at the communication points included."""
     fmu = build_test_fmu(
         tmp_path, "stairs", [Var("count", "output", "1", 0.0, deps=[]), Var("next", "local", "s", 0.1),
                              Var("period", "parameter", "s", 0.1)],
-        n_states=0, interfaces=("me",),
+        n_states=0, interfaces=("me",), fmi=fmi,
         event="if (TIME >= V(next) - 1e-9) { V(count) += 1; V(next) += V(period); }"
               " e->nextEventTimeDefined = 1; e->nextEventTime = V(next);")
     sc = write(tmp_path / "stairs.toml", f'''
@@ -191,3 +193,61 @@ record = ["me.y", "me.z"]
     assert res["me.y"] == pytest.approx(10.0 * res.time)  # each new k taken at its communication point
     n = np.arange(len(res.time))  # z integrates the held k: sum of 10 t_j h
     assert res["me.z"] == pytest.approx(5 * 0.01**2 * n * (n - 1), abs=1e-9)
+
+
+G, H0, RESTITUTION = 9.81, 1.0, 0.5
+
+
+def _bouncing_ball_height(t):
+    """Closed form: dropped from H0 at rest, each bounce returns RESTITUTION of the speed."""
+    t = np.asarray(t, float)
+    out = np.empty_like(t)
+    start = np.sqrt(2 * H0 / G)  # the first impact, at speed G * start
+    flights, v = [(0.0, H0, 0.0)], G * start  # each flight: (start time, height, upward speed)
+    for _ in range(10):
+        v *= RESTITUTION
+        flights.append((start, 0.0, v))
+        start += 2 * v / G
+    for i, ti in enumerate(t):
+        s, h, v = [f for f in flights if f[0] <= ti][-1]
+        out[i] = h + v * (ti - s) - 0.5 * G * (ti - s) ** 2
+    return out
+
+
+@pytest.mark.parametrize("fmi", [2, 3])
+def test_state_events_of_a_bouncing_ball_are_taken(tmp_path, fmi):
+    """CVODE's root finding on the event indicator h, the bounce in event mode (the FMU reverses the
+    velocity and says its states changed), CVODE re-initialised there: the height follows the closed
+    form through three bounces, as close as fmpy's own simulate_fmu gets."""
+    from fmpy import simulate_fmu
+
+    fmu = build_test_fmu(
+        tmp_path, f"ball{fmi}", [Var("h", "output", "m", deps=[]), Var("restitution", "parameter", "1", RESTITUTION)],
+        n_states=2, n_indicators=1, interfaces=("me",), fmi=fmi,
+        init=f"X[0] = {H0}; X[1] = 0;", derivatives=f"DX[0] = X[1]; DX[1] = -{G};", outputs="V(h) = X[0];",
+        indicators="z[0] = X[0];",
+        event="if (X[0] <= 1e-6 && X[1] < 0) { X[1] = -V(restitution) * X[1]; e->valuesOfContinuousStatesChanged = 1; }")
+    sc = write(tmp_path / "ball.toml", f'''
+name = "ball"
+duration_s = 1.2
+[master]
+step = 0.01
+[fmus.ball]
+fmu = "{fmu}"
+interface = "me"
+tolerance = 1e-8
+[output]
+record = ["ball.h"]
+''')
+    r = run_scenario(sc, tmp_path / "o")
+    assert r.status == "ok", r.failure
+    res = read_results(tmp_path / "o" / "results.csv")
+    exact = _bouncing_ball_height(res.time)
+    theirs = simulate_fmu(str(fmu), fmi_type="ModelExchange", relative_tolerance=1e-8, output_interval=0.01,
+                          stop_time=1.2, output=["h"])
+    their_error = np.abs(theirs["h"] - _bouncing_ball_height(theirs["time"])).max()
+    our_error = np.abs(res["ball.h"] - exact).max()
+    print(f"bouncing ball, max error: ours {our_error:.2e}, fmpy's {their_error:.2e}")
+    assert (np.diff(np.sign(np.diff(res["ball.h"]))) > 0).sum() == 3  # three bounces before 1.2 s
+    assert our_error < 3 * their_error + 1e-9
+    assert res["ball.h"].min() > -1e-4  # the ball never went through the floor

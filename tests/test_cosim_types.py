@@ -390,3 +390,32 @@ def test_a_start_value_outside_the_declared_range_is_refused(tmp_path):
                          n_states=1, init="X[0] = V(x);", outputs="V(x) = X[0];")
     body = f'[fmus.b]\nfmu = "{fmu}"\nparameters = {{ x = 2.0 }}\n'
     _refused(_scenario(tmp_path, body), "fmus.b.parameters.x", "2.0 is outside the range 0.0 ... 1.0", "give a value in 0.0 ... 1.0")
+
+
+def test_fmi3_model_exchange_takes_an_integer_input_in_event_mode_and_an_array_input(fmus, tmp_path):
+    """FMI 3 ME: an Int32 input (discrete: the test FMU refuses it outside event mode) fed from an
+    Int16 output (an exact widening), a Float64 array input given two values; CVODE integrates
+    x' = n (n = -7 j held over step j) and z' = u[1] + u[2]: x = -7 H j (j - 1) / 2, z = 3 t."""
+    me3 = build_test_fmu(tmp_path, "me3", [
+        Var("n", "input", None, 0, type="Int32"), Var("u", "input", None, [0.0, 0.0], dims=2),
+        Var("x", "output", None, deps=[]), Var("z", "output", None, deps=[]),
+    ], fmi=3, interfaces=("me",), n_states=2,
+        derivatives="DX[0] = V(n); DX[1] = VEC(u, 1) + VEC(u, 2);", outputs="V(x) = X[0]; V(z) = X[1];")
+    body = f'''
+[fmus.src]
+fmu = "{fmus["src3"]}"
+[fmus.m]
+fmu = "{me3}"
+interface = "me"
+tolerance = 1e-9
+inputs = {{ u = [1.0, 2.0] }}
+[[connections]]
+from = "src.i16"
+to = "m.n"
+[output]
+record = ["m.x", "m.z"]
+'''
+    res = _run(_scenario(tmp_path, body), tmp_path / "o")
+    j = np.round(res.time / H)
+    np.testing.assert_allclose(res["m.x"], -7 * H * j * (j - 1) / 2, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res["m.z"], 3 * res.time, rtol=0, atol=1e-9)

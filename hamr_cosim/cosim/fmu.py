@@ -1,8 +1,9 @@
-"""One running FMU behind one small interface: FMI 2.0 CS, FMI 3.0 CS, or FMI 2.0 Model Exchange
-integrated over each communication step by SUNDIALS CVODE (fmpy's wrapper).
+"""One running FMU behind one small interface: FMI 2.0 or 3.0, Co-Simulation or Model Exchange
+(integrated over each communication step by SUNDIALS CVODE, fmpy's wrapper).
 
 The master only needs: set the parameters, initialise, set inputs / get outputs (batched by value
-reference, Real/Float64), step from t by h, terminate. fmpy raises on every FMI status worse than
+reference and type, each type through its own fmi2/fmi3 call: `fmitypes`), step from t by h,
+terminate. fmpy raises on every FMI status worse than
 warning; the FMU's own log messages are kept so a failure can quote them.
 """
 
@@ -242,19 +243,23 @@ class _HeldInputs:
         return None
 
 
-class ModelExchange2(CoSim2):
-    """An FMI 2.0 ME FMU stepped like a CS FMU: the master integrates it with CVODE (BDF) between
-    communication points, inputs held, with the FMU's events handled as FMI 2.0 says (as fmpy's own
-    `simulate_fmu` does):
+class _ModelExchange:
+    """A Model Exchange FMU (FMI 2.0 or 3.0) stepped like a CS FMU: the master integrates it with
+    CVODE (BDF) between communication points, inputs held, with the FMU's events handled as the
+    standard says (as fmpy's own `simulate_fmu` does):
 
-    * **time events**: the next event time from `newDiscreteStates` ends an integration interval
-      there, and the event is taken in event mode;
+    * **time events**: the next event time from the discrete-state update (FMI 2
+      `newDiscreteStates`, FMI 3 `updateDiscreteStates`) ends an integration interval there, and
+      the event is taken in event mode;
     * **state events** (CVODE's root finding on the event indicators) and **step events**
       (`completedIntegratorStep`): event mode, event iteration, back to continuous time;
     * **inputs**: continuous inputs are set in continuous-time mode, discrete ones in event mode
       (with an event iteration); CVODE is re-initialised only where the solution may jump — an event
       or an input that changed — and otherwise keeps its step size and history across
-      communication points."""
+      communication points.
+
+    The FMI versions differ only in the calls below `_discrete_update`; `ModelExchange2` and
+    `ModelExchange3` fill them."""
 
     def __init__(self, path, md, instance_name, workdir, tolerance: float = 1e-6):
         super().__init__(path, md, instance_name, workdir)
@@ -263,17 +268,8 @@ class ModelExchange2(CoSim2):
         self.next_event = math.inf
         self._restart = True  # the solution may jump: CVODE must start afresh at the next step
 
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
-        from fmpy.fmi2 import FMU2Model
-
-        self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
-        self.fmu.setupExperiment(startTime=start_time)
-        self.set_start_values(parameters)
-        self.fmu.enterInitializationMode()
-        self.set_start_values(inputs)
-        self.fmu.exitInitializationMode()
+    def _initialised(self, start_time: float) -> None:
+        """After exitInitializationMode: the FMU is in event mode (FMI 2 and 3 alike)."""
         self._event_iteration()
         self.fmu.enterContinuousTimeMode()
         self.time = start_time
@@ -307,7 +303,7 @@ class ModelExchange2(CoSim2):
     def _event_iteration(self):
         more = True
         while more:
-            more, terminate, _, _, defined, next_time = self.fmu.newDiscreteStates()
+            more, terminate, _, _, defined, next_time = self._discrete_update()
             if terminate:
                 raise RuntimeError("the FMU asked to terminate the simulation")
             self.next_event = next_time if defined else math.inf
@@ -319,7 +315,7 @@ class ModelExchange2(CoSim2):
         fmu = self.fmu
         self.solver = CVodeSolver(
             nx=self.md.numberOfContinuousStates, nz=self.md.numberOfEventIndicators,
-            get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates, get_dx=fmu.getDerivatives,
+            get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates, get_dx=self._derivatives_call(),
             get_z=fmu.getEventIndicators, get_nominals=fmu.getNominalsOfContinuousStates,
             set_time=fmu.setTime, input=_HeldInputs(), startTime=self.time, maxStep=h,
             relativeTolerance=self.tolerance, maxNumSteps=100000,
@@ -358,10 +354,53 @@ class ModelExchange2(CoSim2):
         self.time = t_end
 
 
+
+
+class ModelExchange2(_ModelExchange, CoSim2):
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi2 import FMU2Model
+
+        self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode()
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+        self._initialised(start_time)
+
+    def _discrete_update(self):
+        return self.fmu.newDiscreteStates()
+
+    def _derivatives_call(self):
+        return self.fmu.getDerivatives
+
+
+class ModelExchange3(_ModelExchange, CoSim3):
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi3 import FMU3Model
+
+        self.fmu = FMU3Model(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.log.add(status, msg))
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode(startTime=start_time)
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+        self._initialised(start_time)
+
+    def _discrete_update(self):
+        return self.fmu.updateDiscreteStates()
+
+    def _derivatives_call(self):
+        return self.fmu.getContinuousStateDerivatives
+
+
 def open_fmu(path: Path, md, interface: str, instance_name: str, workdir: Path, tolerance: float = 1e-6) -> RunningFMU:
     major = int(str(md.fmiVersion).split(".")[0])
     if interface == "me":
-        return ModelExchange2(path, md, instance_name, workdir, tolerance)
+        return (ModelExchange2 if major == 2 else ModelExchange3)(path, md, instance_name, workdir, tolerance)
     return (CoSim2 if major == 2 else CoSim3)(path, md, instance_name, workdir)
 
 

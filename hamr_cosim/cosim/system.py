@@ -212,7 +212,7 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
     has_cs, has_me = md.coSimulation is not None, md.modelExchange is not None
     if not has_cs and not has_me:  # FMI 3.0 Scheduled Execution only: nothing the master can step
         raise ScenarioError(file, key, f"{path.name} offers only FMI 3.0 Scheduled Execution, which the master does "
-                                       "not support (it runs Co-Simulation and FMI 2.0 Model Exchange).",
+                                       "not support (it runs Co-Simulation and Model Exchange).",
                             "export the model with a Co-Simulation or Model Exchange interface.")
     interface = rs.interface
     if interface == "auto":
@@ -223,9 +223,6 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
     if interface == "me" and not has_me:
         raise ScenarioError(file, f"fmus.{name}.interface", f"{path.name} offers no Model Exchange interface.",
                             "set `interface = \"cs\"` or `\"auto\"`.")
-    if interface == "me" and major == 3:
-        raise ScenarioError(file, f"fmus.{name}.interface", "FMI 3.0 Model Exchange is not supported by the master yet.",
-                            "use the FMU's Co-Simulation interface (`interface = \"cs\"`).")
     platforms = fmpy.supported_platforms(str(path))
     wanted = fmpy.platform if major == 2 else fmpy.platform_tuple
     if fmpy.platform not in platforms and fmpy.platform_tuple not in platforms:  # fmpy names either way
