@@ -78,7 +78,8 @@ def _cname(name: str) -> str:
 
 # type codes of the runtimes' TYPE table
 TYPE_CODES = {"Real": 0, "Float64": 0, "Float32": 1, "Int8": 2, "UInt8": 3, "Int16": 4, "UInt16": 5, "Int32": 6,
-              "Integer": 6, "UInt32": 7, "Int64": 8, "UInt64": 9, "Boolean": 10, "String": 11, "Enumeration": 12}
+              "Integer": 6, "UInt32": 7, "Int64": 8, "UInt64": 9, "Boolean": 10, "String": 11, "Enumeration": 12,
+              "Binary": 13, "Clock": 14}  # FMI 3 Binary and Clock: declared only (no Get/Set in the runtime)
 _TYPE_ENUM = ("enum { T_F64, T_F32, T_I8, T_U8, T_I16, T_U16, T_I32, T_U32, T_I64, T_U64, T_BOOL, T_STR, T_ENUM };\n")
 
 # the model's macros and hooks, shared by both runtimes (the Inst struct comes before it)
@@ -325,7 +326,7 @@ def build_test_fmu(
     defines += [f"#define VR_{_cname(v.name)}_1 {offsets[i]}" for i, v in enumerate(variables) if v.dims is not None]
     starts = []
     for i, v in enumerate(variables):
-        if v.start is None:
+        if v.start is None or v.type in ("Binary", "Clock"):
             continue
         if v.type == "String":
             starts.append(f"m->s[{offsets[i]}] = strdup({json.dumps(v.start)});")
@@ -460,11 +461,14 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
                        ' variability="discrete"' if kind not in ("Float64", "Float32") or v.variability == "discrete" else "")
         unit = f' unit="{v.unit}"' if v.unit and kind in ("Float64", "Float32") else ""
         declared = f' declaredType="{v.enum_type}"' if kind == "Enumeration" else ""
-        shows_start = v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
+        shows_start = (v.start is not None and kind != "Clock"
+                       and (v.causality != "output" or v.initial in ("exact", "approx")))
+        if kind == "Clock":
+            variability = ' variability="discrete" intervalVariability="triggered"'
         initial = f' initial="{v.initial}"' if v.initial else (' initial="exact"' if v.causality == "local" and shows_start else "")
-        start = f' start="{_start_text(v)}"' if shows_start and kind != "String" else ""
+        start = f' start="{_start_text(v)}"' if shows_start and kind not in ("String", "Binary") else ""
         bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
-        inner = f'<Start value="{v.start}"/>' if kind == "String" and shows_start else ""
+        inner = f'<Start value="{v.start}"/>' if kind in ("String", "Binary") and shows_start else ""
         if v.dims is not None:
             inner += (f'<Dimension start="{v.dims}"/>' if isinstance(v.dims, int)
                       else f'<Dimension valueReference="{index[v.dims]}"/>')

@@ -419,3 +419,18 @@ record = ["m.x", "m.z"]
     j = np.round(res.time / H)
     np.testing.assert_allclose(res["m.x"], -7 * H * j * (j - 1) / 2, rtol=0, atol=1e-9)
     np.testing.assert_allclose(res["m.z"], 3 * res.time, rtol=0, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["clock", "binary"])
+def test_clocks_and_binary_variables_are_refused_saying_so(tmp_path, kind):
+    """What the master does not host is refused at validation, not at t = 0."""
+    if kind == "clock":
+        fmu = build_test_fmu(tmp_path, "ticks", [Var("tick", "input", None, None, type="Clock"), Var("y", "output", None, deps=[])],
+                             fmi=3, interfaces=("cs",))
+        body = f'[fmus.c]\nfmu = "{fmu}"\n'
+        _refused(_scenario(tmp_path, body), "fmus.c.fmu", "clocked input 'tick'", "does not support FMI 3 clocks")
+    else:
+        fmu = build_test_fmu(tmp_path, "blob", [Var("data", "parameter", None, "00", type="Binary"), Var("y", "output", None, deps=[])],
+                             fmi=3, interfaces=("cs",))
+        body = f'[fmus.b]\nfmu = "{fmu}"\nparameters = {{ data = "00ff" }}\n'
+        _refused(_scenario(tmp_path, body), "fmus.b.parameters.data", "is Binary, a type the master does not host")
