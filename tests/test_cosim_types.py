@@ -307,6 +307,12 @@ def test_connections_that_could_round_wrap_or_reinterpret_are_refused_at_validat
     _refused(_scenario(tmp_path, _connect(fmus, src, dst)), "connections[0].to", *words)
 
 
+def test_an_integer_connection_is_not_extrapolated(fmus, tmp_path):
+    """A slope would hand an Int32 input fractional values (and FMI 2 input derivatives are Real only)."""
+    body = _connect(fmus, "src.i16", "dst.i32") + "extrapolate = true\n"
+    _refused(_scenario(tmp_path, body), "connections[0].extrapolate", "only Real signals", "remove `extrapolate = true`")
+
+
 def test_an_enumeration_connects_only_to_the_same_enumeration_type(fmus, tmp_path):
     other = build_test_fmu(tmp_path, "gear", [Var("g", "input", None, 1, type="Enumeration", items=("low", "high"), enum_type="Gear"),
                                               Var("y", "output", None, deps=[])], fmi=3, interfaces=("cs",), outputs="V(y) = V(g);")

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import shutil
-from ctypes import byref, c_uint32
+from ctypes import byref, c_double, c_uint32
 from pathlib import Path
 
 import numpy as np
@@ -69,21 +69,14 @@ class RunningFMU:
                 buf = (t.ctype * len(elements))(*[str(v).encode("utf-8") for v in elements])
             else:
                 buf = (t.ctype * len(elements))(*[t.ctype(v).value if t.kind != FLOAT else float(v) for v in elements])
-            self._fmi_set(t, (c_uint32 * 1)(vr), 1, buf, len(elements))
+            call, args = self._fmi_call("Set", t, (c_uint32 * 1)(vr), 1, buf, len(elements))
+            call(*args)
 
-    def _fmi_set(self, t, vr, n_vr, buf, n_values) -> None:
-        call = getattr(self.fmu, f"fmi{self.major}Set{t.call}")
-        if self.major == 2:
-            call(self.fmu.component, vr, n_vr, buf)
-        else:
-            call(self.fmu.component, vr, n_vr, buf, n_values)
-
-    def _fmi_get(self, t, vr, n_vr, buf, n_values) -> None:
-        call = getattr(self.fmu, f"fmi{self.major}Get{t.call}")
-        if self.major == 2:
-            call(self.fmu.component, vr, n_vr, buf)
-        else:
-            call(self.fmu.component, vr, n_vr, buf, n_values)
+    def _fmi_call(self, operation: str, t, vr, n_vr, buf, n_values):
+        """fmpy's status-checked fmi2/fmi3 Get or Set call of type t, with its arguments (FMI 3
+        also passes the number of values: arrays)."""
+        call = getattr(self.fmu, f"fmi{self.major}{operation}{t.call}")
+        return call, ((self.fmu.component, vr, n_vr, buf) if self.major == 2 else (self.fmu.component, vr, n_vr, buf, n_values))
 
     # Fast exchange: value-reference and value buffers built once, so a communication point costs
     # one FMI call per type and direction instead of fmpy's per-call array building. A port is
@@ -94,35 +87,53 @@ class RunningFMU:
         self._n_in, self._n_out = len(in_ports), len(out_ports)
         self.in_values = np.zeros(self._n_in)
         self.out_values = np.zeros(self._n_out)
-        self._in_groups = self._groups(in_ports)
-        self._out_groups = self._groups(out_ports)
-        self._in_vrs = [p[0] for p in in_ports]
+        self._in_groups = self._groups(in_ports, "Set")
+        self._out_groups = self._groups(out_ports, "Get")
+        # the common case, scalar Real/Float64 ports only: the values vector is the C buffer itself
+        if len(self._in_groups) == 1 and self._in_groups[0].direct:
+            self.in_values = self._in_groups[0].values[: self._n_in]
+        if len(self._out_groups) == 1 and self._out_groups[0].direct:
+            self.out_values = self._out_groups[0].values[: self._n_out]
+        for groups in (self._in_groups, self._out_groups):
+            for g in groups:
+                g.direct = g.direct and len(groups) == 1
 
-    def _groups(self, ports) -> list["_TypedBuffer"]:
+    def _groups(self, ports, operation: str) -> list["_TypedBuffer"]:
         by_type: dict[str, list[int]] = {}
         for pos, (_, typ, _, _) in enumerate(ports):
             by_type.setdefault(typ, []).append(pos)
-        return [_TypedBuffer(fmi_type(self.major, typ), [ports[p] for p in positions], positions)
-                for typ, positions in by_type.items()]
+        groups = []
+        for typ, positions in by_type.items():
+            g = _TypedBuffer(fmi_type(self.major, typ), [ports[p] for p in positions], positions)
+            g.call, g.args = self._fmi_call(operation, g.type, g.vr, g.n_vr, g.buf, g.n_values)
+            groups.append(g)
+        return groups
 
     def push_inputs(self) -> None:
         """Send `in_values` (already filled) to the bound inputs."""
         for g in self._in_groups:
-            g.values[g.slots] = self.in_values[g.positions]
-            self._fmi_set(g.type, g.vr, g.n_vr, g.buf, g.n_values)
+            if not g.direct:
+                g.values[g.slots] = self.in_values[g.positions]
+            g.call(*g.args)
 
     def pull_outputs(self) -> np.ndarray:
         """Read the bound outputs into `out_values` (a view: copy it out before the next read)."""
         for g in self._out_groups:
-            self._fmi_get(g.type, g.vr, g.n_vr, g.buf, g.n_values)
-            got = g.values[g.slots]
-            if g.wide and np.any(np.abs(got.astype(float)) > EXACT_IN_DOUBLE):
-                vr = g.vrs[int(np.flatnonzero(np.abs(got.astype(float)) > EXACT_IN_DOUBLE)[0])]
-                name = next(v.name for v in self.md.modelVariables if v.valueReference == vr)
-                raise RuntimeError(f"the {g.type.name} output '{name}' is {got[np.abs(got.astype(float)) > EXACT_IN_DOUBLE][0]}, "
-                                   "beyond 2**53: the master exchanges and records integers exactly only up to 2**53")
-            self.out_values[g.positions] = got
+            g.call(*g.args)
+            if g.wide:
+                self._check_exact(g)
+            if not g.direct:
+                self.out_values[g.positions] = g.values[g.slots]
         return self.out_values
+
+    def _check_exact(self, g) -> None:
+        got = g.values[g.slots]
+        beyond = np.flatnonzero(np.abs(got.astype(float)) > EXACT_IN_DOUBLE)
+        if len(beyond):
+            vr = g.vrs[int(beyond[0])]
+            name = next(v.name for v in self.md.modelVariables if v.valueReference == vr)
+            raise RuntimeError(f"the {g.type.name} output '{name}' is {got[beyond[0]]}, beyond 2**53: the master "
+                               "exchanges and records integers exactly only up to 2**53")
 
     def close(self) -> None:
         if self.fmu is not None:
@@ -159,6 +170,9 @@ class _TypedBuffer:
         self.positions = np.array(positions, dtype=int)
         self.vrs = [vr for vr, _, _, _ in ports]
         self.wide = t.kind != FLOAT and t.hi > 2**53
+        identity = np.arange(len(ports))
+        self.direct = (t.ctype is c_double and len(ports) == n and np.array_equal(self.slots, identity)
+                       and np.array_equal(self.positions, identity))  # the buffer is the values vector
 
 
 class CoSim2(RunningFMU):

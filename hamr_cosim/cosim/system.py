@@ -376,6 +376,10 @@ def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list
                                         "feed each input from one connection only.")
                 seen[(dst_role_name, d)] = key
                 extrapolate = c.extrapolate
+                if extrapolate and not (is_float(src_role.fmi_major, sv.type) and is_float(dst_role.fmi_major, dv.type)):
+                    raise ScenarioError(file, f"{key}.extrapolate", f"'{dst_role_name}.{d}' is {dv.type} fed by {sv.type}: only "
+                                                                   f"Real signals have a slope to extrapolate.",
+                                        "remove `extrapolate = true` from this connection (the input is held over each step).")
                 if extrapolate and not _interpolates_inputs(dst_role):
                     # an FMU swapped in for ours may not take input derivatives: it holds the input
                     # over its step, as FMI says, and the run says so
