@@ -440,3 +440,14 @@ def test_clocks_and_binary_variables_are_refused_saying_so(tmp_path, kind):
                              fmi=3, interfaces=("cs",))
         body = f'[fmus.b]\nfmu = "{fmu}"\nparameters = {{ data = "00ff" }}\n'
         _refused(_scenario(tmp_path, body), "fmus.b.parameters.data", "is Binary, a type the master does not host")
+
+
+def test_one_element_of_an_array_without_start_values_for_the_rest_is_refused(tmp_path):
+    """An array is set whole: the other elements come from the declared start values, and an FMU
+    whose start attribute does not give one per element leaves them unknown."""
+    fmu = build_test_fmu(tmp_path, "short_start", [Var("k", "parameter", "1", [1.0, 2.0], dims=3), Var("y", "output", None, deps=[])],
+                         fmi=3, interfaces=("cs",))
+    body = f'[fmus.s]\nfmu = "{fmu}"\nparameters = {{ "k[1]" = 4.0 }}\n'
+    _refused(_scenario(tmp_path, body), "fmus.s.parameters", "no start value for the others", "give all 3 values")
+    body = f'[fmus.s]\nfmu = "{fmu}"\nparameters = {{ k = [4.0, 5.0, 6.0] }}\n'
+    validate_scenario(_scenario(tmp_path, body, name="whole"))  # set whole: accepted

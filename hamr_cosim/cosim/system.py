@@ -140,13 +140,13 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
 
     for role in roles.values():
         role.parameters = role.start_values(role.parameter_values)
-        if any(v is None for _, _, value in role.parameters if isinstance(value, list) for v in value):
-            vr = next(vr for vr, _, value in role.parameters if isinstance(value, list) and None in value)
-            var = next(v for v in role.md.modelVariables if v.valueReference == vr)
-            raise ScenarioError(file, f"fmus.{role.name}.parameters",
-                                f"some elements of the array '{var.name}' of {role.path.name} are set and it declares no "
-                                f"start value for the others (an FMI 3 array is set whole).",
-                                f"give all {len(value)} values: `{var.name} = [ … ]`.")
+        for vr, _, value in role.parameters:
+            if isinstance(value, list) and None in value:  # elements set, the rest without a declared start
+                var = next(v for v in role.md.modelVariables if v.valueReference == vr)
+                raise ScenarioError(file, f"fmus.{role.name}.parameters",
+                                    f"some elements of the array '{var.name}' of {role.path.name} are set and it declares "
+                                    f"no start value for the others (an FMI 3 array is set whole).",
+                                    f"give all {len(value)} values: `{var.name} = [ … ]`.")
 
     # Inputs: each must be fed, or have a value (scenario, else the FMU's start value).
     for name, rs in spec.fmus.items():
