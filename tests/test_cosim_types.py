@@ -9,9 +9,11 @@ anything runs."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
-from cosim_testfmus import Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
+from cosim_testfmus import Var, build_test_fmu, write
 
 from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
 from hamr_cosim.scenario import ScenarioError
@@ -98,7 +100,7 @@ def fmus(tmp_path_factory):
     return out
 
 
-def _scenario(tmp_path, body: str, name: str = "t", duration: float = 0.2) -> "Path":  # noqa: F821
+def _scenario(tmp_path, body: str, name: str = "t", duration: float = 0.2) -> Path:
     return write(tmp_path / f"{name}.toml", f'name = "{name}"\nduration_s = {duration}\n[master]\nstep = {H}\n{body}')
 
 
