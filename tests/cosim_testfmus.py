@@ -1,19 +1,23 @@
 """Small hand-written C FMUs for testing the co-simulation master (not made by our exporter).
 
-Each test FMU is a few lines of C model code (derivatives, outputs, discrete update) dropped into a
-generic FMI 2.0 (Co-Simulation + Model Exchange) or FMI 3.0 (Co-Simulation) runtime written here,
+Each test FMU is a few lines of C model code (derivatives, outputs, discrete update, events) dropped
+into a generic FMI 2.0 or FMI 3.0 runtime (Co-Simulation and Model Exchange) written here,
 compiled with gcc and zipped with a modelDescription.xml generated from the variable list. The FMUs
 are loaded by the master through fmpy exactly like third-party FMUs; nothing of the FMI layer is
-mocked.
+mocked. The runtimes keep every value as a double (strings apart), but each Get/Set call checks the
+type it moves (and, FMI 3, the number of values an array holds), and Model Exchange refuses a
+discrete input outside event mode, as a real FMU does.
 
 Every test FMU has extra parameters used by the failure tests: `fail_at` (s; doStep returns
 fmi2Error from that communication point on; < 0: never), `nan_at` (s; the first output becomes
 NaN from that time on; < 0: never) and, in the FMI 2.0 runtime, `crash_at` (s; < 0: never) with
 `crash_mode` (what its doStep then does: 1 segfault, 2 abort(), 3 exit(3), 4 hang forever).
 
-C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` is `VEC(u_sig, 3)`;
-states are `X[i]`, derivatives `DX[i]`, time `TIME`. Model Exchange's event update (`event`, FMI 2.0)
-fills `e` (fmi2EventInfo: e->nextEventTimeDefined, e->nextEventTime, ...).
+C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` (FMI 2 scalars, or an FMI 3
+array `Var(dims=...)`) is `VEC(u_sig, 3)`; a String is `S(k)`; states are `X[i]`, derivatives
+`DX[i]`, time `TIME`. Model Exchange's event update (`event`, FMI 2.0 and 3.0) fills `e`
+(e->nextEventTimeDefined, e->nextEventTime, e->valuesOfContinuousStatesChanged, ...); its event
+indicators (`indicators`, `n_indicators` of them) fill `z[i]`.
 """
 
 from __future__ import annotations
@@ -59,6 +63,9 @@ class Var:
     max: float | None = None
     initial: str | None = None  # FMI 2 `initial` of an output ("exact": its start value is settable)
     variability: str | None = None  # FMI 2 variability of an input ("discrete": set in event mode only, ME)
+    dims: int | str | None = None  # FMI 3 array: its size, or the name of the structural parameter that sizes it
+    items: tuple[str, ...] | None = None  # Enumeration: its items' names, valued 1, 2, ... (type `enum_type`)
+    enum_type: str = "Mode"
 
 
 def vec(base: str, n: int, causality: str, unit: str | None, start: float | None = 0.0, deps=None, type="Real"):
@@ -68,6 +75,12 @@ def vec(base: str, n: int, causality: str, unit: str | None, start: float | None
 def _cname(name: str) -> str:
     return re.sub(r"\W", "_", name.replace("]", ""))
 
+
+# type codes of the runtimes' TYPE table
+TYPE_CODES = {"Real": 0, "Float64": 0, "Float32": 1, "Int8": 2, "UInt8": 3, "Int16": 4, "UInt16": 5, "Int32": 6,
+              "Integer": 6, "UInt32": 7, "Int64": 8, "UInt64": 9, "Boolean": 10, "String": 11, "Enumeration": 12,
+              "Binary": 13, "Clock": 14}  # FMI 3 Binary and Clock: declared only (no Get/Set in the runtime)
+_TYPE_ENUM = ("enum { T_F64, T_F32, T_I8, T_U8, T_I16, T_U16, T_I32, T_U32, T_I64, T_U64, T_BOOL, T_STR, T_ENUM };\n")
 
 # the model's macros and hooks, shared by both runtimes (the Inst struct comes before it)
 _MODEL_GLUE = r"""
@@ -80,6 +93,7 @@ static void model_init(Inst* m) { (void)m; MODEL_INIT }
 static void model_derivatives(Inst* m) { (void)m; MODEL_DERIVATIVES }
 static void model_outputs(Inst* m) { (void)m; MODEL_OUTPUTS }
 static void model_discrete(Inst* m, double h) { (void)m; (void)h; MODEL_DISCRETE }
+static void model_indicators(Inst* m, double* z) { (void)m; (void)z; MODEL_INDICATORS }
 static void outputs(Inst* m) {
   model_outputs(m);
   if (V(nan_at) >= 0 && m->time >= V(nan_at) - 1e-12) m->r[FIRST_OUTPUT] = NAN;
@@ -103,6 +117,7 @@ typedef struct { fmi2Boolean newDiscreteStatesNeeded, terminateSimulation,
 typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time;
   const fmi2CallbackFunctions* cb; char name[128]; char* s[NR + 1]; int me, event_mode; } Inst;
 static const int DISCRETE_INPUT[NR + 1] = { DISCRETE_INPUTS 0 };
+static const int TYPE[NV + 1] = { TYPES 0 };  /* the declared type of each value reference (T_*) */
 #define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
 """ + _MODEL_GLUE + r"""const char* fmi2GetTypesPlatform(void) { return "default"; }
 const char* fmi2GetVersion(void) { return "2.0"; }
@@ -120,25 +135,32 @@ int fmi2EnterInitializationMode(void* c) { return 0; }
 int fmi2ExitInitializationMode(void* c) { model_init((Inst*)c); outputs((Inst*)c); return 0; }
 int fmi2Terminate(void* c) { return 0; }
 int fmi2Reset(void* c) { return 0; }
-int fmi2GetReal(void* c, const fmi2ValueReference vr[], size_t n, double v[]) {
-  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
+static int wrong(Inst* m, const char* call, unsigned vr, const char* why) {
+  if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logStatusError", "%s: value reference %u %s", call, vr, why);
+  return 3; }
+/* each call checks the type it moves, as a real FMU does: the master must pick the right one */
+#define ACCESS2(NAME, CT, CODE, CODE2) \
+int fmi2Get##NAME(void* c, const fmi2ValueReference vr[], size_t n, CT v[]) { \
+  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { \
+    if (vr[i] >= NR || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return wrong(m, "fmi2Get" #NAME, vr[i], "is not of this type"); \
+    v[i] = (CT)m->r[vr[i]]; } \
+  return 0; } \
+int fmi2Set##NAME(void* c, const fmi2ValueReference vr[], size_t n, const CT v[]) { \
+  Inst* m = c; for (size_t i = 0; i < n; i++) { \
+    if (vr[i] >= NR || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return wrong(m, "fmi2Set" #NAME, vr[i], "is not of this type"); \
+    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]])  /* FMI 2.0 ME: only in event mode */ \
+      return wrong(m, "fmi2Set" #NAME, vr[i], "is a discrete input set in continuous-time mode"); \
+    m->r[vr[i]] = (double)v[i]; } \
   return 0; }
-int fmi2SetReal(void* c, const fmi2ValueReference vr[], size_t n, const double v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3;
-    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]]) {  /* FMI 2.0 ME: only in event mode */
-      if (m->cb && m->cb->logger) m->cb->logger(m->cb->env, m->name, 3, "logStatusError",
-          "fmi2SetReal: discrete input %u set in continuous-time mode", vr[i]);
-      return 3; }
-    m->r[vr[i]] = v[i]; }
-  return 0; }
-int fmi2GetInteger(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
-int fmi2SetInteger(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
-int fmi2GetBoolean(void* c, const fmi2ValueReference vr[], size_t n, int v[]) { return n ? 3 : 0; }
-int fmi2SetBoolean(void* c, const fmi2ValueReference vr[], size_t n, const int v[]) { return n ? 3 : 0; }
+ACCESS2(Real, double, T_F64, T_F64)
+ACCESS2(Integer, int, T_I32, T_ENUM)
+ACCESS2(Boolean, int, T_BOOL, T_BOOL)
 int fmi2GetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->s[vr[i]] ? m->s[vr[i]] : ""; } return 0; }
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR || TYPE[vr[i]] != T_STR) return wrong(m, "fmi2GetString", vr[i], "is not a String");
+    v[i] = m->s[vr[i]] ? m->s[vr[i]] : ""; } return 0; }
 int fmi2SetString(void* c, const fmi2ValueReference vr[], size_t n, const char* v[]) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; free(m->s[vr[i]]); m->s[vr[i]] = strdup(v[i]); } return 0; }
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR || TYPE[vr[i]] != T_STR) return wrong(m, "fmi2SetString", vr[i], "is not a String");
+    free(m->s[vr[i]]); m->s[vr[i]] = strdup(v[i]); } return 0; }
 static void rhs(Inst* m, const double* x, double* k) {
   double save[NX + 1]; memcpy(save, m->x, sizeof save); memcpy(m->x, x, sizeof save);
   model_derivatives(m); memcpy(k, m->dx, sizeof save); memcpy(m->x, save, sizeof save); }
@@ -172,7 +194,7 @@ int fmi2SetContinuousStates(void* c, const double x[], size_t n) { memcpy(((Inst
 int fmi2GetContinuousStates(void* c, double x[], size_t n) { memcpy(x, ((Inst*)c)->x, n * sizeof(double)); return 0; }
 int fmi2GetDerivatives(void* c, double dx[], size_t n) { Inst* m = c; model_derivatives(m); memcpy(dx, m->dx, n * sizeof(double)); return 0; }
 int fmi2GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size_t i = 0; i < n; i++) x[i] = 1.0; return 0; }
-int fmi2GetEventIndicators(void* c, double z[], size_t n) { return 0; }
+int fmi2GetEventIndicators(void* c, double z[], size_t n) { model_indicators((Inst*)c, z); return 0; }
 int fmi2EnterEventMode(void* c) { ((Inst*)c)->event_mode = 1; return 0; }
 int fmi2EnterContinuousTimeMode(void* c) { ((Inst*)c)->event_mode = 0; return 0; }
 static void model_event(Inst* m, fmi2EventInfo* e) { (void)m; (void)e; MODEL_EVENT }
@@ -192,25 +214,72 @@ FMI3_RUNTIME = r"""
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; } Inst;
-""" + _MODEL_GLUE + r"""const char* fmi3GetVersion(void) { return "3.0"; }
+typedef struct { double r[NR + 1]; double x[NX + 1]; double dx[NX + 1]; double time; char* s[NR + 1];
+  int me, event_mode; } Inst;
+typedef struct { int newDiscreteStatesNeeded, terminateSimulation, nominalsOfContinuousStatesChanged,
+  valuesOfContinuousStatesChanged, nextEventTimeDefined; double nextEventTime; } EventInfo;
+static const int DISCRETE_INPUT[NV + 1] = { DISCRETE_INPUTS 0 };
+static const int OFF[NV + 1] = { OFFSETS 0 };  /* value reference -> first slot in r */
+static const int SIZE[NV + 1] = { SIZES 0 };  /* value reference -> number of elements (arrays) */
+static const int TYPE[NV + 1] = { TYPES 0 };
+#define S(k) (m->s[VR_##k] ? m->s[VR_##k] : "")
+""" + _MODEL_GLUE + r"""/* each call checks the type it moves and the number of values, as a real FMU does */
+#define ACCESS3(NAME, CT, CODE, CODE2) \
+int fmi3Get##NAME(void* c, const uint32_t vr[], size_t n, CT v[], size_t nv) { \
+  Inst* m = c; outputs(m); size_t k = 0; \
+  for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return 3; \
+    for (int j = 0; j < SIZE[vr[i]]; j++) { if (k >= nv) return 3; v[k++] = (CT)m->r[OFF[vr[i]] + j]; } } \
+  return k == nv ? 0 : 3; } \
+int fmi3Set##NAME(void* c, const uint32_t vr[], size_t n, const CT v[], size_t nv) { \
+  Inst* m = c; size_t k = 0; \
+  for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || (TYPE[vr[i]] != CODE && TYPE[vr[i]] != CODE2)) return 3; \
+    if (m->me && !m->event_mode && DISCRETE_INPUT[vr[i]]) return 3;  /* ME: discrete inputs in event mode only */ \
+    for (int j = 0; j < SIZE[vr[i]]; j++) { if (k >= nv) return 3; m->r[OFF[vr[i]] + j] = (double)v[k++]; } } \
+  return k == nv ? 0 : 3; }
+ACCESS3(Float64, double, T_F64, T_F64) ACCESS3(Float32, float, T_F32, T_F32)
+ACCESS3(Int8, int8_t, T_I8, T_I8) ACCESS3(UInt8, uint8_t, T_U8, T_U8) ACCESS3(Int16, int16_t, T_I16, T_I16)
+ACCESS3(UInt16, uint16_t, T_U16, T_U16) ACCESS3(Int32, int32_t, T_I32, T_I32) ACCESS3(UInt32, uint32_t, T_U32, T_U32)
+ACCESS3(Int64, int64_t, T_I64, T_ENUM) ACCESS3(UInt64, uint64_t, T_U64, T_U64) ACCESS3(Boolean, bool, T_BOOL, T_BOOL)
+int fmi3GetString(void* c, const uint32_t vr[], size_t n, const char* v[], size_t nv) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || TYPE[vr[i]] != T_STR) return 3;
+    v[i] = m->s[OFF[vr[i]]] ? m->s[OFF[vr[i]]] : ""; } return 0; }
+int fmi3SetString(void* c, const uint32_t vr[], size_t n, const char* const v[], size_t nv) {
+  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NV || TYPE[vr[i]] != T_STR) return 3;
+    free(m->s[OFF[vr[i]]]); m->s[OFF[vr[i]]] = strdup(v[i]); } return 0; }
+const char* fmi3GetVersion(void) { return "3.0"; }
 int fmi3SetDebugLogging(void* c, bool l, size_t n, const char* cat[]) { return 0; }
 void* fmi3InstantiateCoSimulation(const char* name, const char* token, const char* res, bool vis,
     bool log, bool evm, bool early, const uint32_t* req, size_t nreq, void* env, void* logm, void* upd) {
   Inst* m = calloc(1, sizeof(Inst));
   START_VALUES
   model_init(m); return m; }
-void fmi3FreeInstance(void* c) { free(c); }
+void* fmi3InstantiateModelExchange(const char* name, const char* token, const char* res, bool vis, bool log,
+    void* env, void* logm) {
+  Inst* m = calloc(1, sizeof(Inst)); m->me = 1; m->event_mode = 1;  /* instantiated, initialisation: like event mode */
+  START_VALUES
+  model_init(m); return m; }
+int fmi3EnterEventMode(void* c) { ((Inst*)c)->event_mode = 1; return 0; }
+int fmi3EnterContinuousTimeMode(void* c) { ((Inst*)c)->event_mode = 0; return 0; }
+static void model_event(Inst* m, EventInfo* e) { (void)m; (void)e; MODEL_EVENT }
+int fmi3UpdateDiscreteStates(void* c, bool* needed, bool* term, bool* nominals, bool* values, bool* defined, double* next) {
+  EventInfo e; memset(&e, 0, sizeof e); model_event((Inst*)c, &e);
+  *needed = e.newDiscreteStatesNeeded; *term = e.terminateSimulation; *nominals = e.nominalsOfContinuousStatesChanged;
+  *values = e.valuesOfContinuousStatesChanged; *defined = e.nextEventTimeDefined; *next = e.nextEventTime; return 0; }
+int fmi3CompletedIntegratorStep(void* c, bool noSet, bool* ev, bool* term) { *ev = false; *term = false; return 0; }
+int fmi3SetTime(void* c, double t) { ((Inst*)c)->time = t; return 0; }
+int fmi3SetContinuousStates(void* c, const double x[], size_t n) { memcpy(((Inst*)c)->x, x, n * sizeof(double)); return 0; }
+int fmi3GetContinuousStates(void* c, double x[], size_t n) { memcpy(x, ((Inst*)c)->x, n * sizeof(double)); return 0; }
+int fmi3GetContinuousStateDerivatives(void* c, double dx[], size_t n) {
+  Inst* m = c; model_derivatives(m); memcpy(dx, m->dx, n * sizeof(double)); return 0; }
+int fmi3GetNominalsOfContinuousStates(void* c, double x[], size_t n) { for (size_t i = 0; i < n; i++) x[i] = 1.0; return 0; }
+int fmi3GetEventIndicators(void* c, double z[], size_t n) { model_indicators((Inst*)c, z); return 0; }
+int fmi3GetNumberOfEventIndicators(void* c, size_t* n) { *n = NZ; return 0; }
+int fmi3GetNumberOfContinuousStates(void* c, size_t* n) { *n = NX; return 0; }
+void fmi3FreeInstance(void* c) { Inst* m = c; for (int i = 0; i <= NR; i++) free(m->s[i]); free(c); }
 int fmi3EnterInitializationMode(void* c, bool td, double tol, double t0, bool sd, double t1) {
   ((Inst*)c)->time = t0; return 0; }
 int fmi3ExitInitializationMode(void* c) { model_init((Inst*)c); outputs((Inst*)c); return 0; }
 int fmi3Terminate(void* c) { return 0; }
-int fmi3GetFloat64(void* c, const uint32_t vr[], size_t n, double v[], size_t nv) {
-  Inst* m = c; outputs(m); for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; v[i] = m->r[vr[i]]; }
-  return 0; }
-int fmi3SetFloat64(void* c, const uint32_t vr[], size_t n, const double v[], size_t nv) {
-  Inst* m = c; for (size_t i = 0; i < n; i++) { if (vr[i] >= NR) return 3; m->r[vr[i]] = v[i]; }
-  return 0; }
 int fmi3DoStep(void* c, double t, double h, bool noSet, bool* ev, bool* term, bool* early, double* last) {
   Inst* m = c; *ev = false; *term = false; *early = false;
   if (V(fail_at) >= 0 && t >= V(fail_at) - 1e-12) { *last = t; return 3; }
@@ -234,6 +303,8 @@ def build_test_fmu(
     outputs: str = "",
     discrete: str = "",
     event: str = "",
+    indicators: str = "",
+    n_indicators: int = 0,
     substeps: int = 8,
     fmi: int = 2,
     interfaces: tuple[str, ...] = ("cs", "me"),
@@ -246,34 +317,50 @@ def build_test_fmu(
     build = out_dir / f"{model_id}_src"
     build.mkdir(parents=True, exist_ok=True)
     index = {v.name: i for i, v in enumerate(variables)}
-    first_output = next(i for i, v in enumerate(variables) if v.causality == "output")
-    defines = [f"#define VR_{_cname(v.name)} {i}" for i, v in enumerate(variables)]
-    starts = "\n  ".join(
-        (f"m->s[{i}] = strdup({json.dumps(v.start)});" if v.type == "String" else f"m->r[{i}] = {v.start!r};")
-        for i, v in enumerate(variables) if v.start is not None)
+    sizes = [_size(v, variables) for v in variables]
+    if fmi == 2:
+        assert all(n == 1 for n in sizes), "FMI 2 has no arrays: declare vectors of scalars (vec)"
+    offsets = [sum(sizes[:i]) for i in range(len(variables))]
+    first_output = offsets[next(i for i, v in enumerate(variables) if v.causality == "output")]
+    defines = [f"#define VR_{_cname(v.name)} {offsets[i]}" for i, v in enumerate(variables)]
+    defines += [f"#define VR_{_cname(v.name)}_1 {offsets[i]}" for i, v in enumerate(variables) if v.dims is not None]
+    starts = []
+    for i, v in enumerate(variables):
+        if v.start is None or v.type in ("Binary", "Clock"):
+            continue
+        if v.type == "String":
+            starts.append(f"m->s[{offsets[i]}] = strdup({json.dumps(v.start)});")
+            continue
+        values = list(v.start) if isinstance(v.start, (list, tuple)) else [v.start] * sizes[i]
+        starts += [f"m->r[{offsets[i] + j}] = {float(x)!r};" for j, x in enumerate(values)]
     header = "\n".join(
-        [f"#define NR {len(variables)}", f"#define NX {n_states}", f"#define SUBSTEPS {substeps}",
-         f"#define FIRST_OUTPUT {first_output}", *defines]
+        [f"#define NR {sum(sizes)}", f"#define NV {len(variables)}", f"#define NX {n_states}", f"#define NZ {n_indicators}", f"#define SUBSTEPS {substeps}",
+         f"#define FIRST_OUTPUT {first_output}", _TYPE_ENUM, *defines]
     )
     runtime = FMI2_RUNTIME if fmi == 2 else FMI3_RUNTIME
+    discrete_inputs = "".join(f"{int(v.variability == 'discrete' or TYPE_CODES[v.type] != 0)}, " for v in variables)
     for key, text in {"MODEL_INIT": init, "MODEL_DERIVATIVES": derivatives, "MODEL_OUTPUTS": outputs,
-                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "START_VALUES": starts,
-                      "DISCRETE_INPUTS": "".join(f"{int(v.variability == 'discrete')}, " for v in variables)}.items():
+                      "MODEL_DISCRETE": discrete, "MODEL_EVENT": event, "MODEL_INDICATORS": indicators, "START_VALUES": "\n  ".join(starts),
+                      "DISCRETE_INPUTS": discrete_inputs, "OFFSETS": "".join(f"{o}, " for o in offsets),
+                      "SIZES": "".join(f"{n}, " for n in sizes),
+                      "TYPES": "".join(f"{TYPE_CODES[v.type]}, " for v in variables)}.items():
         runtime = runtime.replace(key, text)
     # fmpy binds every function of the FMI API; the ones these FMUs do not need return fmi2Error.
     from fmpy.fmi2 import FMU2Model, FMU2Slave
-    from fmpy.fmi3 import FMU3Slave
+    from fmpy.fmi3 import FMU3Model, FMU3Slave
 
     prefix = "fmi2" if fmi == 2 else "fmi3"
-    api = sorted({n for cls in ((FMU2Model, FMU2Slave) if fmi == 2 else (FMU3Slave,)) for n in dir(cls) if n.startswith(prefix)})
-    stubs = "\n".join(f"int {n}(void) {{ return 3; }}" for n in api if not re.search(rf"\b{n}\(", runtime))
+    api = sorted({n for cls in ((FMU2Model, FMU2Slave) if fmi == 2 else (FMU3Model, FMU3Slave)) for n in dir(cls) if n.startswith(prefix)})
+    generated = {f"{prefix}{op}{name}" for name in re.findall(r"ACCESS[23]\((\w+),", runtime) for op in ("Get", "Set")}
+    stubs = "\n".join(f"int {n}(void) {{ return 3; }}" for n in api
+                       if n not in generated and not re.search(rf"\b{n}\(", runtime))
     src = build / f"{model_id}.c"
     src.write_text(header + "\n" + runtime + "\n" + stubs + "\n")
     platform = "linux64" if fmi == 2 else "x86_64-linux"
     so = build / "binaries" / platform / f"{model_id}.so"
     so.parent.mkdir(parents=True, exist_ok=True)
     subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-o", str(so), str(src), "-lm"], check=True)
-    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces, {**UNITS, **(units or {})})
+    xml = _model_description(model_id, variables, index, n_states, fmi, interfaces, {**UNITS, **(units or {})}, n_indicators)
     fmu = out_dir / f"{model_id}.fmu"
     with zipfile.ZipFile(fmu, "w") as z:
         z.writestr("modelDescription.xml", xml)
@@ -282,7 +369,41 @@ def build_test_fmu(
     return fmu
 
 
-def _model_description(model_id, variables, index, n_states, fmi, interfaces, unit_defs) -> str:
+def _size(v: Var, variables: list[Var]) -> int:
+    if v.dims is None:
+        return 1
+    if isinstance(v.dims, int):
+        return v.dims
+    return int(next(w.start for w in variables if w.name == v.dims))
+
+
+def _start_text(v: Var) -> str:
+    """A start value as modelDescription.xml writes it (arrays: the elements, space-separated)."""
+    if v.type == "String":
+        return str(v.start)
+    values = list(v.start) if isinstance(v.start, (list, tuple)) else [v.start]
+    if v.type == "Boolean":
+        return " ".join("true" if x else "false" for x in values)
+    if v.type in ("Real", "Float64", "Float32"):
+        return " ".join(repr(float(x)) for x in values)
+    return " ".join(str(int(x)) for x in values)
+
+
+def _enumeration_types(variables: list[Var], fmi: int) -> str:
+    types = {}
+    for v in variables:
+        if v.type == "Enumeration":
+            types[v.enum_type] = "".join(f'<Item name="{n}" value="{i}"/>' for i, n in enumerate(v.items, 1))
+    if not types:
+        return ""
+    if fmi == 2:
+        return "<TypeDefinitions>" + "".join(f'<SimpleType name="{n}"><Enumeration>{items}</Enumeration></SimpleType>'
+                                             for n, items in types.items()) + "</TypeDefinitions>"
+    return "<TypeDefinitions>" + "".join(f'<EnumerationType name="{n}">{items}</EnumerationType>'
+                                         for n, items in types.items()) + "</TypeDefinitions>"
+
+
+def _model_description(model_id, variables, index, n_states, fmi, interfaces, unit_defs, n_indicators=0) -> str:
     token = "{" + str(uuid.uuid5(uuid.NAMESPACE_URL, model_id)) + "}"
     used = sorted({v.unit for v in variables if v.unit})
     units = []
@@ -300,13 +421,14 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
             initial = f' initial="{v.initial}"' if v.initial else (
                 ' initial="exact"' if v.causality in ("parameter", "local") else "")
             unit = f' unit="{v.unit}"' if v.unit else ""
-            start = (f' start="{v.start!r}"' if v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
+            start = (f' start="{_start_text(v)}"' if v.start is not None and (v.causality != "output" or v.initial in ("exact", "approx"))
                      else "")
             if v.type == "String":
                 start = f' start="{v.start}"'
             bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
+            declared = f' declaredType="{v.enum_type}"' if v.type == "Enumeration" else ""
             sv.append(f'<ScalarVariable name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
-                      f'{variability}{initial}><{v.type}{unit}{start}{bounds}/></ScalarVariable>')
+                      f'{variability}{initial}><{v.type}{declared}{unit}{start}{bounds}/></ScalarVariable>')
         outs = []
         for v in outputs:
             deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d] + 1) for d in v.deps)}"'
@@ -328,29 +450,51 @@ def _model_description(model_id, variables, index, n_states, fmi, interfaces, un
             kinds += f'<ModelExchange modelIdentifier="{model_id}"/>'
         return (
             f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="2.0" modelName="{model_id}" '
-            f'guid="{token}" variableNamingConvention="structured" numberOfEventIndicators="0">{kinds}'
-            f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(sv)}</ModelVariables>'
-            f'<ModelStructure><Outputs>{"".join(outs)}</Outputs>{derivs}</ModelStructure></fmiModelDescription>'
+            f'guid="{token}" variableNamingConvention="structured" numberOfEventIndicators="{n_indicators}">{kinds}'
+            f'<UnitDefinitions>{"".join(units)}</UnitDefinitions>{_enumeration_types(variables, 2)}'
+            f'<ModelVariables>{"".join(sv)}</ModelVariables><ModelStructure><Outputs>{"".join(outs)}</Outputs>{derivs}</ModelStructure></fmiModelDescription>'
         )
     fv = [f'<Float64 name="time" valueReference="{len(variables)}" causality="independent" variability="continuous"/>']
-    for v in variables:
-        variability = ' variability="fixed"' if v.causality == "parameter" else ""
-        unit = f' unit="{v.unit}"' if v.unit else ""
-        start = f' start="{v.start!r}"' if v.start is not None and v.causality != "output" else ""
-        kind = "Float32" if v.type == "Float32" else "Float64"  # the runtime keeps doubles; the type is declared
+    for v in variables:  # the runtime keeps doubles (and strings); the type is declared and checked by each call
+        kind = "Float64" if v.type == "Real" else v.type
+        variability = (' variability="fixed"' if v.causality in ("parameter", "structuralParameter") else
+                       ' variability="discrete"' if kind not in ("Float64", "Float32") or v.variability == "discrete" else "")
+        unit = f' unit="{v.unit}"' if v.unit and kind in ("Float64", "Float32") else ""
+        declared = f' declaredType="{v.enum_type}"' if kind == "Enumeration" else ""
+        shows_start = (v.start is not None and kind != "Clock"
+                       and (v.causality != "output" or v.initial in ("exact", "approx")))
+        if kind == "Clock":
+            variability = ' variability="discrete" intervalVariability="triggered"'
+        initial = f' initial="{v.initial}"' if v.initial else (' initial="exact"' if v.causality == "local" and shows_start else "")
+        start = f' start="{_start_text(v)}"' if shows_start and kind not in ("String", "Binary") else ""
+        bounds = "".join(f' {k}="{b!r}"' for k, b in (("min", v.min), ("max", v.max)) if b is not None)
+        inner = f'<Start value="{v.start}"/>' if kind in ("String", "Binary") and shows_start else ""
+        if v.dims is not None:
+            inner += (f'<Dimension start="{v.dims}"/>' if isinstance(v.dims, int)
+                      else f'<Dimension valueReference="{index[v.dims]}"/>')
         fv.append(f'<{kind} name="{v.name}" valueReference="{index[v.name]}" causality="{v.causality}"'
-                  f'{variability}{unit}{start}/>')
+                  f'{variability}{initial}{declared}{unit}{start}{bounds}' + (f'>{inner}</{kind}>' if inner else '/>'))
     outs = []
     for v in outputs:
         deps = "" if v.deps is None else f' dependencies="{" ".join(str(index[d]) for d in v.deps)}"'
         outs.append(f'<Output valueReference="{index[v.name]}"{deps}/>')
+    if "me" in interfaces:  # Model Exchange: states, derivatives, event indicators (past the runtime's table)
+        for i in range(n_states):
+            fv.append(f'<Float64 name="_x[{i + 1}]" valueReference="{10000 + i}" causality="local"/>')
+            fv.append(f'<Float64 name="der(_x[{i + 1}])" valueReference="{20000 + i}" causality="local" derivative="{10000 + i}"/>')
+            outs.append(f'<ContinuousStateDerivative valueReference="{20000 + i}"/>')
+        for i in range(n_indicators):
+            fv.append(f'<Float64 name="_z[{i + 1}]" valueReference="{30000 + i}" causality="local"/>')
+            outs.append(f'<EventIndicator valueReference="{30000 + i}"/>')
     return (
         f'<?xml version="1.0" encoding="UTF-8"?>\n<fmiModelDescription fmiVersion="3.0" modelName="{model_id}" '
         f'instantiationToken="{token}" variableNamingConvention="structured">'
         + (f'<CoSimulation modelIdentifier="{model_id}" canHandleVariableCommunicationStepSize="true"/>'
            if "cs" in interfaces else "")
+        + (f'<ModelExchange modelIdentifier="{model_id}"/>' if "me" in interfaces else "")
         + (f'<ScheduledExecution modelIdentifier="{model_id}"/>' if "se" in interfaces else "")
-        + f'<UnitDefinitions>{"".join(units)}</UnitDefinitions><ModelVariables>{"".join(fv)}</ModelVariables>'
+        + f'<UnitDefinitions>{"".join(units)}</UnitDefinitions>{_enumeration_types(variables, 3)}'
+        f'<ModelVariables>{"".join(fv)}</ModelVariables>'
         f'<ModelStructure>{"".join(outs)}</ModelStructure></fmiModelDescription>'
     )
 

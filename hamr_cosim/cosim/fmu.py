@@ -1,8 +1,9 @@
-"""One running FMU behind one small interface: FMI 2.0 CS, FMI 3.0 CS, or FMI 2.0 Model Exchange
-integrated over each communication step by SUNDIALS CVODE (fmpy's wrapper).
+"""One running FMU behind one small interface: FMI 2.0 or 3.0, Co-Simulation or Model Exchange
+(integrated over each communication step by SUNDIALS CVODE, fmpy's wrapper).
 
 The master only needs: set the parameters, initialise, set inputs / get outputs (batched by value
-reference, Real/Float64), step from t by h, terminate. fmpy raises on every FMI status worse than
+reference and type, each type through its own fmi2/fmi3 call: `fmitypes`), step from t by h,
+terminate. fmpy raises on every FMI status worse than
 warning; the FMU's own log messages are kept so a failure can quote them.
 """
 
@@ -10,11 +11,13 @@ from __future__ import annotations
 
 import math
 import shutil
-from ctypes import byref
+from ctypes import byref, c_double, c_uint32
 from pathlib import Path
 
 import numpy as np
 from fmpy import extract
+
+from hamr_cosim.cosim.fmitypes import EXACT_IN_DOUBLE, FLOAT, STRING, fmi_type
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -52,42 +55,85 @@ class RunningFMU:
     def __init__(self, path: Path, md, instance_name: str, workdir: Path):
         self.path, self.md, self.name = path, md, instance_name
         self.log = _LogSink()
+        self.major = int(str(md.fmiVersion).split(".")[0])
         self.unzipdir = Path(extract(str(path), unzipdir=str(workdir / instance_name)))
         self.fmu = None
 
-    # parameters: list of (valueReference, type, value) in the FMU's own units
+    # parameters: list of (valueReference, type, value) in the FMU's own units; an FMI 3 array's
+    # value is the list of its elements (row-major)
     def set_start_values(self, values) -> None:
         for vr, typ, value in values:
-            if typ in ("Real", "Float64"):
-                self._set_real([vr], [float(value)])
-            elif typ in ("Integer", "Int32", "Int64", "Enumeration"):
-                self._set_int([vr], [int(value)])
-            elif typ == "Boolean":
-                self.fmu.setBoolean([vr], [bool(value)])
-            elif typ == "String":
-                self.fmu.setString([vr], [str(value)])
+            elements = value if isinstance(value, (list, tuple)) else [value]
+            t = fmi_type(self.major, typ)
+            if t.kind == STRING:
+                buf = (t.ctype * len(elements))(*[str(v).encode("utf-8") for v in elements])
+            else:
+                buf = (t.ctype * len(elements))(*[t.ctype(v).value if t.kind != FLOAT else float(v) for v in elements])
+            call, args = self._fmi_call("Set", t, (c_uint32 * 1)(vr), 1, buf, len(elements))
+            call(*args)
+
+    def _fmi_call(self, operation: str, t, vr, n_vr, buf, n_values):
+        """fmpy's status-checked fmi2/fmi3 Get or Set call of type t, with its arguments (FMI 3
+        also passes the number of values: arrays)."""
+        call = getattr(self.fmu, f"fmi{self.major}{operation}{t.call}")
+        return call, ((self.fmu.component, vr, n_vr, buf) if self.major == 2 else (self.fmu.component, vr, n_vr, buf, n_values))
 
     # Fast exchange: value-reference and value buffers built once, so a communication point costs
-    # one FMI call per direction instead of fmpy's per-call array building.
-    def bind_io(self, in_vrs: list[int], out_vrs: list[int]) -> None:
-        from ctypes import c_double, c_uint32
+    # one FMI call per type and direction instead of fmpy's per-call array building. A port is
+    # (valueReference, type, element index, array size): the values are a float64 vector with one
+    # entry per port, and an FMI 3 array is moved whole (every element of an input array is a port:
+    # the system checks it).
+    def bind_io(self, in_ports: list[tuple], out_ports: list[tuple]) -> None:
+        self._n_in, self._n_out = len(in_ports), len(out_ports)
+        self.in_values = np.zeros(self._n_in)
+        self.out_values = np.zeros(self._n_out)
+        self._in_groups = self._groups(in_ports, "Set")
+        self._out_groups = self._groups(out_ports, "Get")
+        # the common case, scalar Real/Float64 ports only: the values vector is the C buffer itself
+        if len(self._in_groups) == 1 and self._in_groups[0].direct:
+            self.in_values = self._in_groups[0].values[: self._n_in]
+        if len(self._out_groups) == 1 and self._out_groups[0].direct:
+            self.out_values = self._out_groups[0].values[: self._n_out]
+        for groups in (self._in_groups, self._out_groups):
+            for g in groups:
+                g.direct = g.direct and len(groups) == 1
 
-        self._n_in, self._n_out = len(in_vrs), len(out_vrs)
-        self._in_vr = (c_uint32 * max(self._n_in, 1))(*in_vrs)
-        self._out_vr = (c_uint32 * max(self._n_out, 1))(*out_vrs)
-        self._in_buf = (c_double * max(self._n_in, 1))()
-        self._out_buf = (c_double * max(self._n_out, 1))()
-        self.in_values = np.ctypeslib.as_array(self._in_buf)[: self._n_in]
-        self.out_values = np.ctypeslib.as_array(self._out_buf)[: self._n_out]
+    def _groups(self, ports, operation: str) -> list["_TypedBuffer"]:
+        by_type: dict[str, list[int]] = {}
+        for pos, (_, typ, _, _) in enumerate(ports):
+            by_type.setdefault(typ, []).append(pos)
+        groups = []
+        for typ, positions in by_type.items():
+            g = _TypedBuffer(fmi_type(self.major, typ), [ports[p] for p in positions], positions)
+            g.call, g.args = self._fmi_call(operation, g.type, g.vr, g.n_vr, g.buf, g.n_values)
+            groups.append(g)
+        return groups
 
     def push_inputs(self) -> None:
         """Send `in_values` (already filled) to the bound inputs."""
-        self._raw_set(self._in_vr, self._n_in, self._in_buf)
+        for g in self._in_groups:
+            if not g.direct:
+                g.values[g.slots] = self.in_values[g.positions]
+            g.call(*g.args)
 
     def pull_outputs(self) -> np.ndarray:
         """Read the bound outputs into `out_values` (a view: copy it out before the next read)."""
-        self._raw_get(self._out_vr, self._n_out, self._out_buf)
+        for g in self._out_groups:
+            g.call(*g.args)
+            if g.wide:
+                self._check_exact(g)
+            if not g.direct:
+                self.out_values[g.positions] = g.values[g.slots]
         return self.out_values
+
+    def _check_exact(self, g) -> None:
+        got = g.values[g.slots]
+        beyond = np.flatnonzero(np.abs(got.astype(float)) > EXACT_IN_DOUBLE)
+        if len(beyond):
+            vr = g.vrs[int(beyond[0])]
+            name = next(v.name for v in self.md.modelVariables if v.valueReference == vr)
+            raise RuntimeError(f"the {g.type.name} output '{name}' is {got[beyond[0]]}, beyond 2**53: the master "
+                               "exchanges and records integers exactly only up to 2**53")
 
     def close(self) -> None:
         if self.fmu is not None:
@@ -101,6 +147,32 @@ class RunningFMU:
                 pass
             self.fmu = None
         shutil.rmtree(self.unzipdir, ignore_errors=True)
+
+
+class _TypedBuffer:
+    """The ports of one FMI type: their distinct value references and a C buffer of all their
+    elements; `slots` are the buffer entries of the ports at `positions` of the values vector."""
+
+    def __init__(self, t, ports, positions):
+        self.type = t
+        vrs, offsets = [], {}
+        n = 0
+        for vr, _, _, size in ports:
+            if vr not in offsets:
+                offsets[vr] = n
+                vrs.append(vr)
+                n += size
+        self.vr = (c_uint32 * max(len(vrs), 1))(*vrs)
+        self.n_vr, self.n_values = len(vrs), n
+        self.buf = (t.ctype * max(n, 1))()
+        self.values = np.ctypeslib.as_array(self.buf)
+        self.slots = np.array([offsets[vr] + index for vr, _, index, _ in ports], dtype=int)
+        self.positions = np.array(positions, dtype=int)
+        self.vrs = [vr for vr, _, _, _ in ports]
+        self.wide = t.kind != FLOAT and t.hi > 2**53
+        identity = np.arange(len(ports))
+        self.direct = (t.ctype is c_double and len(ports) == n and np.array_equal(self.slots, identity)
+                       and np.array_equal(self.positions, identity))  # the buffer is the values vector
 
 
 class CoSim2(RunningFMU):
@@ -138,20 +210,11 @@ class CoSim2(RunningFMU):
         self.set_start_values(inputs)
         self.fmu.exitInitializationMode()
 
-    def _set_real(self, vrs, values):
-        self.fmu.setReal(vrs, values)
-
-    def _set_int(self, vrs, values):
-        self.fmu.setInteger(vrs, values)
-
     def set_real(self, vrs, values) -> None:
         self.fmu.setReal(vrs, values)
 
     def get_real(self, vrs) -> list[float]:
         return self.fmu.getReal(vrs)
-
-    def _raw_set(self, vr, n, buf) -> None:
-        self.fmu.fmi2SetReal(self.fmu.component, vr, n, buf)
 
     def set_input_derivatives(self, vrs, slopes) -> None:
         """First derivatives (per s) of Real inputs for the next step (canInterpolateInputs); the
@@ -167,9 +230,6 @@ class CoSim2(RunningFMU):
         self._slope_values[:] = slopes
         self.fmu.fmi2SetRealInputDerivatives(self.fmu.component, self._slope_vr, self._slope_n, self._slope_order,
                                              self._slope_buf)
-
-    def _raw_get(self, vr, n, buf) -> None:
-        self.fmu.fmi2GetReal(self.fmu.component, vr, n, buf)
 
     def step(self, t: float, h: float) -> None:
         self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
@@ -187,23 +247,11 @@ class CoSim3(RunningFMU):
         self.set_start_values(inputs)
         self.fmu.exitInitializationMode()
 
-    def _set_real(self, vrs, values):
-        self.fmu.setFloat64(vrs, values)
-
-    def _set_int(self, vrs, values):
-        self.fmu.setInt32(vrs, values)
-
     def set_real(self, vrs, values) -> None:
         self.fmu.setFloat64(vrs, values)
 
     def get_real(self, vrs) -> list[float]:
         return self.fmu.getFloat64(vrs)
-
-    def _raw_set(self, vr, n, buf) -> None:
-        self.fmu.fmi3SetFloat64(self.fmu.component, vr, n, buf, n)
-
-    def _raw_get(self, vr, n, buf) -> None:
-        self.fmu.fmi3GetFloat64(self.fmu.component, vr, n, buf, n)
 
     def step(self, t: float, h: float) -> None:
         _, terminate, early, last = self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
@@ -220,19 +268,23 @@ class _HeldInputs:
         return None
 
 
-class ModelExchange2(CoSim2):
-    """An FMI 2.0 ME FMU stepped like a CS FMU: the master integrates it with CVODE (BDF) between
-    communication points, inputs held, with the FMU's events handled as FMI 2.0 says (as fmpy's own
-    `simulate_fmu` does):
+class _ModelExchange:
+    """A Model Exchange FMU (FMI 2.0 or 3.0) stepped like a CS FMU: the master integrates it with
+    CVODE (BDF) between communication points, inputs held, with the FMU's events handled as the
+    standard says (as fmpy's own `simulate_fmu` does):
 
-    * **time events**: the next event time from `newDiscreteStates` ends an integration interval
-      there, and the event is taken in event mode;
+    * **time events**: the next event time from the discrete-state update (FMI 2
+      `newDiscreteStates`, FMI 3 `updateDiscreteStates`) ends an integration interval there, and
+      the event is taken in event mode;
     * **state events** (CVODE's root finding on the event indicators) and **step events**
       (`completedIntegratorStep`): event mode, event iteration, back to continuous time;
     * **inputs**: continuous inputs are set in continuous-time mode, discrete ones in event mode
       (with an event iteration); CVODE is re-initialised only where the solution may jump — an event
       or an input that changed — and otherwise keeps its step size and history across
-      communication points."""
+      communication points.
+
+    The FMI versions differ only in the calls below `_discrete_update`; `ModelExchange2` and
+    `ModelExchange3` fill them."""
 
     def __init__(self, path, md, instance_name, workdir, tolerance: float = 1e-6):
         super().__init__(path, md, instance_name, workdir)
@@ -241,25 +293,18 @@ class ModelExchange2(CoSim2):
         self.next_event = math.inf
         self._restart = True  # the solution may jump: CVODE must start afresh at the next step
 
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
-        from fmpy.fmi2 import FMU2Model
-
-        self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
-        self.fmu.setupExperiment(startTime=start_time)
-        self.set_start_values(parameters)
-        self.fmu.enterInitializationMode()
-        self.set_start_values(inputs)
-        self.fmu.exitInitializationMode()
+    def _initialised(self, start_time: float) -> None:
+        """After exitInitializationMode: the FMU is in event mode (FMI 2 and 3 alike)."""
         self._event_iteration()
         self.fmu.enterContinuousTimeMode()
         self.time = start_time
 
-    def bind_io(self, in_vrs: list[int], out_vrs: list[int]) -> None:
-        super().bind_io(in_vrs, out_vrs)
-        variability = {v.valueReference: v.variability for v in self.md.modelVariables}
-        self._discrete_in = np.array([variability.get(vr) == "discrete" for vr in in_vrs], bool)
+    def bind_io(self, in_ports: list[tuple], out_ports: list[tuple]) -> None:
+        super().bind_io(in_ports, out_ports)
+        variables = {v.valueReference: v for v in self.md.modelVariables}
+        # FMI: only Real/Float variables can be continuous; the other types are discrete
+        self._discrete_in = np.array([variables[vr].variability == "discrete" or fmi_type(self.major, typ).kind != FLOAT
+                                      for vr, typ, _, _ in in_ports], bool)
         self._pushed = None
 
     def push_inputs(self) -> None:
@@ -283,7 +328,7 @@ class ModelExchange2(CoSim2):
     def _event_iteration(self):
         more = True
         while more:
-            more, terminate, _, _, defined, next_time = self.fmu.newDiscreteStates()
+            more, terminate, _, _, defined, next_time = self._discrete_update()
             if terminate:
                 raise RuntimeError("the FMU asked to terminate the simulation")
             self.next_event = next_time if defined else math.inf
@@ -295,7 +340,7 @@ class ModelExchange2(CoSim2):
         fmu = self.fmu
         self.solver = CVodeSolver(
             nx=self.md.numberOfContinuousStates, nz=self.md.numberOfEventIndicators,
-            get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates, get_dx=fmu.getDerivatives,
+            get_x=fmu.getContinuousStates, set_x=fmu.setContinuousStates, get_dx=self._derivatives_call(),
             get_z=fmu.getEventIndicators, get_nominals=fmu.getNominalsOfContinuousStates,
             set_time=fmu.setTime, input=_HeldInputs(), startTime=self.time, maxStep=h,
             relativeTolerance=self.tolerance, maxNumSteps=100000,
@@ -334,10 +379,53 @@ class ModelExchange2(CoSim2):
         self.time = t_end
 
 
+
+
+class ModelExchange2(_ModelExchange, CoSim2):
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi2 import FMU2Model
+
+        self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
+        self.fmu.setupExperiment(startTime=start_time)
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode()
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+        self._initialised(start_time)
+
+    def _discrete_update(self):
+        return self.fmu.newDiscreteStates()
+
+    def _derivatives_call(self):
+        return self.fmu.getDerivatives
+
+
+class ModelExchange3(_ModelExchange, CoSim3):
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        from fmpy.fmi3 import FMU3Model
+
+        self.fmu = FMU3Model(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
+        self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.log.add(status, msg))
+        self.set_start_values(parameters)
+        self.fmu.enterInitializationMode(startTime=start_time)
+        self.set_start_values(inputs)
+        self.fmu.exitInitializationMode()
+        self._initialised(start_time)
+
+    def _discrete_update(self):
+        return self.fmu.updateDiscreteStates()
+
+    def _derivatives_call(self):
+        return self.fmu.getContinuousStateDerivatives
+
+
 def open_fmu(path: Path, md, interface: str, instance_name: str, workdir: Path, tolerance: float = 1e-6) -> RunningFMU:
     major = int(str(md.fmiVersion).split(".")[0])
     if interface == "me":
-        return ModelExchange2(path, md, instance_name, workdir, tolerance)
+        return (ModelExchange2 if major == 2 else ModelExchange3)(path, md, instance_name, workdir, tolerance)
     return (CoSim2 if major == 2 else CoSim3)(path, md, instance_name, workdir)
 
 
