@@ -232,7 +232,7 @@ class CoSim2(RunningFMU):
                                              self._slope_buf)
 
     def step(self, t: float, h: float) -> None:
-        self.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+        self.fmu.fmi2DoStep(self.fmu.component, t, h, 1)  # fmpy's checked call, without its keyword layer
 
 
 class CoSim3(RunningFMU):

@@ -92,6 +92,7 @@ class _Slot:
         self.in_vrs, self.src_idx, self.delayed, self.factor = in_vrs, src_idx, delayed, factor
         self.out_vrs, self.out_slice = out_vrs, out_slice
         self.any_delayed = bool(delayed.any()) if len(delayed) else False
+        self.unit_factor = bool((np.asarray(factor) == 1.0).all())  # no unit conversion: a plain gather
         self.feedthrough = any(role.feedthrough.get(n) for n in role.outputs)
         self.step_wall = 0.0  # wall time inside doStep (benchmarks: the master's own share is the rest)
         # extrapolated inputs: their slope from the source's last two communication points
@@ -123,6 +124,16 @@ class _Slot:
         self.ext_value[fresh], self.ext_time[fresh] = values[fresh], t
         stale = ~fresh & np.isfinite(self.ext_time)
         self.fmu.in_values[self.ext_pos[stale]] = values[stale] + self.ext_slope[stale] * (t - self.ext_time[stale])
+
+    def gather_inputs(self, y: np.ndarray, y_prev: np.ndarray) -> None:
+        """The inputs' values from the outputs vector (delayed ones from the previous point),
+        converted to the input's unit, into the FMU's input buffer."""
+        if self.any_delayed:
+            np.multiply(np.where(self.delayed, y_prev[self.src_idx], y[self.src_idx]), self.factor, out=self.fmu.in_values)
+        elif self.unit_factor:
+            np.take(y, self.src_idx, out=self.fmu.in_values)
+        else:
+            np.multiply(y[self.src_idx], self.factor, out=self.fmu.in_values)
 
     def send_slopes(self) -> None:
         """After the inputs are sent (a new value resets its slope): the slopes for this step."""
@@ -177,6 +188,10 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
             except Exception as err:  # noqa: BLE001 - any FMI/fmpy failure is reported, not raised
                 raise _failure(slot, t0, err) from None
         step_order = [s for name in system.roles for s in slots if s.role.name == name]
+        # which FMUs are due at step k depends on k modulo the rates' common period only
+        period = math.lcm(*(s.role.ratio for s in slots)) if slots else 1
+        due_at = [[s for s in slots if j % s.role.ratio == 0] for j in range(period)]
+        stepping_at = [[s for s in step_order if j % s.role.ratio == 0] for j in range(period)]
 
         n_steps = sc.n_steps
         for k in range(n_steps + 1):
@@ -186,7 +201,7 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
             t = t0 + k * H
             # 1. exchange, in feedthrough order
             y_prev[:] = y
-            due = [s for s in slots if k % s.role.ratio == 0]
+            due = due_at[k % period]
             for s in due:  # outputs that follow from the FMU's state at t_k
                 if s.out_vrs:
                     watch(s.number, OUTPUTS)
@@ -200,10 +215,7 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
                 watch(s.number, INPUTS)
                 try:
                     if s.in_vrs:
-                        if s.any_delayed:
-                            np.multiply(np.where(s.delayed, y_prev[s.src_idx], y[s.src_idx]), s.factor, out=s.fmu.in_values)
-                        else:
-                            np.multiply(y[s.src_idx], s.factor, out=s.fmu.in_values)
+                        s.gather_inputs(y, y_prev)
                         if len(s.ext_pos):
                             s.extrapolate(k, t)
                         s.fmu.push_inputs()
@@ -223,9 +235,7 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
             if k == n_steps:
                 break
             # 3. step (Jacobi)
-            for s in step_order:
-                if k % s.role.ratio:
-                    continue
+            for s in stepping_at[k % period]:
                 watch(s.number, STEP)
                 c0 = clock()
                 try:
