@@ -131,7 +131,7 @@ class _Slot:
         if self.any_delayed:
             np.multiply(np.where(self.delayed, y_prev[self.src_idx], y[self.src_idx]), self.factor, out=self.fmu.in_values)
         elif self.unit_factor:
-            np.take(y, self.src_idx, out=self.fmu.in_values)
+            y.take(self.src_idx, out=self.fmu.in_values)
         else:
             np.multiply(y[self.src_idx], self.factor, out=self.fmu.in_values)
 
@@ -193,6 +193,7 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
         due_at = [[s for s in slots if j % s.role.ratio == 0] for j in range(period)]
         stepping_at = [[s for s in step_order if j % s.role.ratio == 0] for j in range(period)]
 
+        any_delayed = any(s.any_delayed for s in slots)
         n_steps = sc.n_steps
         for k in range(n_steps + 1):
             if watch.stop_requested():
@@ -200,7 +201,8 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
                 break
             t = t0 + k * H
             # 1. exchange, in feedthrough order
-            y_prev[:] = y
+            if any_delayed or k == 0:
+                y_prev[:] = y
             due = due_at[k % period]
             for s in due:  # outputs that follow from the FMU's state at t_k
                 if s.out_vrs:
