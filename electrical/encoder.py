@@ -22,9 +22,10 @@ def _table_csv() -> bytes:
 
 
 def fmu_spec() -> FmuSpec:
+    neutral = load_model().description.neutral_voltage
     variables = [
-        *vector("u_sig", 8, "input", "V", 112.5, "voltage before the shunt", ports.ACTUATORS),
-        *vector("u_act", 8, "input", "V", 112.5, "voltage after the shunt", ports.ACTUATORS),
+        *vector("u_sig", 8, "input", "V", neutral, "voltage before the shunt", ports.ACTUATORS),
+        *vector("u_act", 8, "input", "V", neutral, "voltage after the shunt", ports.ACTUATORS),
         *vector("leg_mocap_x", 4, "input", "mm", 0.0, "delayed motion-capture leg x", LEGS),
         *vector("leg_mocap_z", 4, "input", "mm", 0.0, "delayed motion-capture leg z", LEGS),
         Variable("mocap_sample_time", "input", "s", 0.0, "when the motion-capture sample was taken (its time stamp)"),

@@ -86,10 +86,16 @@ def test_the_drive_follows_the_estimate_of_the_same_sample(built_fmus, tmp_path)
         assert after - before == pytest.approx(-10.0 * 0.1 * h.get_vector("direction", 8)[0], abs=1e-9)
 
 
-def test_output_is_always_within_0_and_225V(built_fmus, tmp_path):
+@pytest.mark.parametrize("drive_range", [None, (20.0, 180.0)], ids=["the-robot-s", "a-narrower-one"])
+def test_output_is_always_within_the_drive_range(built_fmus, tmp_path, drive_range):
+    """Clamped to 0..225 V (HAMR-VI's ground and bias voltages, paper Sec. II), or to the range
+    the parameters give."""
+    low, high = drive_range or (0.0, 225.0)
     path, *_ = _sine_plan(tmp_path)
-    with FmuHarness(built_fmus["controller"], {"plan_file": str(path), "Kp_swing": 1e4, "Kp_lift": 1e4,
-                                               "Kd_swing": 10.0, "Kd_lift": 10.0}) as h:
+    params = {"plan_file": str(path), "Kp_swing": 1e4, "Kp_lift": 1e4, "Kd_swing": 10.0, "Kd_lift": 10.0}
+    if drive_range:
+        params.update(drive_min=low, drive_max=high)
+    with FmuHarness(built_fmus["controller"], params) as h:
         rng = np.random.default_rng(0)
         seen = []
         for _ in range(300):
@@ -98,8 +104,8 @@ def test_output_is_always_within_0_and_225V(built_fmus, tmp_path):
             h.step(4e-4)
             seen.append(h.get_vector("u_sig", 8))
         seen = np.array(seen)
-        assert seen.min() >= 0.0 and seen.max() <= 225.0
-        assert seen.min() == 0.0 and seen.max() == 225.0  # the clamp was exercised
+        assert seen.min() >= low and seen.max() <= high
+        assert seen.min() == low and seen.max() == high  # the clamp was exercised
 
 
 def test_ramp_starts_from_neutral(built_fmus, tmp_path):

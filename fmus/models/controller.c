@@ -1,10 +1,11 @@
 /* controller.c - the joint-space leg controller of paper eq. 22, at the FMU's communication rate
  * (2.5 kHz in the scenarios), playing back a plan file.
  *
- *   u = Vn + Kf (u0 - Vn) + dir (Kp e + Kd de/dt),   e = leg_des - leg_est,   clamped to [0, 225] V
+ *   u = Vn + Kf (u0 - Vn) + dir (Kp e + Kd de/dt),   e = leg_des - leg_est,   clamped to the drive range
  *
  * per DOF (swing: leg x, lift: leg z).  Eq. 22 is applied to the AC part of the drive (about the
- * neutral Vn = 112.5 V, where the piezo force is zero), so Kf scales the planned drive amplitude as
+ * neutral Vn, mid-range, 112.5 V of 0..225 V, where the piezo force is zero; the range is the
+ * parameters drive_min, drive_max, from the robot's description), so Kf scales the planned drive amplitude as
  * the paper's 0.9-1.1 feed-forward gains do, and Kf = 1, Kp = Kd = 0 plays the plan exactly.
  * dir = +-1 is the sign of d(leg position)/d(voltage) of each actuator (it differs between legs
  * because the benders are mounted in opposite orientations); it makes positive gains stabilising.
@@ -27,9 +28,6 @@
 
 #define N_ACT 8
 #define N_COLS 17 /* time, 8 voltages, 4 x (leg x, leg z) */
-#define V_NEUTRAL 112.5
-#define V_MIN 0.0
-#define V_MAX 225.0
 
 typedef struct {
     int n_rows, periodic;
@@ -150,12 +148,13 @@ static int compute(HamrInstance *inst, double t, int commit) {
     plan_at(c, t, plan_now);
     plan_at(c, t + dt, plan_next); /* the feed-forward the ramp reaches at t + dt */
     double ramp_time = inst->r[VR_RAMP_TIME];
+    double v_neutral = 0.5 * (inst->r[VR_DRIVE_MIN] + inst->r[VR_DRIVE_MAX]);
     double ramp = ramp_time > 0 ? fmin(1.0, fmax(0.0, t / ramp_time)) : 1.0;
     double ramp_next = ramp_time > 0 ? fmin(1.0, fmax(0.0, (t + dt) / ramp_time)) : 1.0;
     double e_now[N_ACT];
     for (int k = 0; k < N_ACT; ++k) {
         int leg = k / 2, lift = k % 2;
-        double u0 = V_NEUTRAL + ramp_next * (plan_next[k] - V_NEUTRAL);
+        double u0 = v_neutral + ramp_next * (plan_next[k] - v_neutral);
         double desired = ramp * plan_now[N_ACT + 2 * leg + lift];
         double estimate = hamr_input(inst, lift ? VR_LEG_EST_Z + leg : VR_LEG_EST_X + leg, t);
         double e = desired - estimate;
@@ -163,8 +162,8 @@ static int compute(HamrInstance *inst, double t, int commit) {
         double kf = lift ? inst->r[VR_KF_LIFT] : inst->r[VR_KF_SWING];
         double kp = lift ? inst->r[VR_KP_LIFT] : inst->r[VR_KP_SWING];
         double kd = lift ? inst->r[VR_KD_LIFT] : inst->r[VR_KD_SWING];
-        double u = V_NEUTRAL + kf * (u0 - V_NEUTRAL) + inst->r[VR_DIRECTION + k] * (kp * e + kd * de);
-        inst->r[VR_U_SIG + k] = fmin(V_MAX, fmax(V_MIN, u));
+        double u = v_neutral + kf * (u0 - v_neutral) + inst->r[VR_DIRECTION + k] * (kp * e + kd * de);
+        inst->r[VR_U_SIG + k] = fmin(inst->r[VR_DRIVE_MAX], fmax(inst->r[VR_DRIVE_MIN], u));
         inst->r[VR_U_FF + k] = u0;
         if (lift) inst->r[VR_LEG_DES_Z + leg] = desired;
         else inst->r[VR_LEG_DES_X + leg] = desired;

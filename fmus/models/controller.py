@@ -12,6 +12,7 @@ from hamr_cosim.model import load_model
 
 HERE = Path(__file__).resolve().parent
 LEGS = ["FL", "RL", "FR", "RR"]
+DRIVE_RANGE = load_model().description.drive_range
 
 
 def feedback_directions() -> list[float]:
@@ -44,7 +45,8 @@ def fmu_spec() -> FmuSpec:
     variables = [
         *vector("leg_est_x", 4, "input", "mm", 0.0, "estimated leg x", LEGS),
         *vector("leg_est_z", 4, "input", "mm", 0.0, "estimated leg z", LEGS),
-        *vector("u_sig", 8, "output", "V", description="drive signal, clamped to 0..225 V", labels=ACTUATORS),
+        *vector("u_sig", 8, "output", "V", description="drive signal, clamped to drive_min..drive_max",
+                labels=ACTUATORS),
         *vector("u_ff", 8, "output", "V", description="feed-forward voltage of the plan (ramped)", labels=ACTUATORS),
         *vector("leg_des_x", 4, "output", "mm", description="desired leg x of the plan (ramped)", labels=LEGS),
         *vector("leg_des_z", 4, "output", "mm", description="desired leg z of the plan (ramped)", labels=LEGS),
@@ -55,6 +57,9 @@ def fmu_spec() -> FmuSpec:
         Variable("Kd_swing", "parameter", "V.s/mm", 0.0, "derivative gain on the leg x error"),
         Variable("Kd_lift", "parameter", "V.s/mm", 0.0, "derivative gain on the leg z error"),
         Variable("ramp_time", "parameter", "s", 0.0, "initial ramp of the drive from neutral"),
+        Variable("drive_min", "parameter", "V", DRIVE_RANGE[0], "lowest drive signal (the actuators' ground voltage)"),
+        Variable("drive_max", "parameter", "V", DRIVE_RANGE[1],
+                 "highest drive signal (the bias voltage); neutral, where the piezo force is zero, is mid-range"),
         *vector("direction", 8, "parameter", "1", feedback_directions(),
                 "sign of d(leg)/d(voltage): makes positive gains stabilising", ACTUATORS),
         Variable("plan_file", "parameter", start="", type="String",

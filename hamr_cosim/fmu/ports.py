@@ -32,7 +32,8 @@ def circuit_parameters() -> list[Variable]:
     ]
 
 
-def drive_ports(neutral_voltage: float = 112.5) -> list[Variable]:
+def drive_ports() -> list[Variable]:
+    neutral_voltage = load_description().neutral_voltage
     return [
         *vector("u_sig", 8, "input", "V", neutral_voltage, "drive signal before the shunt", ACTUATORS),
         *vector("tip_velocity", 8, "input", "m/s", 0.0, "actuator tip velocity", ACTUATORS),

@@ -212,8 +212,11 @@ def write_plan_csv(path: Path | str, times_s, u, leg_x, leg_z, periodic: bool, p
         raise ValueError("plan times must start at 0 s and increase")
     if periodic and (period_s is None or period_s <= times_s[-1]):
         raise ValueError(f"a periodic plan covers [0, period): period_s must exceed the last time {times_s[-1]}")
-    if np.any(u < -1e-9) or np.any(u > 225 + 1e-9):
-        raise ValueError("plan voltages must lie within 0..225 V")
+    from hamr_cosim.model import load_description
+
+    low, high = load_description().drive_range
+    if np.any(u < low - 1e-9) or np.any(u > high + 1e-9):
+        raise ValueError(f"plan voltages must lie within the drive range {low:g}..{high:g} V")
     path = Path(path)
     columns = ["time_s", *[f"u_{a}" for a in ACTUATORS]]
     for leg in LEGS:
@@ -223,7 +226,7 @@ def write_plan_csv(path: Path | str, times_s, u, leg_x, leg_z, periodic: bool, p
         lines.append(f"# period_s = {period_s:.12g}")
     lines.append(",".join(columns))
     for k in range(n):
-        row = [times_s[k], *np.clip(u[k], 0.0, 225.0)]
+        row = [times_s[k], *np.clip(u[k], low, high)]
         for leg in range(4):
             row += [leg_x[k, leg], leg_z[k, leg]]
         lines.append(",".join(f"{v:.10g}" for v in row))

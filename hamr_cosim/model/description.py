@@ -249,9 +249,15 @@ class RobotDescription:
         return self.sidecar.actuator.orientation.array()
 
     @property
-    def neutral_voltage(self) -> float:
+    def drive_range(self) -> tuple[float, float]:
+        """(ground, bias) voltage (V): the signal range of the drive, 0..225 V for HAMR-VI."""
         a = self.sidecar.actuator
-        return 0.5 * (a.bias_voltage.value + a.ground_voltage.value)
+        return float(a.ground_voltage.value), float(a.bias_voltage.value)
+
+    @property
+    def neutral_voltage(self) -> float:
+        """The mid-range voltage, where the piezo force Fs = orientation C0 (Vb - 2 u) is zero."""
+        return 0.5 * sum(self.drive_range)
 
 
 def _load_sidecar(path: Path) -> tuple[Sidecar, dict]:

@@ -50,8 +50,9 @@ def residuals(model, sol) -> dict:
     q_ub = np.array([j.upper for j in model.description.joints.values()])
     idx = [model.description.index[n] for n in model.description.joints]
     q_legs = sol.q[:, idx]
-    bound = max(float(np.max(q_legs - q_ub)), float(np.max(q_lb - q_legs)), float(np.max(sol.u - 225.0)),
-                float(np.max(0.0 - sol.u)), float(-sol.gamma.min()), float(-sol.beta.min()), float(-sol.psi.min()),
+    u_low, u_high = model.description.drive_range
+    bound = max(float(np.max(q_legs - q_ub)), float(np.max(q_lb - q_legs)), float(np.max(sol.u - u_high)),
+                float(np.max(u_low - sol.u)), float(-sol.gamma.min()), float(-sol.beta.min()), float(-sol.psi.min()),
                 float(-sol.eta.min()), 0.0)
     return {
         "del_residual": r_max,

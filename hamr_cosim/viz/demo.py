@@ -47,7 +47,9 @@ def demo_results(out: Path, duration: float = 0.3, h: float = 0.0004, frequency:
     count = np.maximum(stance.sum(axis=1, keepdims=True), 1)
     fn = WEIGHT_N / count * stance
     fx = -0.3 * fn * np.sign(np.gradient(legs[:, 0, :], t, axis=0))
-    u_sig = np.clip(112.5 + 112.5 * defl / 0.3, 0, 225)
+    low, high = kin.model.description.drive_range
+    neutral = kin.model.description.neutral_voltage
+    u_sig = np.clip(neutral + (high - neutral) * defl / 0.3, low, high)
     lag = round(0.002 / h)
     delay = round(0.011 / h)
     cols = {}
