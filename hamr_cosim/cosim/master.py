@@ -302,6 +302,7 @@ class Master:
             "real_time_factor": (sim_end - t0) / wall if wall > 0 else None,
             "rows": writer.rows_written,
             "isolation": self.isolation,
+            "loop": outcome.loop,
             "live_viewer": None if not self.live else (recording.live_error or "streamed"),
             "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step,
                          "step_wall_s": outcome.step_wall.get(n, 0.0)}

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hamr_cosim.cosim.fmu import open_fmu
+from hamr_cosim.cosim.kernel import NOT_FINITE, Kernel
 from hamr_cosim.cosim.system import System
 
 # what an FMU is doing when the watch is told (codes shared with the supervisor's memory)
@@ -69,6 +70,7 @@ class LoopOutcome:
     status: str  # "ok" | "failed" | "interrupted"
     failure: dict | None = None
     step_wall: dict = field(default_factory=dict)  # role -> wall seconds inside doStep
+    loop: str | None = None  # "compiled" (kernel.c) or "python": how the steps ran; None if they never started
 
 
 class Watch:
@@ -148,6 +150,19 @@ def _failure(slot: _Slot, t: float, err: Exception) -> RunFailure:
     return RunFailure(slot.role.name, slot.role.path.name, t, msg)
 
 
+def _not_finite(slot: _Slot, index: int, t: float, y: np.ndarray, slices) -> RunFailure:
+    name = slices[slot.role.name][1][index]
+    return RunFailure(slot.role.name, slot.role.path.name, t, f"output '{name}' is not finite ({y[slot.out_slice][index]})")
+
+
+def _kernel_failure(kernel: Kernel, failed: tuple, t: float, y: np.ndarray, slices) -> RunFailure:
+    index, call, status = failed
+    slot = kernel.slots[index]
+    if call == NOT_FINITE:
+        return _not_finite(slot, status, t, y, slices)
+    return _failure(slot, t, RuntimeError(Kernel.message(call, status)))
+
+
 def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path) -> LoopOutcome:
     """Open every FMU (in `workdir`), run the trial, close the FMUs; never raises for an FMU's
     failure or a stop request (the outcome says), so the caller always gets to finish the files."""
@@ -159,6 +174,7 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
     y_prev = np.zeros(layout.size)
     rec_idx = layout.recorded
     slots: list[_Slot] = []
+    kernel = None
     t = t0
     clock = wallclock.perf_counter
     outcome = LoopOutcome("ok")
@@ -194,12 +210,26 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
         stepping_at = [[s for s in step_order if j % s.role.ratio == 0] for j in range(period)]
 
         any_delayed = any(s.any_delayed for s in slots)
+        kernel = (Kernel.for_slots(slots, step_order, y, y_prev, rec_idx, getattr(watch, "words", None))
+                  if spec.master.loop == "compiled" else None)
+        outcome.loop = "compiled" if kernel is not None else "python"
         n_steps = sc.n_steps
         for k in range(n_steps + 1):
             if watch.stop_requested():
                 outcome.status = "interrupted"
                 break
             t = t0 + k * H
+            if kernel is not None:  # the same step in C (kernel.c)
+                failed = kernel.exchange(k, t)
+                if failed:
+                    raise _kernel_failure(kernel, failed, t, y, slices)
+                rows.append(t, kernel.row)
+                if k == n_steps:
+                    break
+                failed = kernel.step(k, t)
+                if failed:
+                    raise _kernel_failure(kernel, failed, t, y, slices)
+                continue
             # 1. exchange, in feedthrough order
             if any_delayed or k == 0:
                 y_prev[:] = y
@@ -230,8 +260,7 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
             for s in due if not math.isfinite(y.sum()) else ():  # one cheap test per step; details on failure
                 block = y[s.out_slice]
                 if not np.all(np.isfinite(block)):
-                    bad = slices[s.role.name][1][int(np.flatnonzero(~np.isfinite(block))[0])]
-                    raise RunFailure(s.role.name, s.role.path.name, t, f"output '{bad}' is not finite ({block[~np.isfinite(block)][0]})")
+                    raise _not_finite(s, int(np.flatnonzero(~np.isfinite(block))[0]), t, y, slices)
             # 2. record
             rows.append(t, y[rec_idx])
             if k == n_steps:
@@ -250,6 +279,9 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
         outcome.status = "failed"
         outcome.failure = {"fmu": err.role, "fmu_file": err.fmu, "time": err.time, "message": err.message}
     finally:
+        if kernel is not None:
+            for s, wall in zip(slots, kernel.step_walls()):
+                s.step_wall += wall
         for i, s in enumerate(slots):
             watch(i, CLOSE)
             if s.fmu is not None:

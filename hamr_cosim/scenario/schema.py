@@ -87,6 +87,10 @@ class Master(_Strict):
     step_timeout_s: float = Field(
         60.0, gt=0, le=86400, description="Wall-clock seconds one FMU call may take before the trial fails as a hang "
                                           "(isolation = 'process' only).")
+    loop: Literal["compiled", "python"] = Field(
+        "compiled", description="'compiled': each master step's exchange and doSteps in C where every FMU is FMI 2.0 "
+                                "Co-Simulation with Real ports (else, and with 'python', the Python loop: the same "
+                                "algorithm, the same results to the bit).")
 
 
 class Surface(_Strict):
