@@ -168,7 +168,7 @@ def run_command(
                                         "surface.mu=0.29; repeatable); the scenario that runs is written to the run folder "
                                         "as scenario.toml."),
 ) -> None:
-    """Run a scenario: metrics.json, results CSV and trial.rrd in the run folder. Ctrl-C stops
+    """Run a scenario: metrics.json, results.parquet and trial.rrd in the run folder. Ctrl-C stops
     cleanly and keeps what was recorded, as do SIGTERM and SIGHUP. Exit code 0 ok, 1 the run failed, 2 bad
     scenario, 130 / 143 / 129 interrupted by SIGINT / SIGTERM / SIGHUP."""
     from hamr_cosim import stop
@@ -292,6 +292,35 @@ def compare_command(
         typer.echo(f"  {k:34s} {row['a']:12.5g} {row['b']:12.5g} {row['difference']:+12.4g}")
 
 
+@app.command("export-csv")
+def export_csv_command(
+    run: Path = typer.Argument(..., help="A run folder (its one results .parquet) or a results .parquet file."),
+    out: Path = typer.Option(None, "--out", help="CSV file to write (default: beside the results, .csv)."),
+) -> None:
+    """The results of a trial as CSV (time, then every recorded column in the FMU's unit, at the
+    precision stored), the units in CSV_NAME.columns.json. Reads a killed run's parts too."""
+    from hamr_cosim.cosim.results import export_csv, parts_folder
+
+    results = run
+    if run.is_dir():
+        found = sorted({p if p.suffix == ".parquet" else p.with_name(p.name.removesuffix(".parts"))
+                        for p in [*run.glob("*.parquet"), *run.glob("*.parquet.parts")]})
+        if len(found) != 1:
+            what = "no results file" if not found else f"{len(found)} results files ({', '.join(p.name for p in found)})"
+            typer.echo(f"error: {run} holds {what}; name the .parquet file", err=True)
+            raise typer.Exit(2)
+        results = found[0]
+    elif not (run.is_file() or parts_folder(run).is_dir()):
+        typer.echo(f"error: {run}: no such run folder or results file", err=True)
+        raise typer.Exit(2)
+    try:
+        target = export_csv(results, out)
+    except (OSError, ValueError) as err:
+        typer.echo(f"error: {results} could not be exported: {err}", err=True)
+        raise typer.Exit(1) from None
+    typer.echo(f"{target} ({target.stat().st_size / 1e6:.1f} MB)")
+
+
 # ----- planner: thin wrappers over hamr_cosim.planner -----
 @app.command("plan")
 def plan_command(
@@ -409,7 +438,7 @@ def view_command(
 
 @app.command("report")
 def report_command(
-    inputs: list[Path] = typer.Argument(None, help="Run folders (metrics.json + results.csv), sweep folders or "
+    inputs: list[Path] = typer.Argument(None, help="Run folders (metrics.json + results.parquet), sweep folders or "
                                                    "sweep .parquet tables."),
     out: Path = typer.Option(..., "--out", help="Folder for report.md, its PNG figures and report.json."),
     paper: bool = typer.Option(False, "--paper", help="Run the paper's trials (9 gaits, their heuristic baselines, "

@@ -20,7 +20,7 @@ def test_run_writes_metrics_results_and_recording(test_fmus, tmp_path):
     r = subprocess.run([*CLI, "run", str(sc), "--out", str(tmp_path / "o"), "--headless"], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert "ok: 0.2 s simulated" in r.stdout and "mean_velocity_mm_per_cycle" in r.stdout
-    for f in ("metrics.json", "results.csv", "results.columns.json", "trial.rrd"):
+    for f in ("metrics.json", "results.parquet", "trial.rrd"):
         assert (tmp_path / "o" / f).is_file()
 
 
@@ -29,6 +29,13 @@ def test_a_failed_run_exits_1_naming_the_fmu_and_time(test_fmus, tmp_path):
     r = subprocess.run([*CLI, "run", str(sc), "--out", str(tmp_path / "o"), "--quiet"], capture_output=True, text=True)
     assert r.returncode == 1
     assert "piezo_drive" in r.stderr and "t = 0.5 s" in r.stderr and "Traceback" not in r.stderr
+
+
+def _rows_on_disk(results: Path) -> int:
+    try:
+        return len(read_results(results, columns=[]).time)
+    except (OSError, ValueError):  # not started yet, or the part being read was just merged
+        return 0
 
 
 def _start_long_run(test_fmus, tmp_path):
@@ -40,10 +47,10 @@ def _start_long_run(test_fmus, tmp_path):
     proc = subprocess.Popen([*CLI, "run", str(sc), "--out", str(out), "--quiet"], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    results = out / "results.csv"
+    results = out / "results.parquet"
     deadline = time.time() + 60
     while time.time() < deadline:  # wait until at least two flushes (two simulated seconds) are on disk
-        if results.exists() and results.stat().st_size > 0 and results.read_bytes().count(b"\n") > 2 * 2500 + 1:
+        if _rows_on_disk(results) > 2 * 2500 + 1:
             break
         time.sleep(0.1)
     else:
@@ -60,7 +67,7 @@ def test_ctrl_c_stops_cleanly_and_keeps_what_was_recorded(test_fmus, tmp_path):
     assert "Traceback" not in stderr and "interrupted" in stderr
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["status"] == "interrupted"
-    res = read_results(out / "results.csv")
+    res = read_results(out / "results.parquet")
     assert res.time[-1] == pytest.approx(doc["sim_time_s"]) and res.time[-1] >= 2.0
     assert doc["metrics"]["cycles_simulated"] >= 20
     assert (out / "trial.rrd").stat().st_size > 0
@@ -70,7 +77,7 @@ def test_a_killed_run_leaves_a_readable_results_file(test_fmus, tmp_path):
     proc, out = _start_long_run(test_fmus, tmp_path)
     proc.kill()
     proc.communicate(timeout=30)
-    res = read_results(out / "results.csv")  # complete rows, up to the last flush
+    res = read_results(out / "results.parquet")  # complete rows, up to the last flush
     assert res.time[-1] >= 2.0 - 0.0004
     assert len(res.time) == round(res.time[-1] / 0.0004) + 1
     assert json.loads((out / "metrics.json").read_text())["status"] == "running"

@@ -41,7 +41,7 @@ def test_an_fmu_that_crashes_fails_the_trial_naming_it_and_keeps_the_rows(test_f
     assert r.failure["fmu"] == "piezo_drive" and r.failure["fmu_file"] == "circuit.fmu"
     assert what in r.failure["message"] and "doStep" in r.failure["message"]
     assert r.failure["time"] == pytest.approx(0.3)
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     assert res.time[-1] == pytest.approx(0.3)  # every row up to the step that crashed
     assert len(res.time) == round(0.3 / H) + 1
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
@@ -56,7 +56,7 @@ def test_a_hung_fmu_is_ended_by_the_step_timeout(test_fmus, tmp_path):
     assert time.monotonic() - t0 < 30
     assert r.status == "failed" and r.failure["fmu"] == "piezo_drive"
     assert "step_timeout_s = 1 s" in r.failure["message"] and "doStep" in r.failure["message"]
-    assert read_results(tmp_path / "out" / "results.csv").time[-1] == pytest.approx(0.3)
+    assert read_results(tmp_path / "out" / "results.parquet").time[-1] == pytest.approx(0.3)
 
 
 def test_the_cli_reports_a_crash_in_one_line(test_fmus, tmp_path):
@@ -74,10 +74,17 @@ def _popen_run(sc: Path, out: Path):
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
 
 
+def _rows_on_disk(results: Path) -> int:
+    try:
+        return len(read_results(results, columns=[]).time)
+    except (OSError, ValueError):  # not started yet, or the part being read was just merged
+        return 0
+
+
 def _wait_for_rows(results: Path, rows: int, timeout: float = 60.0) -> None:
     deadline = time.time() + timeout
     while time.time() < deadline:
-        if results.exists() and results.read_bytes().count(b"\n") > rows:
+        if _rows_on_disk(results) > rows:
             return
         time.sleep(0.05)
     pytest.fail("the run wrote no results")
@@ -88,14 +95,14 @@ def test_signals_stop_a_run_cleanly_with_their_exit_code(test_fmus, tmp_path, si
     sc = write(tmp_path / "long.toml", toy_loop_toml(test_fmus, cycles=2000, name="long"))
     out = tmp_path / "o"
     proc = _popen_run(sc, out)
-    _wait_for_rows(out / "results.csv", 500)
+    _wait_for_rows(out / "results.parquet", 500)
     proc.send_signal(sig)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == code, stderr
     assert "Traceback" not in stderr and f"interrupted ({signal.Signals(sig).name})" in stderr
     doc = json.loads((out / "metrics.json").read_text())
     assert doc["status"] == "interrupted" and doc["failure"]["signal"] == signal.Signals(sig).name
-    res = read_results(out / "results.csv")
+    res = read_results(out / "results.parquet")
     assert res.time[-1] == pytest.approx(doc["sim_time_s"]) and len(res.time) == doc["rows"] > 500
 
 
@@ -123,11 +130,11 @@ def test_kill_9_keeps_the_rows_and_the_next_validate_reports_it_killed(test_fmus
     sc = _crashing(test_fmus, tmp_path, 4)
     out = tmp_path / "o"
     proc = _popen_run(sc, out)
-    _wait_for_rows(out / "results.csv", 10)
+    _wait_for_rows(out / "results.parquet", 10)
     time.sleep(1.5)
     proc.kill()
     proc.communicate(timeout=30)
-    res = read_results(out / "results.csv")
+    res = read_results(out / "results.parquet")
     assert res.time[-1] == pytest.approx(0.3) and len(res.time) == round(0.3 / H) + 1
     assert json.loads((out / "metrics.json").read_text())["status"] == "running"  # nothing could rewrite it
     time.sleep(0.2)
@@ -162,7 +169,7 @@ def test_a_full_disk_fails_the_run_with_a_clear_error(test_fmus, tmp_path, monke
         if mounted:
             r = subprocess.run([*CLI, "run", str(sc), "--out", str(disk / "o"), "--quiet"], capture_output=True,
                                text=True, timeout=120)
-            assert r.returncode == 1 and "no space left on the device" in r.stderr and "results.csv" in r.stderr
+            assert r.returncode == 1 and "no space left on the device" in r.stderr and "results.parquet" in r.stderr
             assert "Traceback" not in r.stderr
         else:
             from hamr_cosim.cosim.results import ResultsWriter

@@ -56,7 +56,7 @@ def test_two_cycles_of_the_heuristic_trot_run(tmp_path):
     need("piezo_lumped")
     r = run_scenario(variant(tmp_path, "short", cycles=2), tmp_path / "out")
     assert r.status == "ok", r.failure
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     assert np.all(np.isfinite(res["mechanics.com_x"]))
 
 
@@ -88,7 +88,7 @@ def test_swapping_lumped_for_ideal_changes_u_act_but_not_the_velocity_much(tmp_p
     a = run_scenario(variant(tmp_path, "lumped", cycles=SHORT), tmp_path / "lumped")
     b = run_scenario(variant(tmp_path, "ideal", circuit="fmus/build/piezo_ideal.fmu", cycles=SHORT), tmp_path / "ideal")
     assert a.status == b.status == "ok"
-    ra, rb = read_results(tmp_path / "lumped" / "results.csv"), read_results(tmp_path / "ideal" / "results.csv")
+    ra, rb = read_results(tmp_path / "lumped" / "results.parquet"), read_results(tmp_path / "ideal" / "results.parquet")
     du = np.abs(ra.vector("piezo_drive.u_act") - rb.vector("piezo_drive.u_act")).max()
     row = compare_runs(tmp_path / "lumped", tmp_path / "ideal")["metrics"]["mean_velocity_mm_per_cycle"]
     va, vb = row["a"], row["b"]
@@ -112,7 +112,7 @@ def test_third_party_si_circuit_in_place_of_piezo_lumped_agrees(tmp_path):
     ours = run_scenario(variant(tmp_path, "ours", cycles=SHORT, held_drive=True), tmp_path / "ours")
     theirs = run_scenario(variant(tmp_path, "theirs", circuit=si, cycles=SHORT, held_drive=True), tmp_path / "theirs")
     assert ours.status == theirs.status == "ok"
-    ro, rt = read_results(tmp_path / "ours" / "results.csv"), read_results(tmp_path / "theirs" / "results.csv")
+    ro, rt = read_results(tmp_path / "ours" / "results.parquet"), read_results(tmp_path / "theirs" / "results.parquet")
     # i_shunt is uA in ours and A in theirs: compared in SI through the recorded units. Over the
     # first three cycles the trials agree sample by sample (later, contact events let tiny
     # differences grow, as in any contact-rich trial), and their metrics agree.

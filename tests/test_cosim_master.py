@@ -42,7 +42,7 @@ def test_toy_loop_runs_and_writes_results_rrd_and_metrics(test_fmus, tmp_path):
     assert r.status == "ok", r.failure
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
     assert doc["status"] == "ok" and doc["sim_time_s"] == pytest.approx(0.5)
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     # every connected signal, at the master rate (0.4 ms), from 0 to the end
     assert len(res.time) == 1251 and res.time[-1] == pytest.approx(0.5)
     for col in ("controller.u_sig[8]", "piezo_drive.u_act[1]", "mechanics.tip_velocity[3]", "mocap.mocap_leg_x[4]"):
@@ -77,7 +77,7 @@ def test_trial_rrd_holds_every_signal_on_the_sim_time_timeline(test_fmus, tmp_pa
 def test_multi_rate_mocap_holds_its_sample_for_its_own_step(test_fmus, tmp_path):
     sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=1))
     run_scenario(sc, tmp_path / "out")
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     mocap, leg = res["mocap.mocap_leg_x[1]"], res["mechanics.leg_x[1]"]
     # The mocap (2 ms = 5 master steps) changes only at its own communication points...
     changes = np.flatnonzero(np.diff(mocap) != 0) + 1
@@ -92,18 +92,18 @@ def test_exchange_follows_the_feedthrough_chain_within_one_communication_point(t
     # row g2.y = k^2 ramp(t), with no lag.
     r = run_scenario(write(tmp_path / "c.toml", chain_toml(test_fmus)), tmp_path / "o1")
     assert r.status == "ok"
-    res = read_results(tmp_path / "o1" / "results.csv")
+    res = read_results(tmp_path / "o1" / "results.parquet")
     assert res["g1.y"] == pytest.approx(2.0 * 1000.0 * res.time, abs=1e-9)
     assert res["g2.y"] == pytest.approx(4.0 * 1000.0 * res.time, abs=1e-9)
     # With delay = true the second link feeds the previous communication point's value.
     run_scenario(write(tmp_path / "d.toml", chain_toml(test_fmus, delay=True)), tmp_path / "o2")
-    res = read_results(tmp_path / "o2" / "results.csv")
+    res = read_results(tmp_path / "o2" / "results.parquet")
     assert res["g2.y"][1:] == pytest.approx(4.0 * 1000.0 * res.time[:-1], abs=1e-9)
     assert res["g2.y"][0] == 0.0
     # at t = 0 a delayed connection feeds the source's initial output, not zero
     run_scenario(write(tmp_path / "e.toml", chain_toml(test_fmus, delay=True).replace(
         "[fmus.g1]", "[fmus.g1]\nparameters = { offset = 1.0 }")), tmp_path / "o3")
-    res = read_results(tmp_path / "o3" / "results.csv")
+    res = read_results(tmp_path / "o3" / "results.parquet")
     assert res["g2.y"][0] == pytest.approx(2.0 * 1.0) and res["g2.y"][1] == pytest.approx(2.0 * 1.0)
 
 
@@ -120,20 +120,20 @@ def test_exchange_order_is_computed_from_the_feedthrough_and_the_declaration_ord
     assert reordered.index("[fmus.mocap]") < reordered.index("[fmus.controller]")
     run_scenario(write(tmp_path / "a.toml", text), tmp_path / "a")
     run_scenario(write(tmp_path / "b.toml", reordered), tmp_path / "b")
-    assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+    assert (tmp_path / "a" / "results.parquet").read_bytes() == (tmp_path / "b" / "results.parquet").read_bytes()
 
 
 def test_units_that_differ_by_scale_are_converted(test_fmus, tmp_path):
     # src.y in mm feeds a gain declared in m: its output is 1e-3 times the mm gain's.
     run_scenario(write(tmp_path / "c.toml", chain_toml(test_fmus, first="gain_m", second="gain")), tmp_path / "o")
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     assert res["g1.y"] == pytest.approx(2.0 * res.time, abs=1e-12)  # 2 * 1000 mm/s * t in m
     assert res["g2.y"] == pytest.approx(4.0 * 1000.0 * res.time, abs=1e-9)  # back in mm
 
 
 def test_fmi3_co_simulation_fmus_run_with_fmi2_ones(test_fmus, tmp_path):
     run_scenario(write(tmp_path / "c.toml", chain_toml(test_fmus, source="ramp3", first="gain3")), tmp_path / "o")
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     assert res["g2.y"] == pytest.approx(4.0 * 1000.0 * res.time, abs=1e-9)
     doc = json.loads((tmp_path / "o" / "metrics.json").read_text())
     assert doc["fmus"]["g1"]["fmi"] == 3 and doc["fmus"]["g2"]["fmi"] == 2
@@ -159,13 +159,13 @@ to = "int.u"
 record = ["int.x"]
 '''
     run_scenario(write(tmp_path / "me.toml", toml), tmp_path / "o")
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     # u is held over each step (u_k = 10 t_k), so x(t_n) = sum_k 10 t_k h = 5 h^2 n (n - 1)
     n = np.arange(len(res.time))
     assert res["int.x"] == pytest.approx(5 * 0.001**2 * n * (n - 1), abs=1e-9)
     # the same FMU's own CS interface gives the same answer (its RK4 is exact for a held input)
     run_scenario(write(tmp_path / "cs.toml", toml.replace('interface = "me"', 'interface = "cs"')), tmp_path / "c")
-    assert read_results(tmp_path / "c" / "results.csv")["int.x"] == pytest.approx(res["int.x"], abs=1e-9)
+    assert read_results(tmp_path / "c" / "results.parquet")["int.x"] == pytest.approx(res["int.x"], abs=1e-9)
 
 
 def test_third_party_si_circuit_agrees_with_ours_through_unit_conversion(test_fmus, tmp_path):
@@ -173,7 +173,7 @@ def test_third_party_si_circuit_agrees_with_ours_through_unit_conversion(test_fm
     # through the recorded unit, and the trial is the same.
     ours = run_scenario(write(tmp_path / "a.toml", toy_loop_toml(test_fmus)), tmp_path / "a")
     theirs = run_scenario(write(tmp_path / "b.toml", toy_loop_toml(test_fmus, circuit="circuit_si")), tmp_path / "b")
-    ra, rb = read_results(tmp_path / "a" / "results.csv"), read_results(tmp_path / "b" / "results.csv")
+    ra, rb = read_results(tmp_path / "a" / "results.parquet"), read_results(tmp_path / "b" / "results.parquet")
     assert rb["piezo_drive.i_shunt[1]"] * 1e6 == pytest.approx(ra["piezo_drive.i_shunt[1]"], rel=1e-9, abs=1e-9)
     assert rb["mechanics.com_x"] == pytest.approx(ra["mechanics.com_x"], abs=1e-9)
     assert theirs.metrics["drive_energy_J"] == pytest.approx(ours.metrics["drive_energy_J"], rel=1e-9)
@@ -185,7 +185,7 @@ def test_the_si_lumped_piezo_circuit_follows_its_drive_closely(test_fmus, tmp_pa
     # Rs·zeta·C = 14 us lag leaves u_act within a fraction of a volt of u_sig.
     r = run_scenario(write(tmp_path / "p.toml", toy_loop_toml(test_fmus, circuit="piezo_si", cycles=1)), tmp_path / "o")
     assert r.status == "ok"
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     u_sig, u_act = res.vector("controller.u_sig"), res.vector("piezo_drive.u_act")
     assert np.abs(u_act[1:] - u_sig[:-1]).max() < 1.0 and np.abs(u_act - u_sig).max() > 1e-3
     assert res.units["piezo_drive.i_shunt[1]"]["si_factor"] == 1.0
@@ -200,7 +200,7 @@ def test_an_fmu_failing_at_half_a_second_leaves_results_and_a_failed_metrics_jso
     assert doc["failure"]["fmu"] == "piezo_drive" and doc["failure"]["fmu_file"] == "circuit.fmu"
     assert doc["failure"]["time"] == pytest.approx(0.5)
     assert "failing as asked" in doc["failure"]["message"]  # the FMU's own log message
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     assert res.time[-1] == pytest.approx(0.5) and len(res.time) == 1251
     assert doc["metrics"]["cycles_simulated"] == 5  # metrics of what was recorded
     assert (tmp_path / "out" / "trial.rrd").stat().st_size > 10_000
@@ -212,7 +212,7 @@ def test_a_nan_output_stops_the_run_naming_the_fmu_variable_and_time(test_fmus, 
     assert r.status == "failed"
     assert r.failure["fmu"] == "piezo_drive" and r.failure["time"] == pytest.approx(0.2)
     assert "u_act[1]" in r.failure["message"] and "not finite" in r.failure["message"]
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     assert res.time[-1] == pytest.approx(0.2 - 0.0004)
     assert np.all(np.isfinite(res["piezo_drive.u_act[1]"]))
 
@@ -221,7 +221,7 @@ def test_two_runs_of_the_same_scenario_give_identical_results(test_fmus, tmp_pat
     sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=2))
     run_scenario(sc, tmp_path / "a")
     run_scenario(sc, tmp_path / "b")
-    assert (tmp_path / "a" / "results.csv").read_bytes() == (tmp_path / "b" / "results.csv").read_bytes()
+    assert (tmp_path / "a" / "results.parquet").read_bytes() == (tmp_path / "b" / "results.parquet").read_bytes()
     ma = json.loads((tmp_path / "a" / "metrics.json").read_text())["metrics"]
     mb = json.loads((tmp_path / "b" / "metrics.json").read_text())["metrics"]
     assert ma == mb
@@ -254,7 +254,7 @@ to = "int.u"
     assert r.status == "failed" and r.failure["fmu"] == "int"
     assert "failing as asked" in r.failure["message"]  # the ME FMU's log is quoted, not printed
     assert 0.049 <= r.failure["time"] <= 0.05
-    assert read_results(tmp_path / "o" / "results.csv").time[-1] == pytest.approx(r.failure["time"])
+    assert read_results(tmp_path / "o" / "results.parquet").time[-1] == pytest.approx(r.failure["time"])
 
 
 def test_the_results_reader_drops_a_line_cut_short_by_a_kill(tmp_path):
@@ -293,11 +293,11 @@ def test_results_io_leaves_ctrl_c_to_python(tmp_path):
     watcher = threading.Thread(target=watch)
     watcher.start()
     try:
-        writer = ResultsWriter(tmp_path / "r.csv", [f"c{i}" for i in range(20)], {}, buffer_rows=50_000)
+        writer = ResultsWriter(tmp_path / "r.parquet", [f"c{i}" for i in range(20)], {}, buffer_rows=50_000)
         for k in range(200_000):
             writer.append(k * 1e-4, np.full(20, 0.5))
         writer.close()
-        assert len(read_results(tmp_path / "r.csv").time) == 200_000
+        assert len(read_results(tmp_path / "r.parquet").time) == 200_000
     finally:
         done.set()
         watcher.join()

@@ -48,7 +48,7 @@ record = ["vdp.x1", "vdp.x2"]
 ''')
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     ours = np.column_stack([res["vdp.x1"], res["vdp.x2"]])
     exact = _reference(res.time)
     fmpy_result = simulate_fmu(str(vdp_fmu), fmi_type="ModelExchange", relative_tolerance=1e-6, output_interval=0.01,
@@ -85,7 +85,7 @@ record = ["stairs.count"]
 ''')
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     assert res["stairs.count"] == pytest.approx(np.floor(res.time / 0.1 + 1e-9))
     assert res["stairs.count"][-1] == 12
 
@@ -153,7 +153,7 @@ record = ["d.x"]
 '''
     r = run_scenario(write(tmp_path / "d.toml", text), tmp_path / "o")
     assert r.status == "ok", r.failure
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     assert res["d.x"][0] == pytest.approx(3.0)
     assert res["d.x"][-1] == pytest.approx(3.0 * np.exp(-1.0), rel=1e-5)
     with pytest.raises(ScenarioError) as err:
@@ -187,7 +187,7 @@ record = ["me.y", "me.z"]
 ''')
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     assert res["me.y"] == pytest.approx(10.0 * res.time)  # each new k taken at its communication point
     n = np.arange(len(res.time))  # z integrates the held k: sum of 10 t_j h
     assert res["me.z"] == pytest.approx(5 * 0.01**2 * n * (n - 1), abs=1e-9)

@@ -23,7 +23,7 @@ def test_a_plan_file_is_handed_to_the_controller(test_fmus, tmp_path):
     sc = write(tmp_path / "s.toml", with_plan(test_fmus, 'source = "file"\nfile = "plans/p.plan.csv"'))
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure
-    assert read_results(tmp_path / "o" / "results.csv")["controller.plan_rows"][0] == PLAN.count("\n")
+    assert read_results(tmp_path / "o" / "results.parquet")["controller.plan_rows"][0] == PLAN.count("\n")
 
 
 def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeypatch):
@@ -54,7 +54,7 @@ def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeyp
     assert r.status == "ok", r.failure
     assert calls["args"] == (10, 0.8)
     assert (tmp_path / "o" / "plan.plan.csv").read_text() == PLAN
-    assert read_results(tmp_path / "o" / "results.csv")["controller.plan_rows"][0] == PLAN.count("\n")
+    assert read_results(tmp_path / "o" / "results.parquet")["controller.plan_rows"][0] == PLAN.count("\n")
     bad = write(tmp_path / "b.toml", with_plan(test_fmus, 'source = "heuristic"\noptions = { amplitud = 0.8 }'))
     # checked against heuristic_trot's signature when the scenario is loaded: nothing runs
     with pytest.raises(ScenarioError, match=r"\[plan.options.amplitud\] heuristic_trot has no option 'amplitud'.*did you mean 'amplitude'"):

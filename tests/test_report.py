@@ -104,7 +104,7 @@ def test_every_figure_is_a_png_and_every_image_the_report_shows_exists(rendered)
     assert {p.name for p in out.glob("*.png")} == set(files)  # nothing stale, nothing unreferenced
     for n, f in enumerate(doc["figures"], 1):  # each figure captioned, saying where its numbers come from
         assert f"**Figure {n}.**" in text and len(f["caption"]) > 80
-    for source in ("metrics.json", "results.csv", "plan.plan.json", "hamr_parameters.md", "Fig. 7a", "Fig. 9"):
+    for source in ("metrics.json", "results.parquet", "plan.plan.json", "hamr_parameters.md", "Fig. 7a", "Fig. 9"):
         assert source in text, source
     # a metrics table per input: every run a row, every sweep a table with its failed trial
     for run in ("gait-10hz-cardstock", "heuristic-10hz-cardstock", "jump-cardstock", "toy"):

@@ -193,7 +193,7 @@ mu = 0.5
 Kp_swing = 1.0
 Kd_lift = 0.5
 [output]
-results = "results.csv"
+results = "results.parquet"
 rrd = "trial.rrd"
 metrics = "metrics.json"
 record = ["mechanics.tip_deflection", "extra.y"]

@@ -89,25 +89,25 @@ CASES = [
     ("nul-in-fmu", lambda f, o: toy(f).replace(str(f["mocap"]), str(f["mocap"]) + "\\u0000.x"), "fmus.mocap.fmu", ["NUL"]),
     ("nul-in-plan-file", lambda f, o: toy(f).replace("frequency_hz = 10", 'frequency_hz = 10\nsource = "file"\nfile = "a\\u0000.plan.csv"'), "plan.file", ["NUL"]),
     ("nul-in-extends", lambda f, o: 'extends = "base\\u0000.toml"\n' + toy(f), "extends", ["NUL"]),
-    ("nul-in-results", lambda f, o: toy(f, extra='[output]\nresults = "a\\u0000.csv"'), "output.results", ["plain file name"]),
+    ("nul-in-results", lambda f, o: toy(f, extra='[output]\nresults = "a\\u0000.parquet"'), "output.results", ["plain file name"]),
     ("nul-in-a-string-parameter", lambda f, o: toy(f).replace(
         f'fmu = "{f["controller"]}"', f'fmu = "{f["controller"]}"\nparameters = {{ plan_file = "a\\u0000b" }}'), "fmus.controller.parameters.plan_file", ["NUL"]),
     # 11. heuristic plan options: heuristic_trot's keywords
     ("unknown-option", lambda f, o: heuristic(f, "{ knots_per_cycles = 30 }"), "plan.options.knots_per_cycles", ["no option 'knots_per_cycles'", "did you mean 'knots_per_cycle'", "knots_per_cycle, cycles, swing_amplitude_mm, lift_amplitude_mm"]),
     ("option-wrong-type", lambda f, o: heuristic(f, "{ knots_per_cycle = 2.5 }"), "plan.options.knots_per_cycle", ["is a int", "2.5"]),
     # 12. [output] files and the run name
-    ("results-outside", lambda f, o: toy(f, extra='[output]\nresults = "../x.csv"'), "output.results", ["plain file name"]),
-    ("results-absolute", lambda f, o: toy(f, extra='[output]\nresults = "/tmp/x.csv"'), "output.results", ["plain file name"]),
+    ("results-outside", lambda f, o: toy(f, extra='[output]\nresults = "../x.parquet"'), "output.results", ["plain file name"]),
+    ("results-absolute", lambda f, o: toy(f, extra='[output]\nresults = "/tmp/x.parquet"'), "output.results", ["plain file name"]),
     ("rrd-in-a-subfolder", lambda f, o: toy(f, extra='[output]\nrrd = "sub/trial.rrd"'), "output.rrd", ["plain file name"]),
     ("metrics-backslash", lambda f, o: toy(f, extra='[output]\nmetrics = "a\\\\m.json"'), "output.metrics", ["plain file name"]),
-    ("metrics-on-the-units-file", lambda f, o: toy(f, extra='[output]\nmetrics = "results.columns.json"'), "output.metrics", ["the units of output.results"]),
+    ("metrics-on-the-units-file", lambda f, o: toy(f, extra='[output]\nmetrics = "results.columns.json"'), "output.metrics", ["the units of the CSV export"]),
     ("metrics-on-the-plan", lambda f, o: toy(f, extra='[output]\nmetrics = "plan.plan.json"'), "output.metrics", ["the run's plan"]),
-    ("results-on-the-plan", lambda f, o: toy(f, extra='[output]\nresults = "plan.plan.csv"'), "output.results", ["the run's plan"]),
+    ("results-as-csv", lambda f, o: toy(f, extra='[output]\nresults = "results.csv"'), "output.results", ["parquet"]),
     ("name-dot-dot", lambda f, o: toy(f, name=".."), "name", ["not starting with a dot"]),
     ("name-dot", lambda f, o: toy(f, name="."), "name", ["not starting with a dot"]),
     ("name-hidden", lambda f, o: toy(f, name=".toy"), "name", ["not starting with a dot"]),
     ("name-too-long", lambda f, o: toy(f, name="a" * 300), "name", ["at most 128 characters"]),
-    ("results-too-long", lambda f, o: toy(f, extra=f'[output]\nresults = "{"a" * 300}.csv"'), "output.results", ["at most 128 characters"]),
+    ("results-too-long", lambda f, o: toy(f, extra=f'[output]\nresults = "{"a" * 300}.parquet"'), "output.results", ["at most 128 characters"]),
     # 13. recording an input
     ("record-a-connected-input", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act"]'), "output.record[0]", ["is an input", "record its source output 'piezo_drive.u_act' instead"]),
     ("record-a-connected-input-element", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act[3]"]'), "output.record[0]", ["record its source output 'piezo_drive.u_act[3]' instead"]),
@@ -142,7 +142,7 @@ OK_CASES = [  # (case id, scenario text, checked against the FMUs too)
     ("ramp-time-whole-trial", lambda f, o: toy(f, extra="[gains]\nramp_time = 0.5"), False),  # the toy controller has no ramp
     ("integer-in-range", lambda f, o: with_role(f, o["ranged"], "parameters = { seed = 2147483647, level = 3, k = 10.0 }"), True),
     ("metric-vector-base-name", lambda f, o: toy(f, extra='[metrics]\nfoot_x = "mechanics.foot_x"\nbody_x = "mechanics.com_x"'), True),
-    ("record-an-output", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.tip_deflection"]\nresults = "r.csv"\nmetrics = "r.json"'), True),
+    ("record-an-output", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.tip_deflection"]\nresults = "r.parquet"\nmetrics = "r.json"'), True),
     ("known-options", lambda f, o: heuristic(f, "{ knots_per_cycle = 20, swing_amplitude_mm = 0.1 }"), True),
 ]
 
@@ -213,7 +213,7 @@ CLI_CASES = [  # (case id, scenario text, the key named, a word of the message)
     ("frequency-tiny", lambda f, o: toy(f).replace("frequency_hz = 10", "frequency_hz = 1e-300"), "plan.frequency_hz", "0.01"),
     ("ramp-time-inf", lambda f, o: toy(f, extra="[gains]\nramp_time = inf"), "gains.ramp_time", "finite"),
     ("integer-wraps", lambda f, o: with_role(f, o["ranged"], "parameters = { seed = 4294967297 }"), "fmus.x.parameters.seed", "wrap"),
-    ("results-outside", lambda f, o: toy(f, extra='[output]\nresults = "../x.csv"'), "output.results", "plain file name"),
+    ("results-outside", lambda f, o: toy(f, extra='[output]\nresults = "../x.parquet"'), "output.results", "plain file name"),
     ("name-dot-dot", lambda f, o: toy(f, name=".."), "name", "dot"),
     ("record-an-input", lambda f, o: toy(f, extra='[output]\nrecord = ["mechanics.u_act"]'), "output.record[0]", "source output"),
     ("metric-unknown-role", lambda f, o: toy(f, extra='[metrics]\nbody_x = "nosuch.com_x"'), "metrics.body_x", "nosuch"),
@@ -233,4 +233,4 @@ def test_the_cli_refuses_bad_input_before_anything_runs(test_fmus, odd_fmus, tmp
     assert f"[{key}]" in r.stderr and word in r.stderr and " Fix: " in r.stderr, r.stderr
     assert "Traceback" not in r.stderr + r.stdout
     assert not (work / "runs").exists()  # no run folder
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]  # nothing beside it either (../x.csv)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["work"]  # nothing beside it either (../x.parquet)

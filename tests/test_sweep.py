@@ -68,7 +68,7 @@ def test_a_2x2_sweep_has_one_row_per_trial_with_the_metrics_of_a_single_run(swep
         assert single.status == "ok"
         scalars = {f"metric.{k}": v for k, v in doc["metrics"].items() if v is None or isinstance(v, (bool, int, float))}
         assert scalars and {k: row[k] for k in scalars} == scalars
-        assert (run_dir / "results.csv").read_bytes() == (tmp_path / row["trial"] / "results.csv").read_bytes()
+        assert (run_dir / "results.parquet").read_bytes() == (tmp_path / row["trial"] / "results.parquet").read_bytes()
     assert len({r["metric.forward_distance_mm"] for r in rows}) == 4  # the keys reached the FMUs
 
 

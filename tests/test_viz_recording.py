@@ -76,7 +76,7 @@ def synthetic_trial(out: Path) -> dict:
     _vec("mocap", "mocap_leg_z", 4, "mm", np.roll(leg_z, 5, axis=0), cols)
     names = list(cols)
     units = {n: {"unit": cols[n][0], "si_factor": UNITS[cols[n][0]]} for n in names}
-    writer = ResultsWriter(out / "results.csv", names, units, buffer_rows=1000)
+    writer = ResultsWriter(out / "results.parquet", names, units, buffer_rows=1000)
     values = np.column_stack([cols[n][1] for n in names])
     for i in range(N_ROWS):
         writer.append(t[i], values[i])
@@ -88,12 +88,12 @@ def synthetic_trial(out: Path) -> dict:
 def trial(tmp_path_factory):
     out = tmp_path_factory.mktemp("viz_trial")
     truth = synthetic_trial(out)
-    ctx = TrialContext.for_scenario(None, out / "results.csv")
+    ctx = TrialContext.for_scenario(None, out / "results.parquet")
     ctx.mu, ctx.frequency_hz = 0.5, 10.0
     metrics = {"mean_velocity_mm_per_cycle": 0.5, "per_cycle_mm": [0.4, 0.6], "slip": 0.1}
-    record_results(out / "results.csv", out / "trial.rrd", name="synthetic", context=ctx, metrics=metrics,
+    record_results(out / "results.parquet", out / "trial.rrd", name="synthetic", context=ctx, metrics=metrics,
                    options=VizOptions(pose_rate_hz=200.0), block_rows=200)
-    return {"out": out, "truth": truth, "rrd": read_recording(out / "trial.rrd"), "res": read_results(out / "results.csv")}
+    return {"out": out, "truth": truth, "rrd": read_recording(out / "trial.rrd"), "res": read_results(out / "results.parquet")}
 
 
 def test_every_plot_entity_exists_with_one_sample_per_row(trial):
@@ -213,8 +213,8 @@ def test_full_body_ghost_from_a_plan_json(trial, tmp_path):
     q = truth["Q"][[0, 50, 125, 250 % N_ROWS]]
     plan = {"times_s": [0.0, 0.02, 0.05, 0.1], "q": q.tolist(), "periodic": True, "period_s": 0.1}
     (tmp_path / "gait.plan.json").write_text(json.dumps(plan))
-    ctx = TrialContext.for_scenario(None, trial["out"] / "results.csv")
-    record_results(trial["out"] / "results.csv", tmp_path / "t.rrd", context=ctx,
+    ctx = TrialContext.for_scenario(None, trial["out"] / "results.parquet")
+    record_results(trial["out"] / "results.parquet", tmp_path / "t.rrd", context=ctx,
                    options=VizOptions(pose_rate_hz=50.0, plan_json=tmp_path / "gait.plan.json"))
     rrd = read_recording(tmp_path / "t.rrd")
     t, tr = rrd["/world/plan/chassis"].timed("Transform3D:translation")
@@ -233,8 +233,8 @@ def test_full_body_ghost_from_a_plan_json(trial, tmp_path):
 
 
 def test_pose_rate_is_configurable_and_zero_turns_the_3d_off(trial, tmp_path):
-    ctx = TrialContext.for_scenario(None, trial["out"] / "results.csv")
-    record_results(trial["out"] / "results.csv", tmp_path / "off.rrd", context=ctx, options=VizOptions(pose_rate_hz=0))
+    ctx = TrialContext.for_scenario(None, trial["out"] / "results.parquet")
+    record_results(trial["out"] / "results.parquet", tmp_path / "off.rrd", context=ctx, options=VizOptions(pose_rate_hz=0))
     rrd = read_recording(tmp_path / "off.rrd")
     assert not any(e.startswith("/world") for e in rrd)
     assert len(rrd["/chassis/height"].scalars()[0]) == N_ROWS
@@ -254,7 +254,7 @@ def test_master_run_records_scenario_metrics_and_blueprint(test_fmus, tmp_path):
     assert v[0, 0] == pytest.approx(metrics["forward_distance_mm"]) and v[0, 0] > 0
     t, _ = rrd["/trial/cycles"].timed("TextLog:text")
     np.testing.assert_allclose(t, [0.0, 0.1])
-    res = read_results(tmp_path / "out" / "results.csv")
+    res = read_results(tmp_path / "out" / "results.parquet")
     _, legx = rrd["/legs/FL/x"].scalars()  # true (mechanics.leg_x) and mocap
     np.testing.assert_allclose(legx[:, 0], res["mechanics.leg_x[1]"])
     np.testing.assert_allclose(legx[:, 1], res["mocap.mocap_leg_x[1]"])
@@ -273,7 +273,7 @@ def test_legs_posed_from_leg_positions_when_deflections_are_not_recorded(trial, 
 
     res = trial["res"]
     keep = {k: v for k, v in res.columns.items() if not k.startswith("mechanics.tip_deflection")}
-    ctx = TrialContext.for_scenario(None, trial["out"] / "results.csv")
+    ctx = TrialContext.for_scenario(None, trial["out"] / "results.parquet")
     record_results(Results(res.time, keep, res.units), tmp_path / "legs.rrd", context=ctx, options=VizOptions(pose_rate_hz=50))
     rrd = read_recording(tmp_path / "legs.rrd")
     notes = [n for row in rrd["/trial/notes"].column("TextLog:text") for n in row]
@@ -291,8 +291,8 @@ def test_legs_posed_from_leg_positions_when_deflections_are_not_recorded(trial, 
 
 
 def test_a_broken_3d_scene_never_loses_the_trial(trial, tmp_path):
-    ctx = TrialContext.for_scenario(None, trial["out"] / "results.csv")
-    record_results(trial["out"] / "results.csv", tmp_path / "broken.rrd", context=ctx,
+    ctx = TrialContext.for_scenario(None, trial["out"] / "results.parquet")
+    record_results(trial["out"] / "results.parquet", tmp_path / "broken.rrd", context=ctx,
                    options=VizOptions(sidecar=tmp_path / "missing.toml"))
     rrd = read_recording(tmp_path / "broken.rrd")
     notes = [n for row in rrd["/trial/notes"].column("TextLog:text") for n in row]

@@ -43,12 +43,12 @@ import numpy as np
 
 from hamr_cosim import stop
 from hamr_cosim.cosim.recording import TrialRecording
-from hamr_cosim.cosim.results import ResultsWriter, read_results
+from hamr_cosim.cosim.results import Results, ResultsWriter, export_csv
 from hamr_cosim.cosim.runfolder import run_owner, settle_killed, write_metrics_json
 from hamr_cosim.cosim.stepping import Layout, RunFailure, Watch, step_loop  # noqa: F401 - RunFailure re-exported
 from hamr_cosim.cosim.supervisor import Supervised
 from hamr_cosim.cosim.system import System, build_system
-from hamr_cosim.cosim.trial_metrics import trial_metrics
+from hamr_cosim.cosim.trial_metrics import TrialMetrics
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import HEURISTIC_MODULE, LoadedScenario, load_scenario
 
@@ -84,7 +84,7 @@ def settle_run_folder(sc: LoadedScenario, out_dir: str | Path | None = None) -> 
 
 def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: bool = False,
                  progress: Callable[[float, float], None] | None = None, isolation: str | None = None) -> RunResult:
-    """Run a scenario file and write metrics.json, the results CSV and trial.rrd into out_dir
+    """Run a scenario file and write metrics.json, the results (Parquet) and trial.rrd into out_dir
     (default runs/<scenario name>). Raises ScenarioError before anything runs for a bad scenario,
     `stop.Interrupted` for a stop request before the trial starts."""
     with stop.stop_signals():
@@ -162,13 +162,16 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
 class _TrialSink:
     """Where the rows go in the master's process: the results file (handed to the OS every
     `flush_rows` rows and at least every FLUSH_WALL_S of wall time, so a kill -9 loses at most
-    that) and the recording (the same blocks).  A write that fails (a full disk) is kept as
+    that), the recording (the same blocks) and the trial's metrics (the blocks that reached the
+    file, at full precision: nothing is read back).  A write that fails (a full disk) is kept as
     `error` and stops the trial; nothing after it is written."""
 
     FLUSH_WALL_S = 0.5
 
-    def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None):
+    def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None,
+                 metrics: TrialMetrics | None = None, units: dict | None = None):
         self.writer, self.recording, self.on_flush = writer, recording, on_flush
+        self.metrics, self.units = metrics, units or {}
         self._buf = np.empty((flush_rows, len(writer.columns)))
         self._n = 0
         self._last = wallclock.monotonic()
@@ -214,6 +217,9 @@ class _TrialSink:
             self.error = err
             return
         self.recording.send(block[:, 0], block[:, 1:])
+        if self.metrics is not None:
+            self.metrics.add(Results(block[:, 0], {c: block[:, j] for j, c in enumerate(self.writer.columns) if j},
+                                     self.units))
         if self.on_flush is not None:
             self.on_flush(float(block[-1, 0]))
 
@@ -237,15 +243,18 @@ class Master:
         write_metrics_json(files["metrics"], {"status": "running", "scenario": spec.name, "file": str(self.sc.file),
                                               **run_owner()}, reserve=True)
         t0, duration = spec.master.start_time, self.sc.duration
-        writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], self._units(),
-                               buffer_rows=None)
+        units = self._units()
+        writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], units,
+                               mantissa_bits=spec.output.mantissa_bits)
         recording = TrialRecording(files["rrd"], spec.name, sysm.recorded, live=self.live)
 
         def on_flush(t: float) -> None:
             if self.progress is not None:
                 self.progress(t - t0, duration)
 
-        sink = _TrialSink(writer, recording, max(1, round(spec.output.flush_s / spec.master.step)), on_flush)
+        trial = TrialMetrics(self.sc)
+        sink = _TrialSink(writer, recording, max(1, round(spec.output.flush_s / spec.master.step)), on_flush,
+                          trial, units)
         wall0 = wallclock.perf_counter()
         workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
         try:
@@ -283,14 +292,20 @@ class Master:
         if self.progress is not None and status == "ok":
             self.progress(duration, duration)
         try:
-            metrics = trial_metrics(read_results(files["results"]), self.sc)
+            metrics = trial.result()
         except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
             metrics = {"error": f"metrics could not be computed: {err}"}
+        notes = list(sysm.notes)
+        if spec.output.csv and files["results"].is_file():
+            try:
+                files["csv"] = export_csv(files["results"])
+            except (OSError, ValueError) as err:
+                notes.append(f"the CSV export could not be written: {getattr(err, 'strerror', None) or err}")
         text = "run completed" if status == "ok" else str(failure["message"])
         if failure and failure.get("fmu"):
             text = f"FMU '{failure['fmu']}' failed at t = {failure['time']:.6g} s: {failure['message']}"
         recording.status(sim_end, text, error=status != "ok")
-        recording.close(timeout_s=5.0 if sink.error is not None else 120.0)  # a full disk: do not wait long
+        recording.close(metrics, timeout_s=5.0 if sink.error is not None else 120.0)  # a full disk: do not wait long
         doc = {
             "status": status,
             "scenario": spec.name,
@@ -307,9 +322,8 @@ class Master:
                          "step_wall_s": outcome.step_wall.get(n, 0.0)}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,
-            "notes": list(sysm.notes),
+            "notes": notes,
         }
-        notes = list(sysm.notes)
         if recording.error is not None:
             notes.append(f"{files['rrd'].name}: {recording.error}")
         doc["notes"] = notes

@@ -41,8 +41,8 @@ class TrialRecording:
     def status(self, t: float, text: str, error: bool) -> None:
         self._guarded(self._viz.status, t, text, error)
 
-    def close(self, timeout_s: float = 120.0) -> None:
-        """Finish the recording, waiting at most timeout_s: Rerun's disconnect waits forever on a
+    def close(self, metrics: dict | None = None, timeout_s: float = 120.0) -> None:
+        """Finish the recording with the trial's metrics, waiting at most timeout_s: Rerun's disconnect waits forever on a
         file writer that has stopped (a full disk), so it runs in a thread of its own, and a stream
         that does not finish is left behind with the error said (and Rerun's exit-time flush of it
         unregistered, which would wait forever too)."""
@@ -50,7 +50,7 @@ class TrialRecording:
 
         def finish():
             if self.error is None:
-                self._guarded(self._viz.close)
+                self._guarded(self._viz.close, metrics)
             else:  # after a failure: only release the stream
                 try:
                     self.rec.disconnect()

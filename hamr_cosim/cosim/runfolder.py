@@ -85,11 +85,12 @@ def settle_killed(metrics_path: Path, results_path: Path) -> dict | None:
         return None
     if not isinstance(doc, dict) or doc.get("status") != "running" or _owner_alive(doc) is not False:
         return None
-    from hamr_cosim.cosim.results import read_results
+    from hamr_cosim.cosim.results import read_results, recover
 
     rows, last = 0, None
     try:
-        res = read_results(results_path)
+        recover(results_path)  # the parts the killed writer left, merged into one file
+        res = read_results(results_path, columns=[])
         rows, last = len(res.time), (float(res.time[-1]) if len(res.time) else None)
     except (OSError, ValueError):
         pass

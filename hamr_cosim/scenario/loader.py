@@ -331,8 +331,12 @@ def _check_output_files(spec: Scenario, file: Path) -> None:
         if any(c in name for c in "/\\\0") or name.startswith("."):
             raise ScenarioError(file, key, f"{_short(name)} is not a plain file name in the run folder (no '/', '\\', "
                                            f"NUL or leading '.').", f"give a file name only, e.g. \"{getattr(Output(), key[7:])}\".")
-    own = {name.casefold(): key for key, name in names.items()}  # distinct already: .csv, .rrd, .json
-    written = {Path(spec.output.results).with_suffix(".columns.json").name: "the units of output.results",
+    own = {name.casefold(): key for key, name in names.items()}  # distinct already: .parquet, .rrd, .json
+    results = spec.output.results
+    written = {f"{results}.parts": "the parts of output.results while it is written",
+               f"{results}.tmp": "the temporary file of output.results",
+               Path(results).with_suffix(".csv").name: "the CSV export of output.results",
+               Path(results).with_suffix(".columns.json").name: "the units of the CSV export",
                Path(spec.output.metrics).with_suffix(".json.tmp").name: "the temporary file of output.metrics",
                **{n: "the run's plan" for n in RUN_OWN_FILES}}
     for name, what in written.items():

@@ -160,8 +160,12 @@ class Gains(_Strict):
 
 class Output(_Strict):
     # plain file names in the run folder, none of the run's own files (checked by the loader)
-    results: str = Field("results.csv", pattern=r"\.csv$", max_length=MAX_NAME_LENGTH,
-                         description="Tabular results (CSV), in the run folder.")
+    results: str = Field("results.parquet", pattern=r"\.parquet$", max_length=MAX_NAME_LENGTH,
+                         description="Tabular results (Parquet, units in its schema metadata), in the run folder.")
+    csv: bool = Field(False, description="Also write the results as CSV beside them (same name, .csv; "
+                                         "units in .columns.json), after the trial.")
+    mantissa_bits: int = Field(36, ge=10, le=52, description="Bits of float64 mantissa the signals keep in the results "
+                                                             "file (52: all; 36: relative error <= 7e-12); time is exact.")
     rrd: str = Field("trial.rrd", pattern=r"\.rrd$", max_length=MAX_NAME_LENGTH, description="Rerun recording, in the run folder.")
     metrics: str = Field("metrics.json", pattern=r"\.json$", max_length=MAX_NAME_LENGTH)
     record: list[str] = Field(default_factory=list, description="Extra 'role.variable' outputs to record.")

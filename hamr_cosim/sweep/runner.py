@@ -3,7 +3,7 @@
     SWEEP/sweep.json              the sweep: base, sets, zip, perturbations, the trial list
     SWEEP/sweep.parquet           one row per finished trial (`hamr_cosim.sweep.table`)
     SWEEP/trials/<hash>/          each trial's run folder: scenario.toml (the expanded scenario),
-                                  metrics.json, results.csv, trial.rrd (as `hamr-cosim run` writes)
+                                  metrics.json, results.parquet, trial.rrd (as `hamr-cosim run` writes)
 
 Trials run on a LocalCluster of worker processes (one thread each) or on the cluster of a
 scheduler address.  A trial whose run folder already holds a final metrics.json ("ok" or

@@ -120,8 +120,8 @@ def _rig(out_dir: Path, name: str, times: np.ndarray, desired: np.ndarray, leg_i
 def _leg_signal(run_dir: Path, leg_index: int, dof: str) -> tuple[np.ndarray, np.ndarray]:
     from hamr_cosim.cosim import read_results
 
-    res = read_results(run_dir / "results.csv")
     axis = "x" if dof == "swing" else "z"
+    res = read_results(run_dir / "results.parquet", columns=[f"mechanics.leg_{axis}"])
     return res.time, res[f"mechanics.leg_{axis}[{leg_index + 1}]"]
 
 

@@ -6,7 +6,7 @@ links follow from the model's loop closure, the chassis glides forward at a cons
 the feet whose lift actuator is down carry the weight. Every column has its PORTS.md name and
 unit, so the recording has exactly the layout of a real trial.
 
-    .venv/bin/python -m hamr_cosim.viz.demo OUT_DIR   # writes OUT_DIR/results.csv and trial.rrd
+    .venv/bin/python -m hamr_cosim.viz.demo OUT_DIR   # writes OUT_DIR/results.parquet and trial.rrd
 """
 
 from __future__ import annotations
@@ -95,13 +95,13 @@ def demo_results(out: Path, duration: float = 0.3, h: float = 0.0004, frequency:
     si = {"mm": 1e-3, "rad": 1.0, "m/s": 1.0, "N": 1.0, "V": 1.0, "uA": 1e-6}
     names = list(cols)
     out.mkdir(parents=True, exist_ok=True)
-    writer = ResultsWriter(out / "results.csv", names, {c: {"unit": cols[c][0], "si_factor": si[cols[c][0]]} for c in names},
+    writer = ResultsWriter(out / "results.parquet", names, {c: {"unit": cols[c][0], "si_factor": si[cols[c][0]]} for c in names},
                            buffer_rows=2500)
     values = np.column_stack([cols[c][1] for c in names])
     for i in range(n):
         writer.append(t[i], values[i])
     writer.close()
-    return out / "results.csv"
+    return out / "results.parquet"
 
 
 def demo_recording(out: Path, duration: float = 0.3) -> Path:

@@ -69,7 +69,7 @@ class TrialContext:
 
     scenario_file: Path | None = None
     scenario: object | None = None  # LoadedScenario
-    units: dict | None = None  # results.columns.json
+    units: dict | None = None  # column -> unit, SI factor (the results file's schema metadata)
     results_file: Path | None = None
     plan_file: Path | None = None
     mu: float | None = None
@@ -100,15 +100,13 @@ class TrialContext:
                 ctx.notes.append(f"scenario {scenario_file} not loaded: {err}")
         if results_file is not None:
             ctx.results_file = Path(results_file)
-            cols = ctx.results_file.with_suffix(".columns.json")
-            if cols.is_file():
-                ctx.units = json.loads(cols.read_text())
+            ctx.units = _units_of(ctx.results_file)
         return ctx
 
     @classmethod
     def discover(cls, rrd_path: Path, name: str, sidecar: Path = DEFAULT_SIDECAR) -> "TrialContext":
-        """The master writes metrics.json ("running", with the scenario file) and the results'
-        columns.json into the run folder before the recording starts: read them from there."""
+        """The master writes metrics.json ("running", with the scenario file) and starts the
+        results file (its schema holds the units) before the recording starts: read them there."""
         run = Path(rrd_path).parent
         scenario_file, results = None, None
         try:
@@ -121,12 +119,19 @@ class TrialContext:
         if ctx.scenario is not None:
             results = run / ctx.scenario.spec.output.results
             ctx.results_file = results
-            cols = results.with_suffix(".columns.json")
-            if cols.is_file():
-                ctx.units = json.loads(cols.read_text())
+            ctx.units = _units_of(results)
             if ctx.plan_file is None and (run / "plan.plan.csv").is_file():
                 ctx.plan_file = run / "plan.plan.csv"
         return ctx
+
+
+def _units_of(results: Path) -> dict | None:
+    from hamr_cosim.cosim.results import read_units
+
+    try:
+        return read_units(results) or None
+    except (OSError, ValueError):  # not written (yet): the PORTS.md units are assumed
+        return None
 
 
 def release_closed_streams() -> None:
@@ -460,12 +465,11 @@ class TrialRecorder:
         if self.t_first is None:
             return
         ctx = self.ctx
-        if metrics is None and ctx.scenario is not None and ctx.results_file is not None and ctx.results_file.is_file():
-            from hamr_cosim.cosim.results import read_results
-            from hamr_cosim.cosim.trial_metrics import trial_metrics
+        if metrics is None and ctx.scenario is not None and ctx.results_file is not None:
+            from hamr_cosim.cosim.trial_metrics import trial_metrics_of_file
 
             try:
-                metrics = trial_metrics(read_results(ctx.results_file), ctx.scenario)
+                metrics = trial_metrics_of_file(ctx.results_file, ctx.scenario)
             except Exception as err:  # noqa: BLE001
                 metrics = {"error": f"metrics could not be computed: {err}"}
         status = None
@@ -480,24 +484,34 @@ class TrialRecorder:
 def record_results(results, rrd_path: Path | str, *, name: str = "trial", scenario_file: Path | str | None = None,
                    context: TrialContext | None = None, options: VizOptions | None = None, live: bool | str = False,
                    metrics: dict | None = None, block_rows: int = 2500) -> TrialRecorder:
-    """Record a results table (`hamr_cosim.cosim.results.Results`, or a results.csv path) as a trial
-    recording, in blocks of `block_rows` rows as the master would stream it."""
-    from hamr_cosim.cosim.results import Results, read_results
+    """Record a results table (`hamr_cosim.cosim.results.Results`, or a results file's path, read
+    block by block) as a trial recording, in blocks of `block_rows` rows as the master would stream it."""
+    from hamr_cosim.cosim.results import Results, iter_results, read_units
 
     results_file = None
-    if not isinstance(results, Results):
+    if isinstance(results, Results):
+        blocks, units = [results], results.units
+    else:
         results_file = Path(results)
-        results = read_results(results_file)
+        blocks, units = iter_results(results_file), read_units(results_file)
     if context is None:
         context = TrialContext.for_scenario(scenario_file, results_file)
         if context.units is None:
-            context.units = results.units or None
-    names = list(results.columns)
-    columns = [tuple(c.split(".", 1)) for c in names]
-    values = np.column_stack([results.columns[c] for c in names]) if names else np.zeros((len(results.time), 0))
-    rec = TrialRecorder(rrd_path, name, columns, live, context=context, options=options)
-    for start in range(0, len(results.time), block_rows):
-        rec.send(results.time[start:start + block_rows], values[start:start + block_rows])
-    rec.status(float(results.time[-1]) if len(results.time) else 0.0, "recorded from results", False)
+            context.units = units or None
+    rec = None
+    t_end = 0.0
+    for block in blocks:
+        names = list(block.columns)
+        if rec is None:
+            rec = TrialRecorder(rrd_path, name, [tuple(c.split(".", 1)) for c in names], live, context=context,
+                                options=options)
+        values = np.column_stack([block.columns[c] for c in names]) if names else np.zeros((len(block.time), 0))
+        for start in range(0, len(block.time), block_rows):
+            rec.send(block.time[start:start + block_rows], values[start:start + block_rows])
+        t_end = float(block.time[-1]) if len(block.time) else t_end
+    if rec is None:
+        names = [c for c in units if c != "time"]
+        rec = TrialRecorder(rrd_path, name, [tuple(c.split(".", 1)) for c in names], live, context=context, options=options)
+    rec.status(t_end, "recorded from results", False)
     rec.close(metrics)
     return rec
