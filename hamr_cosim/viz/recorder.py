@@ -189,7 +189,12 @@ def send_blueprint(rec: rr.RecordingStream, blueprint) -> None:
 def open_stream(path: Path, name: str, live: bool | str) -> tuple[rr.RecordingStream, str | None]:
     """A recording stream saving to `path`; live=True also spawns a local viewer (its servers bound
     to loopback only: hamr_cosim.viz.viewer.spawn_viewer), live="URL" also streams to the viewer at
-    that gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy)."""
+    that gRPC URL (e.g. rerun+http://127.0.0.1:9876/proxy).
+
+    The file is written without Rerun's footer (`write_footer=False`): for the footer the sink keeps
+    a manifest entry of every chunk in memory until the end, which made the master's memory grow
+    with the trial (+35 MB per 15 s of the heuristic trot, ~1500 chunks per simulated second).  The
+    viewer and `rerun.chunk.RrdReader` read the file by scanning it; `rerun rrd optimize` adds a footer."""
     # the streams of earlier trials, closed and dropped by now (a caller may hold a closed recorder
     # until its trial returns, so close() alone cannot always free its stream)
     release_closed_streams()
@@ -203,12 +208,12 @@ def open_stream(path: Path, name: str, live: bool | str) -> tuple[rr.RecordingSt
                 from hamr_cosim.viz.viewer import spawn_viewer
 
                 live = spawn_viewer().url
-            rec.set_sinks(rr.FileSink(str(path)), rr.GrpcSink(live))
+            rec.set_sinks(rr.FileSink(str(path), write_footer=False), rr.GrpcSink(live))
         except Exception as err:  # noqa: BLE001 - no viewer (headless machine): keep the file
             live_error = str(err)
-            rec.save(str(path))
+            rec.save(str(path), write_footer=False)
     else:
-        rec.save(str(path))
+        rec.save(str(path), write_footer=False)
     return rec, live_error
 
 
