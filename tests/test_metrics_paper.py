@@ -102,3 +102,50 @@ def test_tilt_and_average_input_power():
     i = np.where(t[:, None] < 0.5, 0.0, 1e-3) * np.ones((1, 8))  # the drive draws power only from 0.5 s
     assert m.average_input_power(t, u, i, t0=0.5) == pytest.approx(8 * 100 * 1e-3, rel=1e-3)
     assert m.average_input_power(t, u, i) == pytest.approx(8 * 100 * 1e-3 / 2, rel=2e-3)
+
+
+def _blocks(n, seed=3):
+    """Uneven block boundaries over n samples, as the master's flushes and a file's row groups cut them."""
+    cuts = np.sort(np.random.default_rng(seed).choice(np.arange(1, n), size=40, replace=False))
+    return list(zip(np.concatenate([[0], cuts]), np.concatenate([cuts, [n]])))
+
+
+def test_the_accumulators_fed_in_blocks_give_the_closed_form_answers():
+    """The same closed forms as above, the signals fed in 41 uneven blocks (some cutting a cycle
+    edge or a wrap of the yaw): a trial's metrics do not depend on how its rows arrive."""
+    f, T = 10.0, 0.1
+    t = np.arange(0, 1.5 + 1e-12, 0.0004)
+    x = np.where(t < 2 * T, 1.0 * t / T, 2.0 + 5.0 * (t - 2 * T) / T) + 0.7 * np.sin(2 * np.pi * t / T)
+    yaw = np.angle(np.exp(1j * (np.pi - 0.1 + np.radians(2.0) * t / T + np.radians(3.0) * np.sin(2 * np.pi * t / T))))
+    z = 12.0 + np.where((t > 0.4) & (t < 0.5), 9.65 * np.sin(np.pi * (t - 0.4) / 0.1), 0.0)
+    u, i = np.full((len(t), 8), 100.0), np.where(t[:, None] < 0.5, 0.0, 1e-3) * np.ones((1, 8))
+    edges, means = m.CycleSamples(f), m.CycleMeans(f, unwrap=True)
+    jump, energy, steady = m.Jump(), m.Energy(), m.Energy(0.5)
+    for a, b in _blocks(len(t)):
+        edges.add(t[a:b], x[a:b])
+        means.add(t[a:b], yaw[a:b])
+        jump.add(t[a:b], z[a:b])
+        energy.add(t[a:b], u[a:b], i[a:b])
+        steady.add(t[a:b], u[a:b], i[a:b])
+    d = np.diff(edges.values()[:, 0])
+    assert len(d) == 15 and d[:2] == pytest.approx(1.0, abs=1e-9) and d[2:] == pytest.approx(5.0, abs=1e-9)
+    assert m.yaw_drift(means.means()) == pytest.approx(2.0 * 14, abs=1e-6)  # the 3 deg wiggle averages out
+    assert jump.result() == pytest.approx({"apex_mm": 21.65, "height_mm": 9.65, "apex_time_s": 0.45}, abs=1e-4)
+    assert energy.energy == pytest.approx(8 * 100 * 1e-3 * 1.0, rel=1e-3)  # 0.8 W over the last second
+    assert m.average_power(steady, 0.0) == pytest.approx(0.8, rel=1e-3)
+
+
+def test_slip_and_tracking_fed_in_blocks():
+    v, s, T = 40.0, 10.0, 0.1
+    t = np.linspace(0, 1.0, 10001)
+    stance = (t % T) / T < 0.5
+    vel = np.where(stance, -s, 2 * v + s)
+    feet = np.stack([np.cumsum(vel * np.diff(t, prepend=0)) + k for k in range(4)], axis=1)
+    planned = np.zeros((len(t), 4, 2))
+    true = planned + np.array([3.0, 4.0])
+    slip, tracking = m.Slip(t0=0.2), m.Tracking()
+    for a, b in _blocks(len(t)):
+        slip.add(t[a:b], feet[a:b], v * t[a:b])
+        tracking.add(planned[a:b], true[a:b], None)
+    assert slip.result() == pytest.approx(s / (2 * v), rel=2e-3)
+    assert tracking.result()["planned_vs_true"]["rms_mm"] == pytest.approx(5.0)
