@@ -14,8 +14,9 @@ columns; CSV 81.9 MB), byte-stream-split + zstd gives 19.9 MB (×4.1) at 52 bits
 the rows at full precision (`cosim/trial_metrics.py`), not from the file.
 
 **Written incrementally, readable after a kill.**  A Parquet file is readable only once its footer
-is written, and it compresses well only in large row groups (the trot in row groups of 250 rows,
-one `flush_s`: ×2.5 against ×4.1 in 16 384).  The two needs are met by two files while the trial
+is written, and it compresses well only in large row groups (the 15-cycle trot at 52 bits, against
+its CSV: ×2.5 in row groups of 250 rows, one `flush_s`, ×3.6 in one of 3751; a footer after every
+small row group would also grow with their number, to be rewritten at every flush).  The two needs are met by two files while the trial
 runs, in the folder `<results>.parts/`:
 
 - `tail-NNNNNN.arrows`: an Arrow IPC stream (schema with the units, then one record batch per

@@ -1,10 +1,10 @@
-"""What a report reads: run folders (metrics.json, results.csv, the scenario metrics.json names)
+"""What a report reads: run folders (metrics.json, results.parquet, the scenario metrics.json names)
 and sweep tables (Parquet, one row per trial).
 
 A run folder is read from its metrics.json; the scenario is the document stored beside it by
 `hamr_cosim.paper_trials` (`trial_key.json`, the document as it was run) or else the file
 metrics.json names (its `extends` resolved, checked against the schema only: the FMUs need not
-exist where the report is written).  results.csv is read only for the figures that draw signals.
+exist where the report is written).  The results are read only for the figures that draw signals.
 
 A sweep table (`sweep.parquet`, or a folder holding one) has the columns `trial`, `run_dir`,
 `status`, `message`, one column per swept key named by its dotted path (`gains.Kp_swing`) and
@@ -143,13 +143,18 @@ class Run:
 
     @cached_property
     def results(self):
-        """The results (None if the run folder has no results file)."""
-        from hamr_cosim.cosim.results import read_results
+        """The results the figures draw (None if the run folder has no results file): the legs
+        planned, true and estimated, the motion capture's legs and the body height."""
+        from hamr_cosim.cosim.results import read_results, read_units
 
         if not self.results_file.is_file():
             return None
+        cfg = self.spec.metrics
         try:
-            return read_results(self.results_file)
+            mocap = [c.split("[", 1)[0] for c in read_units(self.results_file) if re.search(r"mocap_leg_[xz](\[|$)", c)]
+            columns = [cfg.leg_planned_x, cfg.leg_planned_z, cfg.leg_true_x, cfg.leg_true_z, cfg.leg_est_x,
+                       cfg.leg_est_z, cfg.body_z, *mocap]
+            return read_results(self.results_file, columns=columns)
         except Exception as err:  # noqa: BLE001 - pyarrow's and csv's errors: the file is the user's
             raise ReportError(self.results_file, f"the results cannot be read ({type(err).__name__}: {err})") from None
 

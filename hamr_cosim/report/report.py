@@ -231,7 +231,7 @@ def write_report(inputs, out_dir: Path | str, *, title: str | None = None, leg_r
              lambda d, r=r: (f"Leg x and z (body frame) of each leg over cycle {d['cycle_index'] + 1} of `{r.name}` "
                              f"({d['window_s'][0]:.3g}–{d['window_s'][1]:.3g} s, the first after the "
                              f"{r.spec.metrics.skip_cycles} skipped ramp cycles): planned, true, estimated and motion "
-                             f"capture, from the run's results.csv (columns {', '.join(f'`{v}`' for v in d['signals'].values())}). "
+                             f"capture, from the run's results.parquet (columns {', '.join(f'`{v}`' for v in d['signals'].values())}). "
                              "RMS tracking over the whole run (metrics.json): "
                              + ", ".join(f"{k.replace('_', ' ')} {format_value(v, 3)} mm" for k, v in d["tracking_rms_mm"].items())
                              + ". The motion capture is the sensor FMU's output (ours: 500 Hz, 11 ms late); the "
@@ -240,7 +240,7 @@ def write_report(inputs, out_dir: Path | str, *, title: str | None = None, leg_r
         save(F.jump_figure(r), f"jump_{r.name}", f"Jump: COM height of {r.name} (paper Fig. 9 kind)",
              lambda d, r=r: (f"COM height over time: planned (the knots of the run's plan.plan.json, apex "
                              f"{format_value(d.get('planned_apex_mm'))} mm) and closed loop (`{d['closed_loop_signal']}` in "
-                             f"results.csv, apex {format_value(d['closed_loop_apex_mm'])} mm at {d['closed_loop_apex_time_s'] * 1e3:.0f} ms, "
+                             f"results.parquet, apex {format_value(d['closed_loop_apex_mm'])} mm at {d['closed_loop_apex_time_s'] * 1e3:.0f} ms, "
                              f"a rise of {format_value(d['closed_loop_rise_mm'])} mm). Standing COM height {d['standing_mm']:.2f} mm "
                              f"({d['standing_from']}); the paper's best hardware jump rose {d['paper_best_rise_mm']} mm "
                              f"({F.PAPER_JUMP['best_fraction_of_com']:.0%} of the COM height; Sec. V-B and VI-A, Fig. 9; `{PARAMETERS}` §10), "
