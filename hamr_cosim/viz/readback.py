@@ -36,7 +36,7 @@ class EntityData:
         return t, np.array([np.asarray(x, float) for x in v])
 
 
-def _reader(path: Path | str) -> RrdReader:
+def rrd_reader(path: Path | str) -> RrdReader:
     """trial.rrd is written without Rerun's footer (its manifest grows in memory with every chunk,
     see hamr_cosim/viz/recorder.py): the reader scans the whole file, as it says in a warning that
     is no news here."""
@@ -47,7 +47,7 @@ def _reader(path: Path | str) -> RrdReader:
 
 def read_recording(path: Path | str) -> dict[str, EntityData]:
     out: dict[str, EntityData] = {}
-    for chunk in _reader(path).stream():
+    for chunk in rrd_reader(path).stream():
         batch = chunk.to_record_batch()
         data = out.setdefault(chunk.entity_path, EntityData())
         n = batch.num_rows
@@ -68,7 +68,7 @@ def read_recording(path: Path | str) -> dict[str, EntityData]:
 
 def blueprint_views(path: Path | str) -> list[dict]:
     """The views of the recording's blueprint: class, name, origin (empty without a blueprint)."""
-    reader = _reader(path)
+    reader = rrd_reader(path)
     views = []
     for store in reader.blueprints():
         for chunk in reader.stream(store=store):

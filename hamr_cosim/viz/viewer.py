@@ -30,8 +30,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from rerun.chunk import RrdReader
-
+from hamr_cosim.viz.readback import rrd_reader
 
 LOOPBACK = "127.0.0.1"
 GRPC_PORT = 9876  # rerun's defaults
@@ -196,7 +195,7 @@ def rerun_executable() -> str:
 
 
 def recording_id(path: Path) -> str | None:
-    recs = RrdReader(str(path)).recordings()
+    recs = rrd_reader(path).recordings()
     return recs[0].recording_id if recs else None
 
 
@@ -212,7 +211,7 @@ def distinct_recordings(files: list[Path], workdir: Path) -> list[Path]:
             out.append(f)
             continue
         target = workdir / f"{f.parent.name}-{k}.rrd"
-        reader = RrdReader(str(f))
+        reader = rrd_reader(f)
         app = reader.recordings()[0].application_id
         # the recording store only: the viewer lays out every recording of the application with
         # the blueprint of the first file
