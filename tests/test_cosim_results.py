@@ -12,6 +12,7 @@ import time
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
+from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
 from hamr_cosim.cosim.results import ResultsWriter, export_csv, parts_folder, read_results, read_units, recover
 
@@ -160,3 +161,20 @@ def test_the_cli_exports_a_run_folder(tmp_path, scenario_csv):
     assert (tmp_path / "run" / "results.csv").read_text().count("\n") == 11
     r = subprocess.run([*cli, "export-csv", str(tmp_path / "nothing")], capture_output=True, text=True)
     assert r.returncode == 2 and "Traceback" not in r.stderr and "no such run folder" in r.stderr
+
+
+def test_a_run_asked_for_csv_writes_it_beside_the_parquet(test_fmus, tmp_path):
+    from hamr_cosim.cosim import run_scenario
+
+    sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=2, extra="[output]\ncsv = true\nmantissa_bits = 52"))
+    r = run_scenario(sc, tmp_path / "o")
+    assert r.status == "ok"
+    res = read_results(tmp_path / "o" / "results.parquet")
+    assert len(res.time) == 501  # 0.2 s at the 0.4 ms master step, both ends
+    with (tmp_path / "o" / "results.csv").open() as f:
+        table = list(csv.reader(f))
+    assert table[0] == ["time", *res.columns]
+    values = np.array(table[1:], dtype=float)
+    assert values[:, 0].tolist() == res.time.tolist()
+    for j, name in enumerate(res.columns, start=1):
+        assert values[:, j].tolist() == res[name].tolist()
