@@ -167,11 +167,14 @@ class _TrialSink:
     `error` and stops the trial; nothing after it is written."""
 
     FLUSH_WALL_S = 0.5
+    METRICS_ROWS = 4096  # the metrics take the blocks this many rows at a time: their cost is per call
 
     def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None,
                  metrics: TrialMetrics | None = None, units: dict | None = None):
         self.writer, self.recording, self.on_flush = writer, recording, on_flush
         self.metrics, self.units = metrics, units or {}
+        self._pending: list[np.ndarray] = []
+        self._pending_rows = 0
         self._buf = np.empty((flush_rows, len(writer.columns)))
         self._n = 0
         self._last = wallclock.monotonic()
@@ -218,10 +221,21 @@ class _TrialSink:
             return
         self.recording.send(block[:, 0], block[:, 1:])
         if self.metrics is not None:
-            self.metrics.add(Results(block[:, 0], {c: block[:, j] for j, c in enumerate(self.writer.columns) if j},
-                                     self.units))
+            self._pending.append(block)
+            self._pending_rows += len(block)
+            if self._pending_rows >= self.METRICS_ROWS:
+                self.feed_metrics()
         if self.on_flush is not None:
             self.on_flush(float(block[-1, 0]))
+
+
+    def feed_metrics(self) -> None:
+        """The rows written and not yet in the metrics, to them (and at the end of the trial)."""
+        if self.metrics is None or not self._pending:
+            return
+        rows = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
+        self._pending, self._pending_rows = [], 0
+        self.metrics.add(Results(rows[:, 0], {c: rows[:, j] for j, c in enumerate(self.writer.columns) if j}, self.units))
 
 
 class Master:
@@ -292,6 +306,7 @@ class Master:
         if self.progress is not None and status == "ok":
             self.progress(duration, duration)
         try:
+            sink.feed_metrics()
             metrics = trial.result()
         except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
             metrics = {"error": f"metrics could not be computed: {err}"}
