@@ -159,11 +159,33 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
     return (out / "plan.plan.csv").resolve()
 
 
+class _Batch:
+    """Blocks gathered until they hold `rows` rows: for consumers whose cost is per call (the
+    metrics) or per call and entity (the recording: a Rerun chunk each)."""
+
+    def __init__(self, rows: int):
+        self.rows, self._blocks, self._n = rows, [], 0
+
+    def add(self, block: np.ndarray) -> np.ndarray | None:
+        """The gathered rows once there are enough, else None."""
+        self._blocks.append(block)
+        self._n += len(block)
+        return self.take() if self._n >= self.rows else None
+
+    def take(self) -> np.ndarray | None:
+        if not self._blocks:
+            return None
+        rows = np.concatenate(self._blocks) if len(self._blocks) > 1 else self._blocks[0]
+        self._blocks, self._n = [], 0
+        return rows
+
+
 class _TrialSink:
     """Where the rows go in the master's process: the results file (handed to the OS every
     `flush_rows` rows and at least every FLUSH_WALL_S of wall time, so a kill -9 loses at most
-    that), the recording (the same blocks) and the trial's metrics (the blocks that reached the
-    file, at full precision: nothing is read back).  A write that fails (a full disk) is kept as
+    that), the recording (the same rows, in blocks of at least `flush_rows`: the flushes a slow
+    trial makes by the wall clock would otherwise each be a chunk per entity) and the trial's
+    metrics (the rows that reached the file, at full precision: nothing is read back).  A write that fails (a full disk) is kept as
     `error` and stops the trial; nothing after it is written."""
 
     FLUSH_WALL_S = 0.5
@@ -173,8 +195,8 @@ class _TrialSink:
                  metrics: TrialMetrics | None = None, units: dict | None = None):
         self.writer, self.recording, self.on_flush = writer, recording, on_flush
         self.metrics, self.units = metrics, units or {}
-        self._pending: list[np.ndarray] = []
-        self._pending_rows = 0
+        self._for_recording, self._for_metrics = _Batch(flush_rows), _Batch(self.METRICS_ROWS)
+        self.metrics_error: Exception | None = None
         self._buf = np.empty((flush_rows, len(writer.columns)))
         self._n = 0
         self._last = wallclock.monotonic()
@@ -219,23 +241,24 @@ class _TrialSink:
         except OSError as err:
             self.error = err
             return
-        self.recording.send(block[:, 0], block[:, 1:])
-        if self.metrics is not None:
-            self._pending.append(block)
-            self._pending_rows += len(block)
-            if self._pending_rows >= self.METRICS_ROWS:
-                self.feed_metrics()
+        self._consume(self._for_recording.add(block), self._for_metrics.add(block))
         if self.on_flush is not None:
             self.on_flush(float(block[-1, 0]))
 
 
-    def feed_metrics(self) -> None:
-        """The rows written and not yet in the metrics, to them (and at the end of the trial)."""
-        if self.metrics is None or not self._pending:
-            return
-        rows = np.concatenate(self._pending) if len(self._pending) > 1 else self._pending[0]
-        self._pending, self._pending_rows = [], 0
-        self.metrics.add(Results(rows[:, 0], {c: rows[:, j] for j, c in enumerate(self.writer.columns) if j}, self.units))
+    def _consume(self, for_recording: np.ndarray | None, for_metrics: np.ndarray | None) -> None:
+        if for_recording is not None:
+            self.recording.send(for_recording[:, 0], for_recording[:, 1:])
+        if for_metrics is not None and self.metrics is not None:
+            try:
+                self.metrics.add(Results(for_metrics[:, 0],
+                                         {c: for_metrics[:, j] for j, c in enumerate(self.writer.columns) if j}, self.units))
+            except Exception as err:  # noqa: BLE001 - metrics of odd signals may be undefined; the trial goes on
+                self.metrics_error, self.metrics = err, None
+
+    def finish(self) -> None:
+        """The rows written and still gathered, to the recording and the metrics (the trial's end)."""
+        self._consume(self._for_recording.take(), self._for_metrics.take())
 
 
 class Master:
@@ -306,7 +329,9 @@ class Master:
         if self.progress is not None and status == "ok":
             self.progress(duration, duration)
         try:
-            sink.feed_metrics()
+            sink.finish()
+            if sink.metrics_error is not None:
+                raise sink.metrics_error
             metrics = trial.result()
         except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
             metrics = {"error": f"metrics could not be computed: {err}"}
