@@ -178,3 +178,17 @@ def test_a_run_asked_for_csv_writes_it_beside_the_parquet(test_fmus, tmp_path):
     assert values[:, 0].tolist() == res.time.tolist()
     for j, name in enumerate(res.columns, start=1):
         assert values[:, j].tolist() == res[name].tolist()
+
+
+def test_the_metrics_do_not_depend_on_how_the_rows_are_flushed(test_fmus, tmp_path, monkeypatch):
+    """The master flushes every flush_s of simulated time and also every 0.5 s of wall time, so a
+    slow run writes smaller blocks; its metrics (sums over the rows) must be the same to the bit."""
+    from hamr_cosim.cosim import master, run_scenario
+
+    steady = run_scenario(write(tmp_path / "a.toml", toy_loop_toml(test_fmus, cycles=40)), tmp_path / "a", isolation="none")
+    monkeypatch.setattr(master._TrialSink, "FLUSH_WALL_S", 0.0)  # a flush at every 64th row as well
+    hurried = run_scenario(write(tmp_path / "b.toml", toy_loop_toml(test_fmus, cycles=40, extra="[output]\nflush_s = 0.0172")),
+                           tmp_path / "b", isolation="none")  # blocks of 43 rows and fewer
+    assert steady.status == hurried.status == "ok"
+    assert len(read_results(tmp_path / "b" / "results.parquet").time) == 10001  # beyond two batches of 4096
+    assert json.dumps(steady.metrics) == json.dumps(hurried.metrics)

@@ -160,19 +160,28 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
 
 
 class _Batch:
-    """Blocks gathered until they hold `rows` rows: for consumers whose cost is per call (the
-    metrics) or per call and entity (the recording: a Rerun chunk each)."""
+    """Blocks cut into batches of exactly `rows` rows, counted from the trial's first row: for
+    consumers whose cost is per call (the metrics) or per call and entity (the recording: a Rerun
+    chunk each).  The flushes follow the wall clock too; the batches do not, so the metrics' sums
+    (and their last bits) are the same in every run of a scenario."""
 
     def __init__(self, rows: int):
         self.rows, self._blocks, self._n = rows, [], 0
 
-    def add(self, block: np.ndarray) -> np.ndarray | None:
-        """The gathered rows once there are enough, else None."""
+    def add(self, block: np.ndarray) -> list[np.ndarray]:
+        """The batches the block completes."""
         self._blocks.append(block)
         self._n += len(block)
-        return self.take() if self._n >= self.rows else None
+        if self._n < self.rows:
+            return []
+        rows = self.take()
+        full = len(rows) // self.rows * self.rows
+        if full < len(rows):
+            self._blocks, self._n = [rows[full:]], len(rows) - full
+        return [rows[k:k + self.rows] for k in range(0, full, self.rows)]
 
     def take(self) -> np.ndarray | None:
+        """What is gathered (the trial's last, partial batch), or None."""
         if not self._blocks:
             return None
         rows = np.concatenate(self._blocks) if len(self._blocks) > 1 else self._blocks[0]
@@ -241,24 +250,31 @@ class _TrialSink:
         except OSError as err:
             self.error = err
             return
-        self._consume(self._for_recording.add(block), self._for_metrics.add(block))
+        for rows in self._for_recording.add(block):
+            self._record(rows)
+        for rows in self._for_metrics.add(block):
+            self._measure(rows)
         if self.on_flush is not None:
             self.on_flush(float(block[-1, 0]))
 
 
-    def _consume(self, for_recording: np.ndarray | None, for_metrics: np.ndarray | None) -> None:
-        if for_recording is not None:
-            self.recording.send(for_recording[:, 0], for_recording[:, 1:])
-        if for_metrics is not None and self.metrics is not None:
-            try:
-                self.metrics.add(Results(for_metrics[:, 0],
-                                         {c: for_metrics[:, j] for j, c in enumerate(self.writer.columns) if j}, self.units))
-            except Exception as err:  # noqa: BLE001 - metrics of odd signals may be undefined; the trial goes on
-                self.metrics_error, self.metrics = err, None
+    def _record(self, rows: np.ndarray) -> None:
+        self.recording.send(rows[:, 0], rows[:, 1:])
+
+    def _measure(self, rows: np.ndarray) -> None:
+        if self.metrics is None:
+            return
+        try:
+            self.metrics.add(Results(rows[:, 0], {c: rows[:, j] for j, c in enumerate(self.writer.columns) if j}, self.units))
+        except Exception as err:  # noqa: BLE001 - metrics of odd signals may be undefined; the trial goes on
+            self.metrics_error, self.metrics = err, None
 
     def finish(self) -> None:
         """The rows written and still gathered, to the recording and the metrics (the trial's end)."""
-        self._consume(self._for_recording.take(), self._for_metrics.take())
+        for take, consume in ((self._for_recording.take, self._record), (self._for_metrics.take, self._measure)):
+            rows = take()
+            if rows is not None:
+                consume(rows)
 
 
 class Master:
