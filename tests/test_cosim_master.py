@@ -55,10 +55,10 @@ def test_toy_loop_runs_and_writes_results_rrd_and_metrics(test_fmus, tmp_path):
 
 def rrd_rows(path):
     """entity path -> number of rows in a .rrd file (read back with rerun's own reader)."""
-    from rerun.chunk import RrdReader
+    from hamr_cosim.viz.readback import rrd_reader
 
     rows = {}
-    for chunk in RrdReader(str(path)).stream():
+    for chunk in rrd_reader(path).stream():
         rows[chunk.entity_path] = rows.get(chunk.entity_path, 0) + chunk.num_rows
         if chunk.entity_path.startswith("/signals"):
             assert "sim_time" in chunk.timeline_names
