@@ -42,13 +42,14 @@ from typing import Callable
 import numpy as np
 
 from hamr_cosim import stop
+from hamr_cosim.cosim.fmitypes import is_float
 from hamr_cosim.cosim.recording import TrialRecording
-from hamr_cosim.cosim.results import ResultsWriter, read_results
+from hamr_cosim.cosim.results import Results, ResultsWriter, export_csv
 from hamr_cosim.cosim.runfolder import run_owner, settle_killed, write_metrics_json
 from hamr_cosim.cosim.stepping import Layout, RunFailure, Watch, step_loop  # noqa: F401 - RunFailure re-exported
 from hamr_cosim.cosim.supervisor import Supervised
 from hamr_cosim.cosim.system import System, build_system
-from hamr_cosim.cosim.trial_metrics import trial_metrics
+from hamr_cosim.cosim.trial_metrics import TrialMetrics
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import HEURISTIC_MODULE, LoadedScenario, load_scenario
 
@@ -84,7 +85,7 @@ def settle_run_folder(sc: LoadedScenario, out_dir: str | Path | None = None) -> 
 
 def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: bool = False,
                  progress: Callable[[float, float], None] | None = None, isolation: str | None = None) -> RunResult:
-    """Run a scenario file and write metrics.json, the results CSV and trial.rrd into out_dir
+    """Run a scenario file and write metrics.json, the results (Parquet) and trial.rrd into out_dir
     (default runs/<scenario name>). Raises ScenarioError before anything runs for a bad scenario,
     `stop.Interrupted` for a stop request before the trial starts."""
     with stop.stop_signals():
@@ -159,16 +160,53 @@ def _planned(sc: LoadedScenario, out: Path) -> Path:
     return (out / "plan.plan.csv").resolve()
 
 
+class _Batch:
+    """Blocks cut into batches of exactly `rows` rows, counted from the trial's first row: for
+    consumers whose cost is per call (the metrics) or per call and entity (the recording: a Rerun
+    chunk each).  The flushes follow the wall clock too; the batches do not, so the metrics' sums
+    (and their last bits) are the same in every run of a scenario."""
+
+    def __init__(self, rows: int):
+        self.rows, self._blocks, self._n = rows, [], 0
+
+    def add(self, block: np.ndarray) -> list[np.ndarray]:
+        """The batches the block completes."""
+        self._blocks.append(block)
+        self._n += len(block)
+        if self._n < self.rows:
+            return []
+        rows = self.take()
+        full = len(rows) // self.rows * self.rows
+        if full < len(rows):
+            self._blocks, self._n = [rows[full:]], len(rows) - full
+        return [rows[k:k + self.rows] for k in range(0, full, self.rows)]
+
+    def take(self) -> np.ndarray | None:
+        """What is gathered (the trial's last, partial batch), or None."""
+        if not self._blocks:
+            return None
+        rows = np.concatenate(self._blocks) if len(self._blocks) > 1 else self._blocks[0]
+        self._blocks, self._n = [], 0
+        return rows
+
+
 class _TrialSink:
     """Where the rows go in the master's process: the results file (handed to the OS every
     `flush_rows` rows and at least every FLUSH_WALL_S of wall time, so a kill -9 loses at most
-    that) and the recording (the same blocks).  A write that fails (a full disk) is kept as
+    that), the recording (the same rows, in blocks of at least `flush_rows`: the flushes a slow
+    trial makes by the wall clock would otherwise each be a chunk per entity) and the trial's
+    metrics (the rows that reached the file, at full precision: nothing is read back).  A write that fails (a full disk) is kept as
     `error` and stops the trial; nothing after it is written."""
 
     FLUSH_WALL_S = 0.5
+    METRICS_ROWS = 4096  # the metrics take the blocks this many rows at a time: their cost is per call
 
-    def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None):
+    def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None,
+                 metrics: TrialMetrics | None = None, units: dict | None = None):
         self.writer, self.recording, self.on_flush = writer, recording, on_flush
+        self.metrics, self.units = metrics, units or {}
+        self._for_recording, self._for_metrics = _Batch(flush_rows), _Batch(self.METRICS_ROWS)
+        self.metrics_error: Exception | None = None
         self._buf = np.empty((flush_rows, len(writer.columns)))
         self._n = 0
         self._last = wallclock.monotonic()
@@ -213,9 +251,31 @@ class _TrialSink:
         except OSError as err:
             self.error = err
             return
-        self.recording.send(block[:, 0], block[:, 1:])
+        for rows in self._for_recording.add(block):
+            self._record(rows)
+        for rows in self._for_metrics.add(block):
+            self._measure(rows)
         if self.on_flush is not None:
             self.on_flush(float(block[-1, 0]))
+
+
+    def _record(self, rows: np.ndarray) -> None:
+        self.recording.send(rows[:, 0], rows[:, 1:])
+
+    def _measure(self, rows: np.ndarray) -> None:
+        if self.metrics is None:
+            return
+        try:
+            self.metrics.add(Results(rows[:, 0], {c: rows[:, j] for j, c in enumerate(self.writer.columns) if j}, self.units))
+        except Exception as err:  # noqa: BLE001 - metrics of odd signals may be undefined; the trial goes on
+            self.metrics_error, self.metrics = err, None
+
+    def finish(self) -> None:
+        """The rows written and still gathered, to the recording and the metrics (the trial's end)."""
+        for take, consume in ((self._for_recording.take, self._record), (self._for_metrics.take, self._measure)):
+            rows = take()
+            if rows is not None:
+                consume(rows)
 
 
 class Master:
@@ -237,15 +297,19 @@ class Master:
         write_metrics_json(files["metrics"], {"status": "running", "scenario": spec.name, "file": str(self.sc.file),
                                               **run_owner()}, reserve=True)
         t0, duration = spec.master.start_time, self.sc.duration
-        writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], self._units(),
-                               buffer_rows=None)
+        units = self._units()
+        exact = {f"{r}.{v}" for r, v in sysm.recorded if not is_float(sysm.roles[r].fmi_major, sysm.roles[r].variables[v].type)}
+        writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], units,
+                               mantissa_bits=spec.output.mantissa_bits, exact=exact)
         recording = TrialRecording(files["rrd"], spec.name, sysm.recorded, live=self.live)
 
         def on_flush(t: float) -> None:
             if self.progress is not None:
                 self.progress(t - t0, duration)
 
-        sink = _TrialSink(writer, recording, max(1, round(spec.output.flush_s / spec.master.step)), on_flush)
+        trial = TrialMetrics(self.sc)
+        sink = _TrialSink(writer, recording, max(1, round(spec.output.flush_s / spec.master.step)), on_flush,
+                          trial, units)
         wall0 = wallclock.perf_counter()
         workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
         try:
@@ -283,14 +347,23 @@ class Master:
         if self.progress is not None and status == "ok":
             self.progress(duration, duration)
         try:
-            metrics = trial_metrics(read_results(files["results"]), self.sc)
+            sink.finish()
+            if sink.metrics_error is not None:
+                raise sink.metrics_error
+            metrics = trial.result()
         except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
             metrics = {"error": f"metrics could not be computed: {err}"}
+        notes = list(sysm.notes)
+        if spec.output.csv and files["results"].is_file():
+            try:
+                files["csv"] = export_csv(files["results"])
+            except (OSError, ValueError) as err:
+                notes.append(f"the CSV export could not be written: {getattr(err, 'strerror', None) or err}")
         text = "run completed" if status == "ok" else str(failure["message"])
         if failure and failure.get("fmu"):
             text = f"FMU '{failure['fmu']}' failed at t = {failure['time']:.6g} s: {failure['message']}"
         recording.status(sim_end, text, error=status != "ok")
-        recording.close(timeout_s=5.0 if sink.error is not None else 120.0)  # a full disk: do not wait long
+        recording.close(metrics, timeout_s=5.0 if sink.error is not None else 120.0)  # a full disk: do not wait long
         doc = {
             "status": status,
             "scenario": spec.name,
@@ -308,9 +381,8 @@ class Master:
                          "step_wall_s": outcome.step_wall.get(n, 0.0)}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,
-            "notes": list(sysm.notes),
+            "notes": notes,
         }
-        notes = list(sysm.notes)
         if recording.error is not None:
             notes.append(f"{files['rrd'].name}: {recording.error}")
         doc["notes"] = notes
