@@ -241,7 +241,7 @@ record = ["ball.h"]
 ''')
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     exact = _bouncing_ball_height(res.time)
     theirs = simulate_fmu(str(fmu), fmi_type="ModelExchange", relative_tolerance=1e-8, output_interval=0.01,
                           stop_time=1.2, output=["h"])

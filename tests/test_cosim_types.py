@@ -101,13 +101,16 @@ def fmus(tmp_path_factory):
 
 
 def _scenario(tmp_path, body: str, name: str = "t", duration: float = 0.2) -> Path:
+    # the Real columns stored to every bit (mantissa_bits = 52): these tests compare exactly
+    body = body.replace("[output]\n", "[output]\nmantissa_bits = 52\n", 1) if "[output]" in body \
+        else body + "\n[output]\nmantissa_bits = 52\n"
     return write(tmp_path / f"{name}.toml", f'name = "{name}"\nduration_s = {duration}\n[master]\nstep = {H}\n{body}')
 
 
 def _run(path, out):
     r = run_scenario(path, out)
     assert r.status == "ok", r.failure
-    return read_results(out / "results.csv")
+    return read_results(out / "results.parquet")
 
 
 TYPED3 = '''
@@ -178,7 +181,7 @@ def test_a_64_bit_integer_beyond_2_53_fails_the_run_instead_of_rounding(fmus, tm
     assert r.status == "failed"
     assert "'big'" in r.failure["message"] and "2**53" in r.failure["message"]
     assert r.failure["time"] == pytest.approx(6 * H)  # 2**53 + 2 (the test FMU counts in twos: it keeps doubles)
-    res = read_results(tmp_path / "o" / "results.csv")
+    res = read_results(tmp_path / "o" / "results.parquet")
     np.testing.assert_array_equal(res["src.big"], 2.0**53 - 10 + 2 * np.arange(6))  # exact up to 2**53
 
 
