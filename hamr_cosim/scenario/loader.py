@@ -32,6 +32,7 @@ MAX_NESTING = 32  # tables and arrays in tables: the schema's deepest is 4 ([fmu
 # Files the run writes into its folder besides [output]'s three (see master.run_scenario): the
 # plan the controller plays (heuristic and planned plans) and the planner's full plan.
 RUN_OWN_FILES = ("plan.plan.csv", "plan.plan.json")
+SSP_SUFFIX = ".ssp"  # a scenario packed as an SSP 1.0 archive
 
 
 @dataclass(frozen=True)
@@ -113,8 +114,13 @@ def _merged(base: dict, child: dict, top: bool = True) -> dict:
 
 def read_scenario_document(path: str | Path, _seen: tuple[Path, ...] = ()) -> dict:
     """The scenario document with `extends = "base.toml"` resolved (see `_merged`), so the paper's
-    gaits share one closed-loop set-up."""
+    gaits share one closed-loop set-up. An SSP archive (.ssp) gives the scenario it describes
+    (`hamr_cosim.ssp`)."""
     path = Path(path)
+    if path.suffix.lower() == SSP_SUFFIX:
+        from hamr_cosim.ssp.read import read_ssp_document
+
+        return read_ssp_document(path)
     data = _read_toml(path)
     base = data.pop("extends", None) if isinstance(data, dict) else None
     if base is None:
@@ -131,6 +137,17 @@ def read_scenario_document(path: str | Path, _seen: tuple[Path, ...] = ()) -> di
         raise ScenarioError(path, "extends", f"more than {MAX_EXTENDS} scenarios extend each other.",
                             f"shorten the chain of extends to at most {MAX_EXTENDS} files.")
     return _merged(read_scenario_document(base_path, chain), data)
+
+
+def read_scenario_text(path: str | Path) -> str:
+    """The scenario as text to show (the recording's copy): the TOML file, or for an SSP archive
+    the scenario it describes, written as TOML."""
+    path = Path(path)
+    if path.suffix.lower() == SSP_SUFFIX:
+        import tomli_w
+
+        return tomli_w.dumps(read_scenario_document(path))
+    return path.read_text(encoding="utf-8", errors="replace")
 
 
 def load_scenario(path: str | Path) -> LoadedScenario:

@@ -230,8 +230,10 @@ class TrialRecorder:
         for g in self.groups:
             rec.log(g.entity, rr.SeriesLines(names=g.labels, colors=series_colours(g.labels)), static=True)
         if ctx.scenario_file is not None and ctx.scenario_file.is_file():
-            rec.log("trial/scenario", annotations.scenario_document(name, ctx.scenario_file.read_text(), str(ctx.scenario_file)),
-                    static=True)
+            from hamr_cosim.scenario.loader import read_scenario_text
+
+            rec.log("trial/scenario", annotations.scenario_document(name, read_scenario_text(ctx.scenario_file),
+                                                                    str(ctx.scenario_file)), static=True)
         for note in ctx.notes:
             rec.log("trial/notes", rr.TextLog(note, level=rr.TextLogLevel.WARN), static=True)
         try:

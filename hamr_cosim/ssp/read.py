@@ -1,0 +1,378 @@
+"""An SSP 1.0 archive read as a scenario document (the TOML's tables), checked by the scenario
+loader like any scenario file.
+
+* Ours (the `org.hamr-cosim.scenario` annotation): the annotation's scenario document, each role's
+  FMU the one its SSD component names, a plan file the one packed in the archive.
+* Another tool's (no annotation): components become roles (component name = role), the FMU their
+  source; connections become `[[connections]]` (one output to its inputs); the SSV values bound to
+  the system (`component.variable`) or to a component (its variable names, after the binding's
+  prefix) become the role's `parameters`, or `inputs` for an FMU input; an input neither connected
+  nor given a value takes the FMU's start value (SSP's rule: another tool runs it so);
+  DefaultExperiment gives the start time and the duration; the master step is our
+  `org.hamr-cosim.master` annotation's, else the smallest FMU DefaultExperiment stepSize (each FMU
+  steps at its own where that is a whole multiple of it), else the scenario default.
+
+The archive is unpacked once into a folder named by its content's hash under the temporary
+directory, where the FMUs stay for the run (and later runs of the same archive).
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import math
+import os
+import re
+import shutil
+import tempfile
+import tomllib
+import zipfile
+from pathlib import Path, PurePosixPath
+
+from lxml import etree
+
+from hamr_cosim.scenario.errors import ScenarioError
+from hamr_cosim.scenario.loader import ROLE_NAME, LoadedScenario, load_scenario
+from hamr_cosim.scenario.schema import Master
+from hamr_cosim.ssp.common import FMU_TYPE, MASTER_ANNOTATION, NS, SCENARIO_ANNOTATION, SSD_NAME, q
+
+UNPACK_ROOT = "hamr-cosim-ssp"  # under tempfile.gettempdir()
+ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
+
+
+def load_ssp(path: str | Path) -> LoadedScenario:
+    """The scenario an SSP archive describes, every check of a scenario file done (ScenarioError)."""
+    return load_scenario(path)
+
+
+def read_ssp_document(path: str | Path) -> dict:
+    """The scenario document (as `tomllib` would return a scenario TOML's) of an SSP archive."""
+    path = Path(path)
+    folder = _unpacked(path)
+    root = _parse_ssd(path, folder)
+    annotation = _scenario_annotation(root)
+    import fmpy.ssp.ssd as fmpy_ssd
+
+    try:  # fmpy reads the structure: components, connectors, connections, parameter bindings (and their SSVs)
+        ssd = fmpy_ssd.read_ssd(str(path), validate=False)
+    except Exception as err:  # noqa: BLE001 - lxml, KeyError of a missing SSV, ...: one message
+        raise ScenarioError(path, SSD_NAME, f"fmpy cannot read the system structure ({type(err).__name__}: {err}).",
+                            "write the SSD as SSP 1.0 describes it (every referenced .ssv packed in the archive).") from None
+    components = _components(path, folder, ssd.system)
+    if annotation is not None:
+        return _our_document(path, folder, annotation, components)
+    return _foreign_document(path, root, ssd, components)
+
+
+# -- the archive ---------------------------------------------------------------------------------
+
+def _unpacked(path: Path) -> Path:
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise ScenarioError(path, "(file)", "the SSP archive does not exist.", "give the path of an existing .ssp file.") from None
+    except OSError as err:
+        raise ScenarioError(path, "(file)", f"the file cannot be read ({err.strerror or err}).",
+                            "check the file's permissions.") from None
+    if not zipfile.is_zipfile(path):
+        raise ScenarioError(path, "(file)", "the file is not a zip archive, so not an SSP (an .ssp is a zip of "
+                                            "SystemStructure.ssd and its resources).",
+                            "give an archive written by `hamr-cosim export-ssp` or another SSP tool.")
+    folder = Path(tempfile.gettempdir()) / UNPACK_ROOT / hashlib.sha256(data).hexdigest()[:24]
+    if folder.is_dir():
+        return folder
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+            if SSD_NAME not in names:
+                others = [n for n in names if n.lower().endswith(".ssd")]
+                found = f" (it holds {', '.join(others)})" if others else " (it holds no .ssd)"
+                raise ScenarioError(path, SSD_NAME, f"the archive has no {SSD_NAME} at its root{found}.",
+                                    f"name the system structure {SSD_NAME}, at the archive's top level.")
+            for name in names:
+                parts = PurePosixPath(name).parts
+                if name.startswith("/") or ".." in parts or "\\" in name:
+                    raise ScenarioError(path, name, "an archive member's path leaves the archive ('..' or absolute).",
+                                        "pack the files with paths relative to the archive's root.")
+            folder.parent.mkdir(parents=True, exist_ok=True)
+            staging = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
+            zf.extractall(staging)
+    except zipfile.BadZipFile as err:
+        raise ScenarioError(path, "(file)", f"the zip archive is damaged ({err}).", "export or copy the .ssp again.") from None
+    try:
+        os.replace(staging, folder)
+    except OSError:  # another process unpacked the same archive meanwhile
+        shutil.rmtree(staging, ignore_errors=True)
+    return folder
+
+
+def _parse_ssd(path: Path, folder: Path):
+    try:
+        root = etree.parse(str(folder / SSD_NAME), etree.XMLParser(resolve_entities=False, no_network=True)).getroot()
+    except etree.XMLSyntaxError as err:
+        raise ScenarioError(path, SSD_NAME, f"the SSD is not well-formed XML ({err}).", "correct the XML at that line.") from None
+    if root.tag != q("ssd", "SystemStructureDescription"):
+        raise ScenarioError(path, SSD_NAME, f"the root element is <{etree.QName(root).localname}> in "
+                                            f"'{etree.QName(root).namespace}', not SSP 1.0's SystemStructureDescription.",
+                            f"write an SSP 1.0 SSD (namespace {NS['ssd']}).")
+    return root
+
+
+def _scenario_annotation(root) -> str | None:
+    for a in root.findall("ssd:Annotations/ssc:Annotation", NS):
+        if a.get("type") == SCENARIO_ANNOTATION:
+            holder = a.find("hc:Scenario", NS)
+            return holder.text or "" if holder is not None else ""
+    return None
+
+
+def _components(path: Path, folder: Path, system) -> dict[str, tuple[Path, object]]:
+    """component name -> (its unpacked FMU, the fmpy Component), every one checked."""
+    from fmpy.ssp.ssd import Component
+
+    out = {}
+    for element in system.elements:
+        where = f"{SSD_NAME}: {type(element).__name__} '{element.name}'"
+        if not isinstance(element, Component):
+            raise ScenarioError(path, where, "nested systems and signal dictionaries are not hosted by hamr-cosim's master.",
+                                "flatten the system: its FMU components directly in the top-level System.")
+        if element.type not in (None, FMU_TYPE):
+            raise ScenarioError(path, where, f"the component's type is '{element.type}', not an FMU.",
+                                f"use components of type {FMU_TYPE} (an .fmu in the archive).")
+        if not element.name or not ROLE_NAME.match(element.name):
+            raise ScenarioError(path, where, "the component's name is not an identifier (it becomes the role's name).",
+                                "rename it with letters, digits and underscores, starting with a letter.")
+        source = element.source or ""
+        fmu = folder / PurePosixPath(source)
+        if not source or ".." in PurePosixPath(source).parts or source.startswith("/") or not fmu.is_file():
+            raise ScenarioError(path, where, f"its FMU '{source}' is not in the archive.",
+                                "pack the FMU in the archive (e.g. resources/name.fmu) and give that path as the source.")
+        out[element.name] = (fmu, element)
+    if not out:
+        raise ScenarioError(path, f"{SSD_NAME}: System", "the system has no FMU components.", "add ssd:Component elements.")
+    return out
+
+
+# -- our own SSP ---------------------------------------------------------------------------------
+
+def _our_document(path: Path, folder: Path, text: str, components: dict) -> dict:
+    where = f"{SSD_NAME}: Annotation '{SCENARIO_ANNOTATION}'"
+    try:
+        document = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as err:
+        raise ScenarioError(path, where, f"the scenario it holds is not valid TOML ({err}).",
+                            "export the scenario again, or remove the annotation to import the SSP as another tool's.") from None
+    roles = document.get("fmus")
+    if not isinstance(roles, dict) or set(roles) != set(components):
+        raise ScenarioError(path, where, f"its roles {sorted(roles or {})} are not the SSD's components {sorted(components)}.",
+                            "export the scenario again, or remove the annotation to import the SSP as another tool's.")
+    for role, (fmu, _) in components.items():
+        roles[role]["fmu"] = str(fmu)
+    plan = document.get("plan")
+    if isinstance(plan, dict) and isinstance(plan.get("file"), str) and not Path(plan["file"]).is_absolute():
+        plan["file"] = str(folder / PurePosixPath(plan["file"]))
+    return document
+
+
+# -- another tool's SSP --------------------------------------------------------------------------
+
+def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
+    from fmpy import read_model_description
+
+    descriptions = {}
+    for name, (fmu, component) in components.items():
+        where = f"{SSD_NAME}: Component '{name}'"
+        try:
+            descriptions[name] = read_model_description(str(fmu), validate=False)
+        except Exception as err:  # noqa: BLE001 - fmpy's errors are of many kinds
+            raise ScenarioError(path, where, f"its FMU '{component.source}' cannot be read ({err}).",
+                                "pack a valid FMI 2.0 or 3.0 FMU.") from None
+        variables = _variable_names(descriptions[name])
+        for connector in component.connectors:
+            _need_variable(path, f"{where}, Connector '{connector.name}'", name, component.source, connector.name, variables,
+                           "rename the connector to a variable of the FMU, or remove it")
+
+    connections: dict[tuple[str, str], list[str]] = {}
+    fed: set[tuple[str, str]] = set()
+    for i, c in enumerate(ssd.system.connections):
+        where = f"{SSD_NAME}: Connection {i + 1} ({c.startElement}.{c.startConnector} -> {c.endElement}.{c.endConnector})"
+        if c.startElement is None or c.endElement is None:
+            raise ScenarioError(path, where, "it connects a connector of the system itself; hamr-cosim's master runs "
+                                             "closed systems of FMUs.", "connect component connectors to component connectors.")
+        if getattr(c, "linearTransformation", None) is not None:
+            raise ScenarioError(path, where, "it has a LinearTransformation, which the master does not apply (it converts "
+                                             "between declared units only).", "remove the transformation, or declare the units in the FMUs.")
+        for element, connector in ((c.startElement, c.startConnector), (c.endElement, c.endConnector)):
+            if element not in components:
+                close = difflib.get_close_matches(element, list(components), n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else ""
+                raise ScenarioError(path, where, f"'{element}' is not a component of the system{hint}.",
+                                    f"name one of {sorted(components)}.")
+            _need_variable(path, where, element, components[element][1].source, connector,
+                           _variable_names(descriptions[element]), "name a variable of the FMU")
+        connections.setdefault((c.startElement, c.startConnector), []).append(f"{c.endElement}.{c.endConnector}")
+        fed.add((c.endElement, c.endConnector))
+
+    values = _bound_values(path, ssd, components, descriptions)
+    fmus = {}
+    for name, (fmu, component) in components.items():
+        md = descriptions[name]
+        parameters, inputs = {}, {}
+        by_name = {v.name: v for v in md.modelVariables}
+        for vname, value in values.get(name, {}).items():
+            (inputs if by_name[_base(vname, by_name)].causality == "input" else parameters)[vname] = value
+        for v in md.modelVariables:  # SSP: an input nobody feeds keeps the FMU's start value
+            if v.causality == "input" and (name, v.name) not in fed and v.name not in inputs and v.start is not None \
+                    and not v.dimensions:
+                inputs[v.name] = _start_value(v)
+        table = {"fmu": str(fmu)}
+        if component.implementation == "ModelExchange":
+            table["interface"] = "me"
+        elif component.implementation == "CoSimulation":
+            table["interface"] = "cs"
+        if parameters:
+            table["parameters"] = parameters
+        if inputs:
+            table["inputs"] = inputs
+        fmus[name] = table
+
+    start, stop = _default_experiment(path, root)
+    master_step = _master_step(root, descriptions)
+    for name, md in descriptions.items():
+        h = _fmu_step(md)
+        if h is not None and h > master_step and math.isclose(round(h / master_step) * master_step, h, rel_tol=1e-9):
+            fmus[name]["step"] = h
+    return {
+        "name": _run_name(ssd.name or ssd.system.name, path),
+        "description": f"imported from the SSP {path.name}",
+        "duration_s": stop - start,
+        "master": {"step": master_step, "start_time": start},
+        "fmus": fmus,
+        "connections": [{"from": f"{e}.{c}", "to": targets if len(targets) > 1 else targets[0]}
+                        for (e, c), targets in connections.items()],
+    }
+
+
+def _variable_names(md) -> set[str]:
+    """The FMU's variables, an FMI 3 array also by its elements' names (name[1..n])."""
+    return {v.name for v in md.modelVariables}
+
+
+def _base(name: str, by_name: dict) -> str:
+    m = ELEMENT.match(name)
+    return m.group(1) if name not in by_name and m else name
+
+
+def _need_variable(path: Path, where: str, element: str, source: str, name: str, variables: set[str], fix: str) -> None:
+    m = ELEMENT.match(name)
+    if name in variables or (m and m.group(1) in variables):
+        return
+    close = difflib.get_close_matches(name, sorted(variables), n=1)
+    hint = f" (did you mean '{close[0]}'?)" if close else ""
+    raise ScenarioError(path, where, f"the FMU of '{element}' ({source}) has no variable '{name}'{hint}.", f"{fix}.")
+
+
+def _bound_values(path: Path, ssd, components: dict, descriptions: dict) -> dict[str, dict]:
+    """component -> {variable: value} from the parameter bindings of the system (names
+    component.variable) and of the components (the component's variable names)."""
+    out: dict[str, dict] = {}
+
+    def take(binding, owner: str | None, where: str) -> None:
+        prefix = binding.prefix or ""
+        for parameter_set in binding.parameterValues:
+            for p in parameter_set.parameters:
+                name = p.name or ""
+                here = f"{where}, Parameter '{name}'"
+                if prefix and name.startswith(prefix):
+                    name = name[len(prefix):]
+                element = owner
+                if element is None:
+                    element, _, name = name.partition(".")
+                    if element not in components:
+                        raise ScenarioError(path, here, f"a parameter bound to the system is named component.variable; "
+                                                        f"'{element}' is not a component.", f"name one of {sorted(components)}.")
+                _need_variable(path, here, element, components[element][1].source, name,
+                               _variable_names(descriptions[element]), "name a variable of the FMU")
+                out.setdefault(element, {})[name] = _ssv_value(path, here, p)
+
+    for binding in ssd.system.parameterBindings:
+        take(binding, None, f"{SSD_NAME}: System '{ssd.system.name}' ParameterBinding '{binding.source or 'inline'}'")
+    for name, (_, component) in components.items():
+        for binding in component.parameterBindings:
+            take(binding, name, f"{SSD_NAME}: Component '{name}' ParameterBinding '{binding.source or 'inline'}'")
+    return out
+
+
+def _ssv_value(path: Path, where: str, p):
+    """A typed SSV value as the scenario's TOML value (the master checks it against the FMU's type)."""
+    text = p.value
+    try:
+        if p.type == "Real":
+            return float(text)
+        if p.type == "Integer":
+            return int(text)
+        if p.type == "Boolean":
+            if text in ("true", "1"):
+                return True
+            if text in ("false", "0"):
+                return False
+            raise ValueError(text)
+        if p.type in ("String", "Enumeration"):  # an Enumeration by its item's name
+            if text is None:
+                raise ValueError("no value")
+            return text
+    except (TypeError, ValueError):
+        raise ScenarioError(path, where, f"the {p.type} value {text!r} is not one.", f"give a valid {p.type} value.") from None
+    raise ScenarioError(path, where, f"the parameter's type is {p.type or 'missing'}; the master takes Real, Integer, "
+                                     f"Boolean, String and Enumeration values.", "give the value as one of those.")
+
+
+def _start_value(v):
+    if v.type in ("Boolean",):
+        return bool(v.start) if not isinstance(v.start, str) else v.start.lower() in ("true", "1")
+    if v.type == "String" or v.type == "Enumeration":
+        return v.start if v.type == "String" else int(v.start)
+    if v.type in ("Real", "Float64", "Float32"):
+        return float(v.start)
+    return int(v.start)
+
+
+def _default_experiment(path: Path, root) -> tuple[float, float]:
+    where = f"{SSD_NAME}: DefaultExperiment"
+    experiment = root.find("ssd:DefaultExperiment", NS)
+    if experiment is None or experiment.get("stopTime") is None:
+        raise ScenarioError(path, where, "the SSD gives no stopTime, so the trial has no duration.",
+                            'add <ssd:DefaultExperiment startTime="0" stopTime="..."/> after the System.')
+    try:
+        start, stop = float(experiment.get("startTime", "0")), float(experiment.get("stopTime"))
+    except ValueError:
+        raise ScenarioError(path, where, "startTime and stopTime must be numbers.", "write them as decimal numbers (s).") from None
+    if not (math.isfinite(start) and math.isfinite(stop) and stop > start >= 0):
+        raise ScenarioError(path, where, f"startTime {start:g} s and stopTime {stop:g} s give no trial.",
+                            "give 0 <= startTime < stopTime.")
+    return start, stop
+
+
+def _master_step(root, descriptions: dict) -> float:
+    for a in root.findall("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation", NS):
+        if a.get("type") == MASTER_ANNOTATION:
+            fixed = a.find("hc:FixedStepMaster", NS)
+            if fixed is not None and fixed.get("stepSize"):
+                return float(fixed.get("stepSize"))
+    steps = [h for h in (_fmu_step(md) for md in descriptions.values()) if h is not None]
+    return min(steps) if steps else Master().step
+
+
+def _fmu_step(md) -> float | None:
+    experiment = md.defaultExperiment
+    h = getattr(experiment, "stepSize", None) if experiment is not None else None
+    try:
+        h = float(h) if h is not None else None
+    except ValueError:
+        return None
+    return h if h is not None and math.isfinite(h) and h > 0 else None
+
+
+def _run_name(name: str | None, path: Path) -> str:
+    text = re.sub(r"[^A-Za-z0-9_.-]", "_", name or "").lstrip(".")
+    return text[:128] or re.sub(r"[^A-Za-z0-9_.-]", "_", path.stem).lstrip(".") or "ssp"
