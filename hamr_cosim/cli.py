@@ -125,7 +125,7 @@ def main() -> None:  # pragma: no cover - console entry without the early signal
 
 @app.command("validate")
 def validate_command(
-    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    scenario: Path = typer.Argument(..., help="Scenario TOML file, or an SSP archive (.ssp)."),
     out: Path = typer.Option(None, "--out", help="Its run folder (default runs/<scenario name>): a run left "
                                                  "\"running\" there by a killed process is marked \"killed\"."),
 ) -> None:
@@ -148,9 +148,24 @@ def validate_command(
                    "(metrics.json now says \"killed\")")
 
 
+@app.command("export-ssp")
+def export_ssp_command(
+    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    out: Path = typer.Option(..., "--out", help="The SSP archive to write (NAME.ssp)."),
+) -> None:
+    """Export a scenario as an SSP 1.0 archive (its FMUs, SystemStructure.ssd, the parameter values as
+    an SSV, the whole scenario as a hamr-cosim annotation) for OMSimulator and other SSP tools;
+    `hamr-cosim run NAME.ssp` runs it again."""
+    from hamr_cosim.ssp import export_ssp
+
+    with _scenario_errors_exit_2():
+        written = export_ssp(scenario, out)
+    typer.echo(f"{scenario} -> {written}")
+
+
 @app.command("run")
 def run_command(
-    scenario: Path = typer.Argument(..., help="Scenario TOML file."),
+    scenario: Path = typer.Argument(..., help="Scenario TOML file, or an SSP archive (.ssp)."),
     out: Path = typer.Option(None, "--out", help="Run folder (default runs/<scenario name>)."),
     headless: bool = typer.Option(True, "--headless/--live", help="Write trial.rrd only, or also stream to a Rerun viewer."),
     connect: str = typer.Option(None, "--connect", metavar="URL",

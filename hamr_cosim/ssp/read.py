@@ -34,10 +34,11 @@ from lxml import etree
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import ROLE_NAME, LoadedScenario, load_scenario
 from hamr_cosim.scenario.schema import Master
-from hamr_cosim.ssp.common import FMU_TYPE, MASTER_ANNOTATION, NS, SCENARIO_ANNOTATION, SSD_NAME, q
+from hamr_cosim.ssp.common import FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, SCENARIO_ANNOTATION, SSD_NAME, q
 
 UNPACK_ROOT = "hamr-cosim-ssp"  # under tempfile.gettempdir()
 ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
+INTERFACE = {implementation: interface for interface, implementation in IMPLEMENTATION.items()}
 
 
 def load_ssp(path: str | Path) -> LoadedScenario:
@@ -214,6 +215,8 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
         fed.add((c.endElement, c.endConnector))
 
     values = _bound_values(path, ssd, components, descriptions)
+    # (fmpy's Component leaves the implementation out)
+    implementations = {c.get("name"): c.get("implementation") for c in root.findall("ssd:System/ssd:Elements/ssd:Component", NS)}
     fmus = {}
     for name, (fmu, component) in components.items():
         md = descriptions[name]
@@ -226,10 +229,8 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
                     and not v.dimensions:
                 inputs[v.name] = _start_value(v)
         table = {"fmu": str(fmu)}
-        if component.implementation == "ModelExchange":
-            table["interface"] = "me"
-        elif component.implementation == "CoSimulation":
-            table["interface"] = "cs"
+        if implementations.get(name) in INTERFACE:
+            table["interface"] = INTERFACE[implementations[name]]
         if parameters:
             table["parameters"] = parameters
         if inputs:

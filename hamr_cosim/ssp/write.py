@@ -22,7 +22,7 @@ from hamr_cosim.cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRI
 from hamr_cosim.cosim.system import Role, System, build_system
 from hamr_cosim.cosim.units import BASE
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.loader import load_scenario, read_scenario_document
+from hamr_cosim.scenario.loader import SSP_SUFFIX, load_scenario, read_scenario_document
 from hamr_cosim.ssp.common import (FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, RESOURCES, SCENARIO_ANNOTATION,
                                    SSD_NAME, SSV_NAME, q)
 
@@ -34,6 +34,9 @@ def export_ssp(scenario: str | Path, out: str | Path) -> Path:
     """Write `scenario` (a TOML, or an .ssp) as the SSP archive `out`; every check of `validate`
     runs first, so a bad scenario writes nothing (ScenarioError)."""
     scenario, out = Path(scenario), Path(out)
+    if out.suffix.lower() != SSP_SUFFIX:  # `run` and `validate` know an archive by its suffix
+        raise ScenarioError(out, "(output file)", "an SSP archive's name ends in .ssp.",
+                            f"write the archive as {out.with_suffix(SSP_SUFFIX).name}.")
     sc = load_scenario(scenario)
     system = build_system(sc, plan_file=None)
     document = read_scenario_document(scenario)  # `extends` resolved: the archive stands alone
@@ -49,8 +52,6 @@ def export_ssp(scenario: str | Path, out: str | Path) -> Path:
 
     ssd = _ssd(system, resources, tomli_w.dumps(document))
     ssv = _ssv(system)
-    if out.suffix.lower() != ".ssp":
-        raise ScenarioError(out, "--out", "an SSP archive's name ends in .ssp.", f"write --out {out.with_suffix('.ssp')}.")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     with zipfile.ZipFile(tmp, "w") as zf:
