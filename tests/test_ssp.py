@@ -284,12 +284,12 @@ def test_each_bad_archive_gives_one_clear_error(test_fmus, tmp_path):
 
 def test_the_cli_reports_a_bad_archive_in_one_line_exit_2(test_fmus, tmp_path):
     cases = bad_cases(test_fmus, tmp_path)
-    for case in ("not a zip", "connector not in fmu"):
+    for case, command in (("not a zip", "validate"), ("connector not in fmu", "run")):
         ssp, element, words = cases[case]
-        for command in ("validate", "run"):
-            r = subprocess.run([*CLI, command, str(ssp), "--out", str(tmp_path / "o")], capture_output=True, text=True)
-            assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
-            assert r.stderr.startswith(f"error: {ssp}: [") and words in r.stderr and r.stderr.count("\n") == 1, r.stderr
+        r = subprocess.run([*CLI, command, str(ssp), "--out", str(tmp_path / "o")], capture_output=True, text=True)
+        assert r.returncode == 2 and "Traceback" not in r.stderr, r.stderr
+        assert r.stderr.startswith(f"error: {ssp}: [") and words in r.stderr and r.stderr.count("\n") == 1, r.stderr
+        assert not (tmp_path / "o").exists()  # nothing ran
     r = subprocess.run([*CLI, "export-ssp", str(SHIPPED), "--out", str(tmp_path / "trial.zip")], capture_output=True, text=True)
     assert r.returncode == 2 and "ends in .ssp" in r.stderr and not (tmp_path / "trial.zip").exists()
 

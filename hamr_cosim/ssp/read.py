@@ -31,6 +31,7 @@ from pathlib import Path, PurePosixPath
 
 from lxml import etree
 
+from hamr_cosim.cosim.fmitypes import BOOLEAN, FLOAT, STRING, fmi_type
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import ROLE_NAME, LoadedScenario, load_scenario
 from hamr_cosim.scenario.schema import Master
@@ -227,7 +228,7 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
         for v in md.modelVariables:  # SSP: an input nobody feeds keeps the FMU's start value
             if v.causality == "input" and (name, v.name) not in fed and v.name not in inputs and v.start is not None \
                     and not v.dimensions:
-                inputs[v.name] = _start_value(v)
+                inputs[v.name] = _start_value(v, int(md.fmiVersion.split('.')[0]))
         table = {"fmu": str(fmu)}
         if implementations.get(name) in INTERFACE:
             table["interface"] = INTERFACE[implementations[name]]
@@ -328,14 +329,17 @@ def _ssv_value(path: Path, where: str, p):
                                      f"Boolean, String and Enumeration values.", "give the value as one of those.")
 
 
-def _start_value(v):
-    if v.type in ("Boolean",):
-        return bool(v.start) if not isinstance(v.start, str) else v.start.lower() in ("true", "1")
-    if v.type == "String" or v.type == "Enumeration":
-        return v.start if v.type == "String" else int(v.start)
-    if v.type in ("Real", "Float64", "Float32"):
-        return float(v.start)
-    return int(v.start)
+def _start_value(v, fmi_major: int):
+    """The FMU's start value of a scalar variable (fmpy keeps it as text) as a scenario value."""
+    t = fmi_type(fmi_major, v.type)
+    text = str(v.start)
+    if t is None or t.kind == STRING:
+        return text
+    if t.kind == FLOAT:
+        return float(text)
+    if t.kind == BOOLEAN:
+        return text.lower() in ("true", "1")
+    return int(text)  # integers, and an enumeration by its value
 
 
 def _default_experiment(path: Path, root) -> tuple[float, float]:
