@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 import zipfile
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cosim_testfmus import test_fmus, write  # noqa: F401 - fixture
+from cosim_testfmus import Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
 from lxml import etree
 
 from hamr_cosim.cosim import read_results, run_scenario
@@ -111,6 +112,87 @@ def test_the_ssd_is_ssp_1_0(built_fmus, tmp_path):
     assert units["mm"] == {"m": "1", "factor": "0.001"}
     (annotation,) = [a for a in root.findall("ssd:Annotations/ssc:Annotation", ns) if a.get("type") == SCENARIO_ANNOTATION]
     assert 'source = "heuristic"' in annotation[0].text and "extrapolate = true" in annotation[0].text
+
+
+def typed_scenario(tmp_path: Path) -> Path:
+    """An FMU with Integer, Boolean, String, Enumeration and Real parameters and constant inputs,
+    each of which changes its output x."""
+    fmu = build_test_fmu(tmp_path / "typed", "typed", [
+        Var("n", "input", None, 0, type="Integer"), Var("flag", "input", None, False, type="Boolean"),
+        Var("mode", "input", None, 1, type="Enumeration", items=("off", "slow", "fast")),
+        Var("x", "output", "mm", deps=[]),
+        Var("gain", "parameter", None, 1, type="Integer"), Var("on", "parameter", None, True, type="Boolean"),
+        Var("label", "parameter", None, "", type="String"),
+        Var("start_mode", "parameter", None, 1, type="Enumeration", items=("off", "slow", "fast")),
+        Var("level", "parameter", "mm", 0.5),
+    ], n_states=1, derivatives="DX[0] = V(on) ? V(gain) * V(n) : 0;",
+        outputs="V(x) = X[0] + V(level) + 100 * V(start_mode) + 1000 * V(mode) + 1e4 * V(flag) + 1e5 * strlen(S(label));")
+    return write(tmp_path / "typed.toml", f'''
+name = "typed"
+duration_s = 0.1
+[master]
+step = 0.01
+[fmus.t]
+fmu = "{fmu}"
+parameters = {{ gain = -4, on = true, label = "abc", start_mode = "fast", level = 0.1 }}
+inputs = {{ n = 5, flag = true, mode = "slow" }}
+[output]
+record = ["t.x"]
+''')
+
+
+def without_our_scenario_annotation(ssp: Path, out: Path) -> Path:
+    """The archive as another tool would hand it back: the same SSD, SSV and FMUs, our scenario
+    annotation dropped (the master step annotation on DefaultExperiment kept)."""
+    with zipfile.ZipFile(ssp) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    root = etree.fromstring(members["SystemStructure.ssd"])
+    root.remove(root.find(f"{{{SSD_NS}}}Annotations"))
+    members["SystemStructure.ssd"] = etree.tostring(root, xml_declaration=True, encoding="UTF-8")
+    return pack(out, members)
+
+
+def test_typed_values_export_and_import_by_their_types(tmp_path):
+    import fmpy.ssp.ssd as fmpy_ssd
+
+    scenario = typed_scenario(tmp_path)
+    ssp = export_ssp(scenario, tmp_path / "typed.ssp")
+    ssd = fmpy_ssd.read_ssd(str(ssp), validate=True)
+    values = {p.name: (p.type, p.value) for p in ssd.system.parameterBindings[0].parameterValues[0].parameters}
+    assert values == {"t.gain": ("Integer", "-4"), "t.on": ("Boolean", "true"), "t.label": ("String", "abc"),
+                      "t.start_mode": ("Enumeration", "fast"), "t.level": ("Real", "0.1"), "t.n": ("Integer", "5"),
+                      "t.flag": ("Boolean", "true"), "t.mode": ("Enumeration", "slow")}
+    root = etree.fromstring(zipfile.ZipFile(ssp).read("SystemStructure.ssd"))
+    ns = {"ssd": SSD_NS, "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
+    assert [i.get("name") for i in root.findall("ssd:Enumerations/ssc:Enumeration[@name='Mode']/ssc:Item", ns)] == ["off", "slow", "fast"]
+    assert root.find("ssd:System/ssd:Elements/ssd:Component/ssd:Connectors/ssd:Connector[@name='mode']/ssc:Enumeration", ns) is not None
+
+    foreign = load_ssp(without_our_scenario_annotation(ssp, tmp_path / "foreign.ssp"))
+    assert foreign.spec.fmus["t"].parameters == {"gain": -4, "on": True, "label": "abc", "start_mode": "fast", "level": 0.1}
+    assert foreign.spec.fmus["t"].inputs == {"n": 5, "flag": True, "mode": "slow"}
+    assert foreign.spec.master.step == 0.01 and foreign.n_steps == 10
+    for path, out in ((scenario, "a"), (ssp, "b"), (tmp_path / "foreign.ssp", "c")):
+        assert run_scenario(path, tmp_path / out, isolation="none").status == "ok"
+    x = read_results(tmp_path / "a" / "results.csv")["t.x"]
+    assert x[0] == pytest.approx(0.1 + 300 + 2000 + 1e4 + 3e5)  # every value reached the FMU
+    for out in ("b", "c"):
+        assert np.array_equal(read_results(tmp_path / out / "results.csv")["t.x"], x)
+
+
+def test_an_ssv_edited_after_the_export_is_refused_not_ignored(tmp_path):
+    ssp = export_ssp(typed_scenario(tmp_path), tmp_path / "typed.ssp")
+    with zipfile.ZipFile(ssp) as zf:
+        members = {n: zf.read(n) for n in zf.namelist()}
+    ssv = members["resources/parameters.ssv"].decode()
+    edits = {"changed": (ssv.replace('value="-4"', 'value="7"'), "t.gain", "the SSV says 7, the annotation's scenario -4"),
+             "removed": (re.sub(r'<ssv:Parameter name="t.label">.*?</ssv:Parameter>', "", ssv, flags=re.S), "t.label",
+                         "the SSV no longer does")}
+    for case, (text, name, words) in edits.items():
+        edited = pack(tmp_path / f"{case}.ssp", {**members, "resources/parameters.ssv": text})
+        with pytest.raises(ScenarioError) as err:
+            load_ssp(edited)
+        assert err.value.key == f"resources/parameters.ssv: Parameter '{name}'" and words in str(err.value), str(err.value)
+        assert "delete the 'org.hamr-cosim.scenario' annotation" in err.value.fix
 
 
 # -- another tool's SSP ---------------------------------------------------------------------------

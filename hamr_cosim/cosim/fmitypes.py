@@ -67,6 +67,11 @@ FMI3_TYPES = {t.name: t for t in (
 )}
 
 
+def fmi_major(model_description) -> int:
+    """2 or 3: the major FMI version of an fmpy model description."""
+    return int(str(model_description.fmiVersion).split(".")[0])
+
+
 def fmi_type(fmi_major: int, name: str) -> FmiType | None:
     """The type of a variable of an FMI 2 or 3 model description; None for what the master does
     not host (FMI 3 Binary and Clock)."""

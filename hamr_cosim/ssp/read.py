@@ -30,12 +30,13 @@ import zipfile
 from pathlib import Path, PurePosixPath
 
 from lxml import etree
+from pydantic import ValidationError
 
-from hamr_cosim.cosim.fmitypes import BOOLEAN, FLOAT, STRING, fmi_type
+from hamr_cosim.cosim.fmitypes import BOOLEAN, FLOAT, STRING, fmi_major, fmi_type
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import ROLE_NAME, LoadedScenario, load_scenario
-from hamr_cosim.scenario.schema import Master
-from hamr_cosim.ssp.common import FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, SCENARIO_ANNOTATION, SSD_NAME, q
+from hamr_cosim.scenario.schema import Master, Scenario
+from hamr_cosim.ssp.common import FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, SCENARIO_ANNOTATION, SSD_NAME, SSV_NAME, q
 
 UNPACK_ROOT = "hamr-cosim-ssp"  # under tempfile.gettempdir()
 ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
@@ -62,7 +63,9 @@ def read_ssp_document(path: str | Path) -> dict:
                             "write the SSD as SSP 1.0 describes it (every referenced .ssv packed in the archive).") from None
     components = _components(path, folder, ssd.system)
     if annotation is not None:
-        return _our_document(path, folder, annotation, components)
+        document = _our_document(path, folder, annotation, components)
+        _check_values_unedited(path, ssd, document)
+        return document
     return _foreign_document(path, root, ssd, components)
 
 
@@ -176,6 +179,53 @@ def _our_document(path: Path, folder: Path, text: str, components: dict) -> dict
     return document
 
 
+def _check_values_unedited(path: Path, ssd, document: dict) -> None:
+    """Our SSV is written from the annotation's scenario, for other tools; the scenario is what runs.
+    A value changed, added or removed in the SSV since (in another tool) would be ignored, so it is
+    refused instead."""
+    try:
+        spec = Scenario.model_validate(document)
+    except ValidationError:
+        return  # the loader reports the scenario's own error
+    expected: dict[str, object] = {}
+    for role, rs in spec.fmus.items():
+        for name, value in {**rs.parameters, **rs.inputs}.items():
+            if isinstance(value, list):
+                expected.update({f"{role}.{name}[{i}]": v for i, v in enumerate(value, 1)})
+            else:
+                expected[f"{role}.{name}"] = value
+    if spec.surface is not None:
+        expected[f"{spec.surface.role}.{spec.surface.parameter}"] = spec.surface.mu
+    if spec.gains is not None:
+        expected.update({f"{spec.gains.role}.{k}": v for k, v in spec.gains.as_parameters().items()})
+    fix = ("change the value in the scenario TOML of the annotation instead (it is what runs), or delete the "
+           f"'{SCENARIO_ANNOTATION}' annotation to import the archive as another tool's SSP")
+    found = set()
+    for binding in ssd.system.parameterBindings:
+        if binding.source != SSV_NAME:
+            continue
+        for parameter_set in binding.parameterValues:
+            for p in parameter_set.parameters:
+                where = f"{SSV_NAME}: Parameter '{p.name}'"
+                value = _ssv_value(path, where, p)
+                base = ELEMENT.sub(r"\1", p.name)  # one scenario value for all of a vector's elements
+                key = p.name if p.name in expected else base
+                if key not in expected:
+                    raise ScenarioError(path, where, "the SSV sets a value the annotation's scenario does not give "
+                                                     "(it was added after the export).", f"{fix}.")
+                want = expected[key]
+                found.add(key)
+                enumeration_by_name = p.type == "Enumeration"  # the scenario may name the item or give its value
+                if not enumeration_by_name and (value != want or isinstance(value, bool) != isinstance(want, bool)):
+                    raise ScenarioError(path, where, f"the SSV says {value!r}, the annotation's scenario {want!r} (the SSV "
+                                                     f"was edited after the export).", f"{fix}.")
+    missing = [k for k in expected if k not in found]
+    if missing:
+        raise ScenarioError(path, f"{SSV_NAME}: Parameter '{missing[0]}'", "the annotation's scenario gives this value and "
+                                                                         "the SSV no longer does (removed after the export).",
+                            f"{fix}.")
+
+
 # -- another tool's SSP --------------------------------------------------------------------------
 
 def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
@@ -228,7 +278,7 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
         for v in md.modelVariables:  # SSP: an input nobody feeds keeps the FMU's start value
             if v.causality == "input" and (name, v.name) not in fed and v.name not in inputs and v.start is not None \
                     and not v.dimensions:
-                inputs[v.name] = _start_value(v, int(md.fmiVersion.split('.')[0]))
+                inputs[v.name] = _start_value(v, fmi_major(md))
         table = {"fmu": str(fmu)}
         if implementations.get(name) in INTERFACE:
             table["interface"] = INTERFACE[implementations[name]]
@@ -237,6 +287,12 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
         if inputs:
             table["inputs"] = inputs
         fmus[name] = table
+
+    # the outputs the SSD declares as connectors are the trial's results (connected ones are anyway)
+    sources = {(e, c) for e, c in connections}
+    record = [f"{name}.{connector.name}" for name, (_, component) in components.items() for connector in component.connectors
+              if connector.kind == "output" and (name, connector.name) not in sources
+              and _recordable(descriptions[name], connector.name)]
 
     start, stop = _default_experiment(path, root)
     master_step = _master_step(root, descriptions)
@@ -252,11 +308,20 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
         "fmus": fmus,
         "connections": [{"from": f"{e}.{c}", "to": targets if len(targets) > 1 else targets[0]}
                         for (e, c), targets in connections.items()],
+        "output": {"record": record},
     }
 
 
+def _recordable(md, name: str) -> bool:
+    """The results hold numbers: every type but String (and FMI 3 Binary, Clock)."""
+    by_name = {v.name: v for v in md.modelVariables}
+    var = by_name.get(_base(name, by_name))
+    t = fmi_type(fmi_major(md), var.type) if var is not None else None
+    return t is not None and t.kind != STRING
+
+
 def _variable_names(md) -> set[str]:
-    """The FMU's variables, an FMI 3 array also by its elements' names (name[1..n])."""
+    """The FMU's variables (an FMI 3 array's elements, name[i], are checked by their base name)."""
     return {v.name for v in md.modelVariables}
 
 
@@ -329,9 +394,9 @@ def _ssv_value(path: Path, where: str, p):
                                      f"Boolean, String and Enumeration values.", "give the value as one of those.")
 
 
-def _start_value(v, fmi_major: int):
+def _start_value(v, major: int):
     """The FMU's start value of a scalar variable (fmpy keeps it as text) as a scenario value."""
-    t = fmi_type(fmi_major, v.type)
+    t = fmi_type(major, v.type)
     text = str(v.start)
     if t is None or t.kind == STRING:
         return text
