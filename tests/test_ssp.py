@@ -341,6 +341,10 @@ def bad_cases(test_fmus, tmp_path) -> dict[str, tuple[Path, str, str]]:
             pack(tmp_path / "connector.ssp", {**good, "SystemStructure.ssd": foreign_ssd(
                 connections=element_connections()).replace('name="amplitude" kind', 'name="amplitud" kind')}),
             "Component 'controller', Connector 'amplitud'", "has no variable 'amplitud' (did you mean 'amplitude'?)"),
+        "connector of the wrong kind": (
+            pack(tmp_path / "kind.ssp", {**good, "SystemStructure.ssd": foreign_ssd(
+                connections=element_connections()).replace('name="u_sig[1]" kind="output"', 'name="u_sig[1]" kind="input"')}),
+            "Component 'controller', Connector 'u_sig[1]'", "the connector's kind is input, the FMU variable's causality output"),
         "connection to no variable": (
             pack(tmp_path / "connection.ssp", {**good, "SystemStructure.ssd": foreign_ssd(
                 connections=element_connections().replace('endConnector="u_act[2]"', 'endConnector="u_actuator[2]"'))}),

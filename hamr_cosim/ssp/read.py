@@ -240,9 +240,15 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
             raise ScenarioError(path, where, f"its FMU '{component.source}' cannot be read ({err}).",
                                 "pack a valid FMI 2.0 or 3.0 FMU.") from None
         variables = _variable_names(descriptions[name])
+        by_name = {v.name: v for v in descriptions[name].modelVariables}
         for connector in component.connectors:
-            _need_variable(path, f"{where}, Connector '{connector.name}'", name, component.source, connector.name, variables,
+            here = f"{where}, Connector '{connector.name}'"
+            _need_variable(path, here, name, component.source, connector.name, variables,
                            "rename the connector to a variable of the FMU, or remove it")
+            causality = by_name[_base(connector.name, by_name)].causality
+            if connector.kind in ("input", "output") and causality != connector.kind:
+                raise ScenarioError(path, here, f"the connector's kind is {connector.kind}, the FMU variable's causality {causality}.",
+                                    f'write kind="{causality}" (SSP: a connector has its variable\'s causality).')
 
     connections: dict[tuple[str, str], list[str]] = {}
     fed: set[tuple[str, str]] = set()
