@@ -66,6 +66,11 @@ def test_export_then_run_ssp_reproduces_the_scenario_run(built_fmus, tmp_path):
     results_name = load_scenario(scenario).spec.output.results
     assert_same_trial(tmp_path / "a", tmp_path / "b", results_name)
     assert (tmp_path / "b" / "plan.plan.csv").read_bytes() == (tmp_path / "a" / "plan.plan.csv").read_bytes()
+    # the recording shows the scenario that ran (the archive's, as TOML), not the archive's bytes
+    from hamr_cosim.viz.readback import read_recording
+
+    doc = read_recording(tmp_path / "b" / "trial.rrd")["/trial/scenario"].column("TextDocument:text")[0][0]
+    assert 'name = "short_trot"' in doc and "extrapolate = true" in doc
 
 
 def test_the_round_trip_loses_nothing_of_the_scenario(built_fmus, tmp_path):
