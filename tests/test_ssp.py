@@ -84,6 +84,8 @@ def test_the_round_trip_loses_nothing_of_the_scenario(built_fmus, tmp_path):
     assert da == db
     assert (a.n_steps, a.steps) == (b.n_steps, b.steps)
     assert export_ssp(scenario, tmp_path / "again.ssp").read_bytes() == ssp.read_bytes()  # reproducible
+    b.fmu_paths["mocap"].unlink()  # the unpacked copy, taken by a temporary-files cleaner: unpacked again
+    assert load_ssp(ssp).fmu_paths["mocap"].read_bytes() == a.fmu_paths["mocap"].read_bytes()
 
 
 def test_the_ssd_is_ssp_1_0(built_fmus, tmp_path):
@@ -338,6 +340,8 @@ def bad_cases(test_fmus, tmp_path) -> dict[str, tuple[Path, str, str]]:
         "not a zip": (tmp_path / "text.ssp", "(file)", "not a zip archive"),
         "no ssd": (pack(tmp_path / "no_ssd.ssp", {"System.ssd": good["SystemStructure.ssd"]}), "SystemStructure.ssd",
                    "no SystemStructure.ssd at its root (it holds System.ssd)"),
+        "member outside the archive": (pack(tmp_path / "slip.ssp", {**good, "../evil.txt": "x"}), "../evil.txt",
+                                       "leaves the archive"),
         "ssd not xml": (pack(tmp_path / "broken.ssp", {**good, "SystemStructure.ssd": good["SystemStructure.ssd"][:-40]}),
                         "SystemStructure.ssd", "not well-formed XML"),
         "fmu missing": (pack(tmp_path / "no_fmu.ssp", no_fmu), "Component 'piezo_drive'",

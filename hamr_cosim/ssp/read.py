@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import difflib
 import hashlib
+import io
 import math
 import os
 import re
@@ -79,36 +80,49 @@ def _unpacked(path: Path) -> Path:
     except OSError as err:
         raise ScenarioError(path, "(file)", f"the file cannot be read ({err.strerror or err}).",
                             "check the file's permissions.") from None
-    if not zipfile.is_zipfile(path):
+    if not zipfile.is_zipfile(io.BytesIO(data)):
         raise ScenarioError(path, "(file)", "the file is not a zip archive, so not an SSP (an .ssp is a zip of "
                                             "SystemStructure.ssd and its resources).",
                             "give an archive written by `hamr-cosim export-ssp` or another SSP tool.")
     folder = Path(tempfile.gettempdir()) / UNPACK_ROOT / hashlib.sha256(data).hexdigest()[:24]
-    if folder.is_dir():
-        return folder
+    staging = None
     try:
-        with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
-            if SSD_NAME not in names:
-                others = [n for n in names if n.lower().endswith(".ssd")]
-                found = f" (it holds {', '.join(others)})" if others else " (it holds no .ssd)"
-                raise ScenarioError(path, SSD_NAME, f"the archive has no {SSD_NAME} at its root{found}.",
-                                    f"name the system structure {SSD_NAME}, at the archive's top level.")
-            for name in names:
-                parts = PurePosixPath(name).parts
-                if name.startswith("/") or ".." in parts or "\\" in name:
-                    raise ScenarioError(path, name, "an archive member's path leaves the archive ('..' or absolute).",
-                                        "pack the files with paths relative to the archive's root.")
+        with zipfile.ZipFile(io.BytesIO(data)) as zf:
+            _check_members(path, zf.namelist())
+            if _complete(folder, zf):  # unpacked before (a temporary-files cleaner may have taken some since)
+                return folder
             folder.parent.mkdir(parents=True, exist_ok=True)
             staging = Path(tempfile.mkdtemp(prefix=folder.name + ".", dir=folder.parent))
             zf.extractall(staging)
     except zipfile.BadZipFile as err:
+        if staging is not None:
+            shutil.rmtree(staging, ignore_errors=True)
         raise ScenarioError(path, "(file)", f"the zip archive is damaged ({err}).", "export or copy the .ssp again.") from None
+    shutil.rmtree(folder, ignore_errors=True)  # an incomplete earlier copy
     try:
         os.replace(staging, folder)
     except OSError:  # another process unpacked the same archive meanwhile
         shutil.rmtree(staging, ignore_errors=True)
     return folder
+
+
+def _check_members(path: Path, names: list[str]) -> None:
+    if SSD_NAME not in names:
+        others = [n for n in names if n.lower().endswith(".ssd")]
+        found = f" (it holds {', '.join(others)})" if others else " (it holds no .ssd)"
+        raise ScenarioError(path, SSD_NAME, f"the archive has no {SSD_NAME} at its root{found}.",
+                            f"name the system structure {SSD_NAME}, at the archive's top level.")
+    for name in names:
+        if name.startswith("/") or ".." in PurePosixPath(name).parts or "\\" in name:
+            raise ScenarioError(path, name, "an archive member's path leaves the archive ('..' or absolute).",
+                                "pack the files with paths relative to the archive's root.")
+
+
+def _complete(folder: Path, zf: zipfile.ZipFile) -> bool:
+    try:
+        return all((folder / i.filename).stat().st_size == i.file_size for i in zf.infolist() if not i.is_dir())
+    except OSError:
+        return False
 
 
 def _parse_ssd(path: Path, folder: Path):
