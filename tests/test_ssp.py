@@ -350,6 +350,11 @@ def bad_cases(test_fmus, tmp_path) -> dict[str, tuple[Path, str, str]]:
             pack(tmp_path / "connector.ssp", {**good, "SystemStructure.ssd": foreign_ssd(
                 connections=element_connections()).replace('name="amplitude" kind', 'name="amplitud" kind')}),
             "Component 'controller', Connector 'amplitud'", "has no variable 'amplitud' (did you mean 'amplitude'?)"),
+        "two components of one name": (
+            pack(tmp_path / "twice.ssp", {**good, "SystemStructure.ssd": foreign_ssd(connections=element_connections()).replace(
+                '<ssd:Component name="mechanics" source="resources/mechanics.fmu"/>',
+                '<ssd:Component name="mechanics" source="resources/mechanics.fmu"/>' * 2)}),
+            "Component 'mechanics'", "two components have this name"),
         "connector of the wrong kind": (
             pack(tmp_path / "kind.ssp", {**good, "SystemStructure.ssd": foreign_ssd(
                 connections=element_connections()).replace('name="u_sig[1]" kind="output"', 'name="u_sig[1]" kind="input"')}),

@@ -166,6 +166,8 @@ def _components(path: Path, folder: Path, system) -> dict[str, tuple[Path, objec
         if not source or ".." in PurePosixPath(source).parts or source.startswith("/") or not fmu.is_file():
             raise ScenarioError(path, where, f"its FMU '{source}' is not in the archive.",
                                 "pack the FMU in the archive (e.g. resources/name.fmu) and give that path as the source.")
+        if element.name in out:
+            raise ScenarioError(path, where, "two components have this name.", "give each component its own name.")
         out[element.name] = (fmu, element)
     if not out:
         raise ScenarioError(path, f"{SSD_NAME}: System", "the system has no FMU components.", "add ssd:Component elements.")
@@ -315,7 +317,7 @@ def _foreign_document(path: Path, root, ssd, components: dict) -> dict:
               and _recordable(descriptions[name], connector.name)]
 
     start, stop = _default_experiment(path, root)
-    master_step = _master_step(root, descriptions)
+    master_step = _master_step(path, root, descriptions)
     for name, md in descriptions.items():
         h = _fmu_step(md)
         if h is not None and h > master_step and math.isclose(round(h / master_step) * master_step, h, rel_tol=1e-9):
@@ -443,12 +445,17 @@ def _default_experiment(path: Path, root) -> tuple[float, float]:
     return start, stop
 
 
-def _master_step(root, descriptions: dict) -> float:
+def _master_step(path: Path, root, descriptions: dict) -> float:
     for a in root.findall("ssd:DefaultExperiment/ssd:Annotations/ssc:Annotation", NS):
         if a.get("type") == MASTER_ANNOTATION:
             fixed = a.find("hc:FixedStepMaster", NS)
             if fixed is not None and fixed.get("stepSize"):
-                return float(fixed.get("stepSize"))
+                try:
+                    return float(fixed.get("stepSize"))
+                except ValueError:
+                    raise ScenarioError(path, f"{SSD_NAME}: DefaultExperiment Annotation '{MASTER_ANNOTATION}'",
+                                        f"stepSize {fixed.get('stepSize')!r} is not a number.",
+                                        "give the master step in seconds, e.g. stepSize=\"0.0004\".") from None
     steps = [h for h in (_fmu_step(md) for md in descriptions.values()) if h is not None]
     return min(steps) if steps else Master().step
 
