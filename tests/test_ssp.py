@@ -202,6 +202,55 @@ def test_an_ssv_edited_after_the_export_is_refused_not_ignored(tmp_path):
         assert "delete the 'org.hamr-cosim.scenario' annotation" in err.value.fix
 
 
+def test_fmpys_own_ssp_simulator_runs_the_exported_archive(test_fmus, tmp_path):
+    """Another tool reading our archive: fmpy's SSP simulator, given the SSV, steps the system with
+    the SSD's connections. It starts every connected input at 0 (our master hands over the initial
+    outputs), so the circuit and the legs agree once that transient has decayed."""
+    from fmpy.ssp.simulation import simulate_ssp
+    from fmpy.ssp.ssd import read_ssv
+
+    from hamr_cosim.ssp.common import SSV_NAME
+
+    scenario = write(tmp_path / "loop.toml", f'''
+name = "loop"
+duration_s = 0.2
+[fmus.controller]
+fmu = "{test_fmus['controller']}"
+parameters = {{ amplitude = 80.0, Kp = 2.0 }}
+[fmus.piezo_drive]
+fmu = "{test_fmus['circuit']}"
+[fmus.mechanics]
+fmu = "{test_fmus['mechanics']}"
+parameters = {{ mu = 0.29 }}
+[fmus.mocap]
+fmu = "{test_fmus['mocap']}"
+[[connections]]
+from = "controller.u_sig"
+to = "piezo_drive.u_sig"
+[[connections]]
+from = "piezo_drive.u_act"
+to = "mechanics.u_act"
+[[connections]]
+from = "mechanics.tip_velocity"
+to = "piezo_drive.tip_velocity"
+[[connections]]
+from = "mechanics.leg_x"
+to = "mocap.leg_x"
+[[connections]]
+from = "mocap.mocap_leg_x"
+to = "controller.leg_est_x"
+''')
+    ssp = export_ssp(scenario, tmp_path / "loop.ssp")
+    theirs = simulate_ssp(str(ssp), stop_time=0.2, step_size=0.0004, parameter_set=read_ssv(str(ssp), resource=SSV_NAME))
+    assert run_scenario(scenario, tmp_path / "o", isolation="none").status == "ok"
+    ours = read_results(tmp_path / "o" / "results.csv")
+    # fmpy's row k holds the values after the step from t_k; ours, those at t_k (before it)
+    assert abs(ours["piezo_drive.u_act[3]"][1] - theirs["piezo_drive.u_act[3]"][0]) > 1.0  # the start differs, as said
+    for name in ("piezo_drive.u_act[3]", "mechanics.leg_x[1]", "mocap.mocap_leg_x[2]"):
+        a, b = ours[name][1:], theirs[name]
+        np.testing.assert_allclose(b[250:], a[250:], rtol=0, atol=1e-9 * np.abs(a).max(), err_msg=name)
+
+
 # -- another tool's SSP ---------------------------------------------------------------------------
 
 def foreign_ssd(*, connections: str, components: str | None = None) -> str:
