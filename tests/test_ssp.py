@@ -88,6 +88,25 @@ def test_the_round_trip_loses_nothing_of_the_scenario(built_fmus, tmp_path):
     assert load_ssp(ssp).fmu_paths["mocap"].read_bytes() == a.fmu_paths["mocap"].read_bytes()
 
 
+def test_a_plan_file_travels_in_the_archive(built_fmus, tmp_path):
+    plan = REPO_ROOT / "scenarios" / "plans" / "gait-10hz-cardstock.plan.csv"
+    scenario = write(tmp_path / "played.toml", f'''
+extends = "{SHIPPED}"
+name = "played"
+duration_s = 0.02
+[plan]
+source = "file"
+file = "{plan}"
+frequency_hz = 10
+[gains]
+ramp_time = 0.01
+''')
+    ssp = export_ssp(scenario, tmp_path / "played.ssp")
+    assert "resources/plan/gait-10hz-cardstock.plan.csv" in zipfile.ZipFile(ssp).namelist()
+    sc = load_ssp(ssp)
+    assert sc.plan_file != plan and sc.plan_file.read_bytes() == plan.read_bytes()
+
+
 def test_the_ssd_is_ssp_1_0(built_fmus, tmp_path):
     import fmpy.ssp.ssd as fmpy_ssd
 

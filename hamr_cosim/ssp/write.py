@@ -18,6 +18,7 @@ from pathlib import Path
 import tomli_w
 from lxml import etree
 
+from hamr_cosim.atomic import replacing
 from hamr_cosim.cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type
 from hamr_cosim.cosim.system import Role, System, build_system
 from hamr_cosim.cosim.units import BASE
@@ -41,7 +42,7 @@ def export_ssp(scenario: str | Path, out: str | Path) -> Path:
     system = build_system(sc, plan_file=None)
     document = read_scenario_document(scenario)  # `extends` resolved: the archive stands alone
 
-    resources = _resource_names({role: path for role, path in sc.fmu_paths.items()})
+    resources = _resource_names(sc.fmu_paths)
     for role, name in resources.items():
         document["fmus"][role]["fmu"] = name
     files = {name: sc.fmu_paths[role] for role, name in resources.items()}
@@ -52,14 +53,11 @@ def export_ssp(scenario: str | Path, out: str | Path) -> Path:
 
     ssd = _ssd(system, resources, tomli_w.dumps(document))
     ssv = _ssv(system)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(out.name + ".tmp")
-    with zipfile.ZipFile(tmp, "w") as zf:
+    with replacing(out) as tmp, zipfile.ZipFile(tmp, "w") as zf:  # a reader never sees half an archive
         _add(zf, SSD_NAME, _xml_bytes(ssd), zipfile.ZIP_DEFLATED)
         _add(zf, SSV_NAME, _xml_bytes(ssv), zipfile.ZIP_DEFLATED)
         for name, path in files.items():
             _add(zf, name, path.read_bytes(), zipfile.ZIP_STORED)  # an FMU is a zip already
-    tmp.replace(out)
     return out
 
 
