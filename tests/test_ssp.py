@@ -28,11 +28,11 @@ SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 
 
 def short_trot(tmp_path: Path) -> Path:
-    """The shipped heuristic trot, 30 ms long, closed loop (a swing gain) so the encoder's estimate matters."""
+    """The shipped heuristic trot, 3.5 cycles long, closed loop (a swing gain) so the encoder's estimate matters."""
     return write(tmp_path / "short_trot.toml", f'''
 extends = "{SHIPPED}"
 name = "short_trot"
-duration_s = 0.03
+duration_s = 0.35
 [gains]
 Kf_swing = 1.0
 Kf_lift = 1.0
@@ -53,6 +53,7 @@ def assert_same_trial(a: Path, b: Path, results_name: str) -> None:
     ma, mb = (json.loads((d / "metrics.json").read_text())["metrics"] for d in (a, b))
     # nan-aware: the same JSON text is the same numbers
     assert json.dumps(ma, sort_keys=True) == json.dumps(mb, sort_keys=True)
+    return ma
 
 
 def test_export_then_run_ssp_reproduces_the_scenario_run(built_fmus, tmp_path):
@@ -64,7 +65,8 @@ def test_export_then_run_ssp_reproduces_the_scenario_run(built_fmus, tmp_path):
         r = subprocess.run([*CLI, "run", str(args[0]), "--out", str(tmp_path / args[1]), "--quiet"], capture_output=True, text=True)
         assert r.returncode == 0, r.stderr
     results_name = load_scenario(scenario).spec.output.results
-    assert_same_trial(tmp_path / "a", tmp_path / "b", results_name)
+    metrics = assert_same_trial(tmp_path / "a", tmp_path / "b", results_name)
+    assert metrics["forward_distance_mm"] > 1 and math.isfinite(metrics["slip"])  # a trial that walked
     assert (tmp_path / "b" / "plan.plan.csv").read_bytes() == (tmp_path / "a" / "plan.plan.csv").read_bytes()
     # the recording shows the scenario that ran (the archive's, as TOML), not the archive's bytes
     from hamr_cosim.viz.readback import read_recording
@@ -133,7 +135,7 @@ def test_the_ssd_is_ssp_1_0(built_fmus, tmp_path):
     root = etree.fromstring(zipfile.ZipFile(ssp).read("SystemStructure.ssd"))
     ns = {"ssd": SSD_NS, "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon"}
     experiment = root.find("ssd:DefaultExperiment", ns)
-    assert float(experiment.get("startTime")) == 0.0 and float(experiment.get("stopTime")) == pytest.approx(0.03)
+    assert float(experiment.get("startTime")) == 0.0 and float(experiment.get("stopTime")) == pytest.approx(0.35)
     units = {u.get("name"): u.find("ssc:BaseUnit", ns).attrib for u in root.findall("ssd:Units/ssc:Unit", ns)}
     assert units["mm"] == {"m": "1", "factor": "0.001"}
     (annotation,) = [a for a in root.findall("ssd:Annotations/ssc:Annotation", ns) if a.get("type") == SCENARIO_ANNOTATION]
@@ -466,4 +468,4 @@ def test_validate_accepts_an_exported_ssp(built_fmus, tmp_path):
     ssp = export_ssp(short_trot(tmp_path), tmp_path / "trial.ssp")
     r = subprocess.run([*CLI, "validate", str(ssp)], capture_output=True, text=True)
     assert r.returncode == 0 and "ok — 5 FMUs" in r.stdout, r.stderr
-    assert math.isclose(load_ssp(ssp).duration, 0.03)
+    assert math.isclose(load_ssp(ssp).duration, 0.35)
