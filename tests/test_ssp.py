@@ -201,10 +201,10 @@ def test_typed_values_export_and_import_by_their_types(tmp_path):
     assert foreign.spec.master.step == 0.01 and foreign.n_steps == 10
     for path, out in ((scenario, "a"), (ssp, "b"), (tmp_path / "foreign.ssp", "c")):
         assert run_scenario(path, tmp_path / out, isolation="none").status == "ok"
-    x = read_results(tmp_path / "a" / "results.csv")["t.x"]
+    x = read_results(tmp_path / "a" / "results.parquet")["t.x"]
     assert x[0] == pytest.approx(0.1 + 300 + 2000 + 1e4 + 3e5)  # every value reached the FMU
     for out in ("b", "c"):
-        assert np.array_equal(read_results(tmp_path / out / "results.csv")["t.x"], x)
+        assert np.array_equal(read_results(tmp_path / out / "results.parquet")["t.x"], x)
 
 
 def test_an_ssv_edited_after_the_export_is_refused_not_ignored(tmp_path):
@@ -264,7 +264,7 @@ to = "controller.leg_est_x"
     ssp = export_ssp(scenario, tmp_path / "loop.ssp")
     theirs = simulate_ssp(str(ssp), stop_time=0.2, step_size=0.0004, parameter_set=read_ssv(str(ssp), resource=SSV_NAME))
     assert run_scenario(scenario, tmp_path / "o", isolation="none").status == "ok"
-    ours = read_results(tmp_path / "o" / "results.csv")
+    ours = read_results(tmp_path / "o" / "results.parquet")
     # fmpy's row k holds the values after the step from t_k; ours, those at t_k (before it)
     assert abs(ours["piezo_drive.u_act[3]"][1] - theirs["piezo_drive.u_act[3]"][0]) > 1.0  # the start differs, as said
     for name in ("piezo_drive.u_act[3]", "mechanics.leg_x[1]", "mocap.mocap_leg_x[2]"):
