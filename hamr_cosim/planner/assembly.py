@@ -38,7 +38,8 @@ DERIVATIVE_CACHE = REPO_ROOT / "build" / "planner"
 # -O1: 7.7x the SX virtual machine's speed on the interval Hessian, compiled in ~40 s; -O0 compiles
 # in 9 s but runs at half that speed, -O2 compiles much longer for little more (measured on the
 # interval element, see benchmarks/bench_planner.py)
-COMPILE_FLAGS = ("-O1", "-fPIC", "-shared")
+COMPILE_FLAGS = ("-O1", "-fPIC")
+LINK_FLAGS = ("-shared",)
 
 
 class AssemblyError(RuntimeError):
@@ -109,7 +110,7 @@ def library_tag(element: ca.Function) -> str:
     """Names a compiled element by what it is: the serialised symbolic function (robot numbers
     and equations alike), CasADi's version, the flags and the machine."""
     digest = hashlib.sha256(element.serialize().encode())
-    digest.update(f"|{ca.__version__}|{' '.join(COMPILE_FLAGS)}|{platform.machine()}".encode())
+    digest.update(f"|{ca.__version__}|{' '.join((*COMPILE_FLAGS, *LINK_FLAGS))}|{platform.machine()}".encode())
     return digest.hexdigest()[:16]
 
 
@@ -120,39 +121,68 @@ def _load(name: str, library: Path) -> ElementFunctions:
 
 
 def _compile(jobs: dict[str, tuple[ca.Function, Path]], directory: Path, verbose: bool) -> None:
-    """Generate and compile the given elements' derivatives, all in parallel; on failure every
-    job is waited for and its files removed before the one error is raised."""
+    """Generate and compile the given elements' derivatives.  Each derivative function is its own C
+    file: gcc's time grows faster than a function's length, and the files compile in parallel
+    (largest first, one per core), after which each element's objects are linked into its
+    library.  On failure every job is waited for and its files removed before the one error is
+    raised."""
     cc = _compiler()
-    running, errors = [], []
+    errors: list[str] = []
+    units = []  # (element name, source, object), one per derivative function
     for name, (element, library) in jobs.items():
         t0 = time.perf_counter()
         functions = element_functions(name, element)
-        source = directory / f"{library.stem}_{os.getpid()}.c"  # per process: concurrent builds do not collide
-        generator = ca.CodeGenerator(source.name, {"with_header": False})
         for f in (functions.y, functions.jac, functions.hess):
+            # per process: concurrent builds do not collide
+            source = directory / f"{library.stem}_{f.name().removeprefix(name + '_')}_{os.getpid()}.c"
+            generator = ca.CodeGenerator(source.name, {"with_header": False})
             generator.add(f)
-        generator.generate(str(directory) + os.sep)
-        partial = library.with_suffix(f".{os.getpid()}.so.part")
-        command = [*cc, *COMPILE_FLAGS, str(source), "-o", str(partial), "-lm"]
+            generator.generate(str(directory) + os.sep)
+            units.append((name, source, source.with_suffix(".o")))
         if verbose:
             print(f"planner: compiling {name} derivatives ({time.perf_counter() - t0:.1f} s to generate)", flush=True)
-        try:
-            job = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
-        except OSError as err:
-            errors.append(f"{source}: could not start the C compiler ({' '.join(command)}): {err}; "
-                          "install gcc or set CC to a working compiler")
-            source.unlink(missing_ok=True)
-            continue
-        running.append((name, source, partial, library, job))
-    for name, source, partial, library, job in running:
-        output = job.communicate()[0].decode(errors="replace")
-        if job.returncode == 0:
-            partial.replace(library)  # atomic: a half-written library is never loaded
-        else:
-            errors.append(f"{source}: compiling the planner's {name} derivatives failed "
-                          f"({' '.join(job.args)}):\n{output[-2000:]}")
-            partial.unlink(missing_ok=True)
+    failed = set()
+
+    pending = sorted(units, key=lambda unit: -unit[1].stat().st_size)
+    running: list = []
+    while pending or running:
+        while pending and len(running) < (os.cpu_count() or 1):
+            name, source, obj = pending.pop(0)
+            command = [*cc, *COMPILE_FLAGS, "-c", str(source), "-o", str(obj)]
+            log = source.with_suffix(".log")
+            try:
+                with open(log, "wb") as out:
+                    running.append((name, source, log, subprocess.Popen(command, stdout=out, stderr=subprocess.STDOUT)))
+            except OSError as err:
+                errors.append(f"{source}: could not start the C compiler ({' '.join(command)}): {err}; "
+                              "install gcc or set CC to a working compiler")
+                failed.add(name)
+                log.unlink(missing_ok=True)
+        done = [r for r in running if r[3].poll() is not None]
+        if not done:
+            time.sleep(0.05)
+        for name, source, log, job in done:
+            running.remove((name, source, log, job))
+            if job.returncode != 0:
+                errors.append(f"{source}: compiling the planner's {name} derivatives failed "
+                              f"({' '.join(job.args)}):\n{log.read_text(errors='replace')[-2000:]}")
+                failed.add(name)
+            log.unlink(missing_ok=True)
+    for name, (_, library) in jobs.items():
+        objects = [str(obj) for unit_name, _, obj in units if unit_name == name]
+        if name not in failed:
+            partial = library.with_suffix(f".{os.getpid()}.so.part")
+            command = [*cc, *LINK_FLAGS, *objects, "-o", str(partial), "-lm"]
+            link = subprocess.run(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT)
+            if link.returncode == 0:
+                partial.replace(library)  # atomic: a half-written library is never loaded
+            else:
+                errors.append(f"{library}: linking the planner's {name} derivatives failed ({' '.join(command)}):\n"
+                              f"{link.stdout.decode(errors='replace')[-2000:]}")
+                partial.unlink(missing_ok=True)
+    for _, source, obj in units:
         source.unlink(missing_ok=True)
+        obj.unlink(missing_ok=True)
     if errors:
         raise AssemblyError("\n".join(errors))
 
@@ -160,8 +190,8 @@ def _compile(jobs: dict[str, tuple[ca.Function, Path]], directory: Path, verbose
 def compiled_elements(elements: dict[str, ca.Function], directory: Path | None = None,
                       verbose: bool = False) -> dict[str, ElementFunctions]:
     """Compiled derivative functions of each element: loaded from `directory` when a library of
-    the same element (`library_tag`) is there, else generated as C and compiled, the element
-    kinds in parallel.  A library that cannot be loaded (a crash left it empty, another machine
+    the same element (`library_tag`) is there, else generated as C and compiled (`_compile`: one
+    file per derivative function, in parallel).  A library that cannot be loaded (a crash left it empty, another machine
     built it) is rebuilt once.  Returns {name: ElementFunctions}."""
     directory = Path(directory or DERIVATIVE_CACHE)
     directory.mkdir(parents=True, exist_ok=True)
