@@ -3,10 +3,12 @@ problem size (variables, constraints) for each gait and the jump.
 
     .venv/bin/python benchmarks/bench_planner.py [--repeats N] [--scenarios gait-10hz-cardstock ...]
     .venv/bin/python benchmarks/bench_planner.py --table    # the committed plans' figures, no solving
+    .venv/bin/python benchmarks/bench_planner.py --variant planner: --variant metis:mumps_pivot_order=5
+                                      # IPOPT option sets side by side, their repeats interleaved
 
-The element derivatives are compiled once per robot and model source (about 80 s, cached in
-build/planner/; a first run reports it in the build column); the solver for a given knot count is
-built once and reused: the surface and the cost numbers are NLP parameters.  Each repeat solves
+The element derivatives are compiled once per robot and model source (cached in build/planner/; a
+first run reports it in the build column, the compiler's own CPU time is not in the CPU column);
+the solver for a given knot count is built once and reused: the surface and the cost numbers are NLP parameters.  Each repeat solves
 from the same heuristic initial guess (IPOPT's path is deterministic: the iterations repeat).  The
 machine is shared: medians, not single runs.  (The paper's MATLAB/SNOPT implementation needs
 several minutes per plan.)
@@ -30,6 +32,9 @@ def main() -> None:
     parser.add_argument("--table", action="store_true",
                         help="print the committed plans' table (velocity, slip, solve figures, re-simulation error)")
     parser.add_argument("--cycles", type=int, default=3, help="--table: cycles to re-simulate each gait")
+    parser.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
+                        help="IPOPT options over the planner's own (NAME: alone is the planner's); the variants' "
+                             "repeats are interleaved, so a shared machine's load falls on all alike")
     args = parser.parse_args()
     if args.table:
         table(args.scenarios, args.cycles)
@@ -40,19 +45,45 @@ def main() -> None:
     from hamr_cosim.planner.nlp import build_and_solve
     from hamr_cosim.planner.spec import load_scenario
 
+    variants = dict(_variant(text) for text in args.variant) or {"": {}}
     model = load_model()
-    print(f"{'scenario':24s} {'median s':>9s} {'min s':>7s} {'build s':>8s} {'iter':>5s} {'vars':>6s} {'cons':>6s}  status")
+    print(f"{'scenario':32s} {'median s':>9s} {'min s':>7s} {'CPU s':>6s} {'build s':>8s} {'iter':>5s} {'vars':>6s} {'cons':>6s}  status")
     for name in args.scenarios:
         scenario = load_scenario(SCENARIO_DIR / f"{name}.toml")
-        times, builds, sol = [], [], None
+        runs = {variant: ([], [], [], None) for variant in variants}
         for _ in range(args.repeats):
-            setup = setup_for(model, scenario)
-            t0 = time.perf_counter()
-            sol = build_and_solve(model, setup)
-            times.append(time.perf_counter() - t0 - sol.build_time_s)
-            builds.append(sol.build_time_s)
-        print(f"{name:24s} {statistics.median(times):9.1f} {min(times):7.1f} {max(builds):8.1f} {sol.iterations:5d} "
-              f"{sol.n_variables:6d} {sol.n_constraints:6d}  {sol.status}", flush=True)
+            for variant, options in variants.items():
+                times, cpu_times, builds, _ = runs[variant]
+                setup = setup_for(model, scenario)
+                setup.ipopt.update(options)
+                t0, cpu0 = time.perf_counter(), time.process_time()
+                sol = build_and_solve(model, setup)
+                times.append(time.perf_counter() - t0 - sol.build_time_s)
+                # this process' CPU time (the build included): on a shared machine the wall time
+                # measures the other jobs as well
+                cpu_times.append(time.process_time() - cpu0)
+                builds.append(sol.build_time_s)
+                runs[variant] = (times, cpu_times, builds, sol)
+        for variant, (times, cpu_times, builds, sol) in runs.items():
+            label = f"{name} {variant}".strip()
+            print(f"{label:32s} {statistics.median(times):9.1f} {min(times):7.1f} {statistics.median(cpu_times):6.1f} "
+                  f"{max(builds):8.1f} {sol.iterations:5d} {sol.n_variables:6d} {sol.n_constraints:6d}  {sol.status} "
+                  f"(objective {sol.objective:.9g})", flush=True)
+
+
+def _variant(text: str) -> tuple[str, dict]:
+    """'amd:mumps_pivot_order=0,mu_init=0.1' -> ('amd', {'mumps_pivot_order': 0, 'mu_init': 0.1})."""
+    name, _, assignments = text.partition(":")
+    options = {}
+    for assignment in filter(None, assignments.split(",")):
+        key, _, value = assignment.partition("=")
+        for convert in (int, float, str):
+            try:
+                options[key.strip()] = convert(value.strip())
+                break
+            except ValueError:
+                continue
+    return name, options
 
 
 def table(names, cycles: int) -> None:
