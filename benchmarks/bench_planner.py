@@ -8,9 +8,9 @@ problem size (variables, constraints) for each gait and the jump.
 
 The element derivatives are compiled once per robot and model source (cached in build/planner/; a
 first run reports it in the build column, the compiler's own CPU time is not in the CPU column);
-the solver for a given knot count is built once and reused: the surface and the cost numbers are NLP parameters.  Each repeat solves
-from the same heuristic initial guess (IPOPT's path is deterministic: the iterations repeat).  The
-machine is shared: medians, not single runs.  (The paper's MATLAB/SNOPT implementation needs
+the solver for a given knot count is built once and reused: the surface and the cost numbers are
+NLP parameters.  Each repeat solves from the same heuristic initial guess (IPOPT's path is
+deterministic: the iterations repeat).  The machine is shared: medians, not single runs.  (The paper's MATLAB/SNOPT implementation needs
 several minutes per plan.)
 """
 

@@ -35,9 +35,10 @@ import scipy.sparse as sp
 from hamr_cosim.paths import REPO_ROOT
 
 DERIVATIVE_CACHE = REPO_ROOT / "build" / "planner"
-# -O1: 7.7x the SX virtual machine's speed on the interval Hessian, compiled in ~40 s; -O0 compiles
-# in 9 s but runs at half that speed, -O2 compiles much longer for little more (measured on the
-# interval element, see benchmarks/bench_planner.py)
+# -O1: 7.7x the SX virtual machine's speed on the interval Hessian; -O0 compiles in 9 s but runs at
+# half that speed, -O2 compiles much longer for little more (measured on the interval element, see
+# benchmarks/bench_planner.py).  The interval Hessian alone takes most of the build (73 of ~90 s of
+# gcc's CPU time, README "Planning speed")
 COMPILE_FLAGS = ("-O1", "-fPIC")
 LINK_FLAGS = ("-shared",)
 

@@ -475,8 +475,13 @@ def _solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
         # scaling on top of it costs iterations overall (measured: 10 Hz card-stock 337 vs 425,
         # 30 Hz Teflon 500 vs 751, but 2 Hz sandpaper 443 vs 385 and the jump 428 vs 347)
         "ipopt.nlp_scaling_method": "none",
-        # AMD ordering: the KKT factorisation, IPOPT's main cost once the derivatives are compiled,
-        # ~25 % faster per iteration than MUMPS' automatic choice here
+        # AMD ordering: the KKT factorisation, IPOPT's main cost once the derivatives are compiled
+        # (~70 % of its CPU time), ~25 % faster per iteration than MUMPS' automatic choice here.
+        # The ordering changes the rounding and so IPOPT's path on this non-convex problem, and
+        # with it which local optimum a gait ends in: METIS is 37 % faster on 10 Hz card-stock (the
+        # same plan), but ends 10 Hz sandpaper in another gait (objective 0.7 % higher, swing 7 %
+        # higher) and 2 Hz sandpaper with 18x the slip; so the gait stage keeps AMD (the
+        # polish's choice is POLISH_IPOPT's)
         "ipopt.mumps_pivot_order": 0,
         "ipopt.print_level": 5 if verbose else 0,
         "ipopt.sb": "yes",
