@@ -35,11 +35,11 @@ import scipy.sparse as sp
 from hamr_cosim.paths import REPO_ROOT
 
 DERIVATIVE_CACHE = REPO_ROOT / "build" / "planner"
-# -O1: 7.7x the SX virtual machine's speed on the interval Hessian; -O0 compiles in 9 s but runs at
-# half that speed, -O2 compiles much longer for little more (measured on the interval element, see
-# benchmarks/bench_planner.py).  The interval Hessian alone takes most of the build (73 of ~90 s of
-# gcc's CPU time, README "Planning speed")
-COMPILE_FLAGS = ("-O1", "-fPIC")
+# -Og: the interval Hessian, which takes most of the build, compiles in 54 s of CPU against 73 s at
+# -O1 (its Jacobian 13 against 17 s) and runs as fast (510-550 µs per evaluation either way), with
+# the same values to the bit; -O1 is 7.7x the SX virtual machine's speed, -O0 compiles in 9 s but
+# runs at half that speed, -O2 compiles much longer for little more (README "Planning speed")
+COMPILE_FLAGS = ("-Og", "-fPIC")
 LINK_FLAGS = ("-shared",)
 
 
