@@ -11,6 +11,7 @@
 #include <stddef.h>
 #include <string.h>
 #include <time.h>
+#include <unistd.h>
 
 typedef int (*get_real_fn)(void *, const unsigned int *, size_t, double *);
 typedef int (*set_real_fn)(void *, const unsigned int *, size_t, const double *);
@@ -19,7 +20,7 @@ typedef int (*do_step_fn)(void *, double, double, int);
 
 /* the watch's operation codes (stepping.OUTPUTS ...) and word positions (supervisor.SLOT ...) */
 enum { OUTPUTS = 2, INPUTS = 3, STEP = 4 };
-enum { W_SLOT = 3, W_OPERATION = 4, W_CALLS = 5 };
+enum { W_COMMITTED = 0, W_CONSUMED = 1, W_STOP = 2, W_SLOT = 3, W_OPERATION = 4, W_CALLS = 5 };
 /* which call failed (KernelResult.call) */
 enum { CALL_GET = 1, CALL_SET = 2, CALL_SET_DERIVATIVES = 3, CALL_DO_STEP = 4, NOT_FINITE = 5 };
 
@@ -62,6 +63,8 @@ typedef struct {
     const long *rec_idx;
     double *row;      /* the recorded row of the step */
     long long *words; /* the supervisor's watch words, or NULL */
+    double *ring;     /* the supervisor's row ring (ring_rows x (1 + n_rec)), or NULL */
+    long ring_rows;
 } Kernel;
 
 typedef struct {
@@ -174,5 +177,32 @@ int kernel_step(Kernel *K, long k, double t, KernelResult *res) {
         if (st > 1) return fail(res, j, CALL_DO_STEP, st);
     }
     watch(K, -1, 0);
+    return 0;
+}
+
+/* supervisor._RingRows.append: the row into the ring (waiting while the supervisor is a ring
+ * behind), then the commit counter, released after the row's stores. */
+static void ring_append(Kernel *K, double t) {
+    long long n = __atomic_load_n(&K->words[W_COMMITTED], __ATOMIC_RELAXED);
+    while (n - __atomic_load_n(&K->words[W_CONSUMED], __ATOMIC_ACQUIRE) >= K->ring_rows) usleep(500);
+    double *slot = K->ring + (size_t)(n % K->ring_rows) * (size_t)(1 + K->n_rec);
+    slot[0] = t;
+    memcpy(slot + 1, K->row, sizeof(double) * (size_t)K->n_rec);
+    __atomic_store_n(&K->words[W_COMMITTED], n + 1, __ATOMIC_RELEASE);
+}
+
+/* The whole loop of stepping.step_loop for the steps k = 0 .. n_steps in the supervised worker:
+ * the stop word checked before each step, the exchange, the row into the ring, the doSteps.
+ * 0 when done, 1 on a failure (res, and *k_reached), 2 when asked to stop (*k_reached). */
+int kernel_run(Kernel *K, double t0, double h, long n_steps, long *k_reached, KernelResult *res) {
+    for (long k = 0; k <= n_steps; ++k) {
+        *k_reached = k;
+        if (__atomic_load_n(&K->words[W_STOP], __ATOMIC_RELAXED)) return 2;
+        double t = t0 + (double)k * h;
+        if (kernel_exchange(K, k, t, res)) return 1;
+        ring_append(K, t);
+        if (k == n_steps) break;
+        if (kernel_step(K, k, t, res)) return 1;
+    }
     return 0;
 }

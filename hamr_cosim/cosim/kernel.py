@@ -49,6 +49,7 @@ class KernelStruct(Structure):
         ("n_slots", c_long), ("slots", POINTER(KSlot)), ("step_order", POINTER(c_long)),
         ("y", POINTER(c_double)), ("y_prev", POINTER(c_double)), ("n_y", c_long), ("any_delayed", c_long),
         ("n_rec", c_long), ("rec_idx", POINTER(c_long)), ("row", POINTER(c_double)), ("words", POINTER(c_longlong)),
+        ("ring", POINTER(c_double)), ("ring_rows", c_long),
     ]
 
 
@@ -95,6 +96,9 @@ def _library():
             fn = getattr(lib, name)
             fn.argtypes = [POINTER(KernelStruct), c_long, c_double, POINTER(KernelResult)]
             fn.restype = c_int
+        lib.kernel_run.argtypes = [POINTER(KernelStruct), c_double, c_double, c_long, POINTER(c_long),
+                                   POINTER(KernelResult)]
+        lib.kernel_run.restype = c_int
     except (OSError, subprocess.CalledProcessError):
         lib = None
     _LIBRARY.append(lib)
@@ -109,7 +113,7 @@ class Kernel:
     """One trial's slots bound to the C step; `exchange(k, t)` and `step(k, t)` return None or
     (slot index, what failed, status)."""
 
-    def __init__(self, lib, slots, step_order, y, y_prev, rec_idx, words):
+    def __init__(self, lib, slots, step_order, y, y_prev, rec_idx, words, ring=None):
         self._lib, self._keep = lib, []
         keep = self._keep.append
         self.slots = slots
@@ -123,8 +127,11 @@ class Kernel:
         k = KernelStruct(n_slots=len(slots), slots=ks, step_order=_ptr(order, c_long), y=_ptr(y, c_double),
                          y_prev=_ptr(y_prev, c_double), n_y=len(y), any_delayed=int(any(s.any_delayed for s in slots)),
                          n_rec=len(rec_idx), rec_idx=_ptr(self._rec, c_long), row=_ptr(self.row, c_double),
-                         words=_ptr(words, c_longlong) if words is not None else None)
-        keep((ks, y, y_prev, words))
+                         words=_ptr(words, c_longlong) if words is not None else None,
+                         ring=_ptr(ring, c_double) if ring is not None else None,
+                         ring_rows=len(ring) if ring is not None else 0)
+        keep((ks, y, y_prev, words, ring))
+        self.has_ring = ring is not None and words is not None
         self._struct, self._slots_c = k, ks
         self._ref, self._result = ctypes.byref(k), KernelResult()
         self._result_ref = ctypes.byref(self._result)
@@ -165,7 +172,7 @@ class Kernel:
             ks.ext_slope = _ptr(s.ext_slope, c_double)
 
     @classmethod
-    def for_slots(cls, slots, step_order, y, y_prev, rec_idx, words=None) -> "Kernel | None":
+    def for_slots(cls, slots, step_order, y, y_prev, rec_idx, words=None, ring=None) -> "Kernel | None":
         """The kernel for these slots, or None where it does not apply."""
         from hamr_cosim.cosim.fmu import CoSim2
 
@@ -184,7 +191,10 @@ class Kernel:
         lib = _library()
         if lib is None:
             return None
-        return cls(lib, slots, step_order, y, y_prev, rec_idx, words)
+        if ring is not None and not (ring.dtype == np.float64 and ring.flags.c_contiguous
+                                     and ring.shape[1] == 1 + len(rec_idx)):
+            ring = None
+        return cls(lib, slots, step_order, y, y_prev, rec_idx, words, ring)
 
     def exchange(self, k: int, t: float):
         if self._lib.kernel_exchange(self._ref, k, t, self._result_ref):
@@ -197,6 +207,14 @@ class Kernel:
             r = self._result
             return r.slot, r.call, r.status
         return None
+
+    def run(self, t0: float, h: float, n_steps: int):
+        """Every step, rows into the ring, in one call: ("done" | "failed" | "stopped", the step
+        reached, what failed or None)."""
+        k = c_long(0)
+        code = self._lib.kernel_run(self._ref, t0, h, n_steps, ctypes.byref(k), self._result_ref)
+        r = self._result
+        return ("done", "failed", "stopped")[code], k.value, ((r.slot, r.call, r.status) if code == 1 else None)
 
     def step_walls(self) -> list[float]:
         return [self._slots_c[j].step_wall for j in range(len(self.slots))]

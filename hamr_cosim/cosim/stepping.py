@@ -210,10 +210,19 @@ def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path)
         stepping_at = [[s for s in step_order if j % s.role.ratio == 0] for j in range(period)]
 
         any_delayed = any(s.any_delayed for s in slots)
-        kernel = (Kernel.for_slots(slots, step_order, y, y_prev, rec_idx, getattr(watch, "words", None))
+        kernel = (Kernel.for_slots(slots, step_order, y, y_prev, rec_idx, getattr(watch, "words", None),
+                                   getattr(rows, "ring", None))
                   if spec.master.loop == "compiled" else None)
         outcome.loop = "compiled" if kernel is not None else "python"
         n_steps = sc.n_steps
+        if kernel is not None and kernel.has_ring:  # the supervised worker: the whole loop in C
+            status, k, failed = kernel.run(t0, H, n_steps)
+            t = t0 + k * H
+            if status == "stopped":
+                outcome.status = "interrupted"
+            elif status == "failed":
+                raise _kernel_failure(kernel, failed, t, y, slices)
+            n_steps = -1  # nothing left for the loop below
         for k in range(n_steps + 1):
             if watch.stop_requested():
                 outcome.status = "interrupted"
