@@ -166,10 +166,16 @@ def equations():
     q_prev = q_now - h_ms * x[n:2 * n]
     z_last = ca.SX.sym("z_last", n + n_c)  # the last step's solution (solver order), zero at first
     lam_last = z_last[[order.order.index(i) for i in range(n, n + n_c)]]
-    # predictor: constant velocity, and the loop forces of the last step (they change little from
-    # step to step; from zero Newton needed 2 % more iterations)
-    imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s, z_last], [
-        ca.vertcat(2 * q_now - q_prev, lam_last)[order.order],
+    # predictor: constant acceleration (from the last two steps' mean velocities; constant velocity
+    # at the first step: 8 % fewer Newton iterations and 20 % fewer Jacobians than constant
+    # velocity on the walking trot), and the loop forces of the last step (they change little
+    # from step to step; from zero Newton needed 2 % more iterations)
+    x_last = ca.SX.sym("x_last", 2 * n + 1)  # the state before the last step (zero before the first)
+    v_now, h_now, v_older, h_older = x[n:2 * n], x[2 * n], x_last[n:2 * n], x_last[2 * n]
+    accel = ca.if_else(h_older > 0, (v_now - v_older) / (0.5 * (h_now + h_older + 1e-30)), 0)
+    q_pred = q_now + h_ms * (v_now + accel * 0.5 * (h_now + h_ms))
+    imp_setup = ca.Function("imp_setup", [x, u_in, p, h_s, z_last, x_last], [
+        ca.vertcat(q_pred, lam_last)[order.order],
         ca.vertcat(q_prev, q_now, u_in, h_ms, p[:5], p[6 + 2 * n], p[7 + 2 * n:],
                    *previous_share(q_prev, q_now, u_in, h_ms)),
     ])

@@ -3,8 +3,9 @@
  * The FMU's CasADi-generated code provides, with x the discrete state, u the real inputs and p
  * the real parameters (declaration order):
  *   imp_x0(u, p) -> x0
- *   imp_setup(x, u, p, h, z_last) -> (z0, par)   predictor and the residual's parameters for a step h
- *                                            (z_last: the last step's solution, zero before the first)
+ *   imp_setup(x, u, p, h, z_last, x_last) -> (z0, par)   predictor and the residual's parameters for
+ *                                            a step h (z_last: the last step's solution, x_last the state
+ *                                            before it; zero before the first)
  *   imp_residual(z, par) -> r                the step's equations r(z) = 0
  *   imp_jacobian(z, par) -> dr/dz (dense)
  *   imp_finish(x, z, par) -> x_next
@@ -37,7 +38,7 @@
 
 typedef struct {
     double u[HAMR_N_INPUTS + 1], p[HAMR_N_PARAMS + 1], y[HAMR_N_OUTPUTS + 1];
-    double x[HAMR_DISCRETE_STATES], x_next[HAMR_DISCRETE_STATES];
+    double x[HAMR_DISCRETE_STATES], x_next[HAMR_DISCRETE_STATES], x_last[HAMR_DISCRETE_STATES];
     double z[HAMR_N_UNKNOWNS], z_try[HAMR_N_UNKNOWNS], dz[HAMR_N_UNKNOWNS], z_last[HAMR_N_UNKNOWNS];
     double r[HAMR_N_UNKNOWNS], r_try[HAMR_N_UNKNOWNS];
     double jac[HAMR_N_UNKNOWNS * HAMR_N_UNKNOWNS];
@@ -180,7 +181,7 @@ static int solve_step(ImplicitModel *m, double h) {
     m->stale = 1; /* a new step: a new Jacobian (one kept across steps cost more iterations and
                      in a replayed walk led Newton to a root that the next step could not leave) */
     {
-        const double *arg[] = {m->x, m->u, m->p, &h_arg, m->z_last};
+        const double *arg[] = {m->x, m->u, m->p, &h_arg, m->z_last, m->x_last};
         double *res[] = {m->z, m->par};
         if (hamr_casadi_eval(&m->setup_call, arg, res)) return -1;
     }
@@ -238,6 +239,7 @@ static int advance(ImplicitModel *m, double h, int depth) {
     double saved[HAMR_DISCRETE_STATES];
     memcpy(saved, m->x, sizeof saved);
     if (solve_step(m, h) == 0) {
+        memcpy(m->x_last, m->x, sizeof m->x);
         memcpy(m->x, m->x_next, sizeof m->x);
         return 0;
     }
