@@ -23,7 +23,7 @@ import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from hamr_cosim.gaits.heuristic import LIFT_AMPLITUDE_MM, SWING_AMPLITUDE_MM
+from hamr_cosim.gaits.heuristic import LIFT_AMPLITUDE_MM, SWING_AMPLITUDE_MM, actuator_travel_mm
 from hamr_cosim.paths import SCENARIO_DIR
 
 FREQUENCIES = (2, 10, 30)
@@ -176,7 +176,10 @@ def _equal_power(gait: Trial, heuristic: Trial, base: Path, out_dir: Path, itera
     if not (isinstance(target, float) and isinstance(p1, float) and target > 0 and p1 > 0):
         return None
     points = [(1.0, p1)]
-    scale = math.sqrt(target / p1)
+    # the amplitudes cannot pass the actuators' travel: a gait that draws more power than the
+    # heuristic at full travel is compared with the heuristic at full travel
+    largest = actuator_travel_mm() / max(SWING_AMPLITUDE_MM, LIFT_AMPLITUDE_MM)
+    scale = min(math.sqrt(target / p1), largest)
     trial = heuristic
     for k in range(iterations):
         name = f"{base.stem}-equal-power-{k}"
@@ -192,6 +195,9 @@ def _equal_power(gait: Trial, heuristic: Trial, base: Path, out_dir: Path, itera
         (s0, q0), (s1, q1) = points[-2], points[-1]
         slope = (math.log(q1) - math.log(q0)) / (math.log(s1) - math.log(s0)) if s1 != s0 else 2.0
         scale = math.exp(math.log(s1) + (math.log(target) - math.log(q1)) / (slope if slope > 0.1 else 2.0))
+        if s1 >= largest and scale >= largest:  # at full travel already
+            return trial
+        scale = min(scale, largest)
     return trial
 
 

@@ -33,6 +33,24 @@ def test_the_equal_power_heuristic_is_scaled_until_its_power_is_the_gaits(monkey
     assert "swing_amplitude_mm" in written and 'source = "heuristic"' in written
 
 
+def test_the_equal_power_search_stops_at_the_actuators_full_travel(monkeypatch, tmp_path):
+    """A gait drawing 10x the heuristic's power: the amplitudes would need 3.2x, past the actuators'
+    0.3 mm (the heuristic's swing is 0.175 mm: 1.71x at most); the search runs the heuristic at full
+    travel and stops there instead of asking for deflections the legs cannot make."""
+    runs = []
+
+    def fake_trial(path, run_dir, scale=1.0, reuse=False):
+        runs.append(scale)
+        return pt.Trial(path.stem, "ok", {"average_input_power_W": 1e-3 * scale**2}, None, scale)
+
+    monkeypatch.setattr(pt, "_trial", fake_trial)
+    gait = pt.Trial("gait", "ok", {"average_input_power_W": 1e-2})
+    heuristic = pt.Trial("heuristic", "ok", {"average_input_power_W": 1e-3})
+    trial = pt._equal_power(gait, heuristic, pt.SCENARIO_DIR / "heuristic-30hz-sandpaper.toml", tmp_path)
+    assert runs == [pytest.approx(0.3 / 0.175)]
+    assert trial.amplitude_scale == pytest.approx(0.3 / 0.175)
+
+
 def test_the_table_shows_both_velocities_the_ratios_and_a_failed_trial():
     gait = pt.Trial("gait-10hz-cardstock", "ok", {"mean_velocity_mm_per_cycle": 11.0, "heading_velocity_mm_per_cycle": 11.1,
                                                   "yaw_drift_deg": -0.5, "slip": 0.02, "slip_marker": 0.09,

@@ -56,3 +56,10 @@ def test_plan_csv_round_trips_and_rejects_bad_arrays(tmp_path, model):
         write_plan_csv(tmp_path / "x.csv", trot.times_s, trot.u, trot.leg_x, trot.leg_z, True, 0.01)
     with pytest.raises(ValueError, match="u \\(N, 8\\)"):
         write_plan_csv(tmp_path / "x.csv", trot.times_s, trot.u[:, :4], trot.leg_x, trot.leg_z, True, 0.1)
+
+
+@pytest.mark.parametrize("option", ["swing_amplitude_mm", "lift_amplitude_mm"])
+def test_amplitudes_past_the_actuators_travel_are_refused(model, option):
+    """+-0.3 mm (the URDF's actuator joint limits): beyond it the legs' loops cannot close."""
+    with pytest.raises(ValueError, match=f"{option} = 0.41 mm is outside the actuators' travel of 0..0.3 mm"):
+        heuristic_trot(10.0, model=model, **{option: 0.41})

@@ -144,6 +144,12 @@ def trot_deflections(times_s: np.ndarray, frequency_hz: float, swing_amplitude_m
     return out
 
 
+def actuator_travel_mm(model=None) -> float:
+    """How far an actuator may deflect either way (mm): the tightest limit of its prismatic joint."""
+    d = _model(model).description
+    return min(min(abs(d.joints[n].lower), abs(d.joints[n].upper)) for n in d.actuator_coordinates)
+
+
 def heuristic_trot(frequency_hz: float, knots_per_cycle: int = 30, cycles: int = 1, model=None,
                    swing_amplitude_mm: float = SWING_AMPLITUDE_MM, lift_amplitude_mm: float = LIFT_AMPLITUDE_MM,
                    phases=TROT_PHASES) -> HeuristicTrajectory:
@@ -153,6 +159,10 @@ def heuristic_trot(frequency_hz: float, knots_per_cycle: int = 30, cycles: int =
     if knots_per_cycle < 4:
         raise ValueError(f"knots_per_cycle must be at least 4, got {knots_per_cycle}")
     model = _model(model)
+    travel = actuator_travel_mm(model)
+    for name, value in (("swing_amplitude_mm", swing_amplitude_mm), ("lift_amplitude_mm", lift_amplitude_mm)):
+        if not 0 <= value <= travel:
+            raise ValueError(f"{name} = {value:g} mm is outside the actuators' travel of 0..{travel:g} mm")
     period = 1.0 / frequency_hz
     times = np.arange(knots_per_cycle * cycles) * period / knots_per_cycle
     deflections = trot_deflections(times, frequency_hz, swing_amplitude_mm, lift_amplitude_mm, phases, model)
