@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from hamr_cosim.metrics import normalised_slip
 from hamr_cosim.planner.contact import DIRECTIONS, FORCE_SCALE
 
 
@@ -73,9 +74,9 @@ def slip(model, q: np.ndarray, h: float, point: str = "feet") -> float:
     ("markers", what the paper measured), divided by the forward travel of the COM."""
     feet = np.asarray([np.asarray(model.kinematics.functions[point](qk))[0] for qk in q])  # (M, 4) world x
     com_x = com_trajectory(model, q)[:, 0]
-    backward = -np.minimum(np.diff(feet, axis=0), 0.0).sum(axis=0)
-    forward = com_x[-1] - com_x[0]
-    return float(backward.mean() / forward) if forward > 0 else float("inf")
+    # the trials' own eq. 23 (metrics.normalised_slip): one implementation; NaN where the COM
+    # does not advance (undefined)
+    return normalised_slip(np.arange(len(q), dtype=float), feet, com_x)
 
 
 def com_trajectory(model, q: np.ndarray) -> np.ndarray:
