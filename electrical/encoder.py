@@ -8,8 +8,7 @@ import tempfile
 from pathlib import Path
 
 from hamr_cosim.fmu import FmuSpec, Variable, ports, vector
-from hamr_cosim.fmu.units import conversion_factor
-from hamr_cosim.model import load_model
+from hamr_cosim.model import load_description, load_model
 from hamr_cosim.planner.legtable import leg_table, write_leg_table
 from hamr_cosim.paths import REPO_ROOT
 
@@ -22,7 +21,7 @@ def _table_csv() -> bytes:
 
 
 def fmu_spec() -> FmuSpec:
-    neutral = load_model().description.neutral_voltage
+    neutral = load_description().neutral_voltage
     variables = [
         *vector("u_sig", 8, "input", "V", neutral, "voltage before the shunt", ports.ACTUATORS),
         *vector("u_act", 8, "input", "V", neutral, "voltage after the shunt", ports.ACTUATORS),

@@ -68,7 +68,7 @@ def contact_forces(kin, q2, v, p_contact):
     return f_n, ca.vec(f_t), delta
 
 
-_MODEL = load_model()
+_MODEL = load_model()  # built once: the step's equations and the FMU's variables both read it
 # The robot as built may differ from the model the planner and the controller use (the paper's
 # manufacturing imperfections): its actuators' force constants C0 (Fs = orientation C0 (Vb - 2 u))
 # and flexure stiffnesses are FMU parameters, nominally the model's.  The model is linear in both,
@@ -108,7 +108,7 @@ def _as_built_rows(model, q0, q1, q2, u, h, built):
 def equations():
     """The CasADi functions of hamr_implicit_model.c (x = [q, v], one variational step in
     z = (q2, lambda), in the solver's bordered block order) and that order."""
-    model = load_model()
+    model = _MODEL
     kin, var = model.kinematics, model.variational
     n = kin.n_q
     n_c = kin.n_constraints
@@ -221,7 +221,7 @@ def equations():
 
 def variables() -> list[Variable]:
     labels_act = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
-    neutral = load_model().description.neutral_voltage
+    neutral = _MODEL.description.neutral_voltage
     out = [*vector("u_act", 8, "input", "V", neutral, "actuator voltage (eq. 3 force source)", labels_act)]
     scalar = lambda name, unit, text: Variable(name, "output", unit, description=text)  # noqa: E731
     out += [scalar(f"chassis_{a}", "mm", f"chassis frame origin {a}, world") for a in "xyz"]
@@ -242,7 +242,7 @@ def variables() -> list[Variable]:
     out += vector("contact_fy", 4, "output", "N", description="friction force on the foot, world y", labels=LEGS)
     out.append(scalar("constraint_residual", "mm", "max |c(q)| of the loop-closure constraints"))
     out.append(scalar("energy", "N.mm", "kinetic + gravity + spring + contact energy"))
-    contact = load_model().description.sidecar.contact
+    contact = _MODEL.description.sidecar.contact
     for name, (key, unit, text) in CONTACT_PARAMETERS.items():
         if key is None:
             value = contact.mu.cardstock
@@ -254,7 +254,7 @@ def variables() -> list[Variable]:
     # The initial state as parameters (FMI 2 has no other way to start a discrete CS model in a
     # given state): a plan's first knot, to replay its inputs open loop (hamr_cosim.cosim.replay).
     # start_q must close the loops (c(q) = 0); the mixed units of q (mm, rad) are "1" here.
-    model = load_model()
+    model = _MODEL
     names = list(model.description.index)
     out += vector("start_q", len(names), "parameter", "1", [float(v) for v in model.statics.standing_equilibrium.q],
                   "initial configuration, model units (mm, rad; default: the standing equilibrium)", names)

@@ -8,11 +8,11 @@ import numpy as np
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
 from hamr_cosim.fmu.ports import ACTUATORS
-from hamr_cosim.model import load_model
+from hamr_cosim.model import load_description, load_model
 
 HERE = Path(__file__).resolve().parent
 LEGS = ["FL", "RL", "FR", "RR"]
-DRIVE_RANGE = load_model().description.drive_range
+DRIVE_RANGE = load_description().drive_range
 
 
 def feedback_directions() -> list[float]:

@@ -198,12 +198,15 @@ class CoSim2(RunningFMU):
         self._callbacks = cb
         return cb
 
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
+    def _new_fmu(self):
         from fmpy.fmi2 import FMU2Slave
 
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
-        self.fmu.instantiate(callbacks=self._callbacks_into_log())
+        return FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                         modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        self.fmu = self._new_fmu()
+        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
         self.fmu.setupExperiment(startTime=start_time)
         self.set_start_values(parameters)
         self.fmu.enterInitializationMode()
@@ -236,11 +239,14 @@ class CoSim2(RunningFMU):
 
 
 class CoSim3(RunningFMU):
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
+    def _new_fmu(self):
         from fmpy.fmi3 import FMU3Slave
 
-        self.fmu = FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+        return FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+                         modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
+
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        self.fmu = self._new_fmu()
         self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.log.add(status, msg))
         self.set_start_values(parameters)
         self.fmu.enterInitializationMode(startTime=start_time)
@@ -292,6 +298,10 @@ class _ModelExchange:
         self.solver = None
         self.next_event = math.inf
         self._restart = True  # the solution may jump: CVODE must start afresh at the next step
+
+    def instantiate(self, start_time: float, parameters, inputs) -> None:
+        super().instantiate(start_time, parameters, inputs)  # the version's CS sequence, on the ME model
+        self._initialised(start_time)
 
     def _initialised(self, start_time: float) -> None:
         """After exitInitializationMode: the FMU is in event mode (FMI 2 and 3 alike)."""
@@ -382,18 +392,11 @@ class _ModelExchange:
 
 
 class ModelExchange2(_ModelExchange, CoSim2):
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
+    def _new_fmu(self):
         from fmpy.fmi2 import FMU2Model
 
-        self.fmu = FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-        self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
-        self.fmu.setupExperiment(startTime=start_time)
-        self.set_start_values(parameters)
-        self.fmu.enterInitializationMode()
-        self.set_start_values(inputs)
-        self.fmu.exitInitializationMode()
-        self._initialised(start_time)
+        return FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+                         modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
 
     def _discrete_update(self):
         return self.fmu.newDiscreteStates()
@@ -403,17 +406,11 @@ class ModelExchange2(_ModelExchange, CoSim2):
 
 
 class ModelExchange3(_ModelExchange, CoSim3):
-    def instantiate(self, start_time: float, parameters, inputs) -> None:
+    def _new_fmu(self):
         from fmpy.fmi3 import FMU3Model
 
-        self.fmu = FMU3Model(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
-                             modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-        self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.log.add(status, msg))
-        self.set_start_values(parameters)
-        self.fmu.enterInitializationMode(startTime=start_time)
-        self.set_start_values(inputs)
-        self.fmu.exitInitializationMode()
-        self._initialised(start_time)
+        return FMU3Model(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+                         modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
 
     def _discrete_update(self):
         return self.fmu.updateDiscreteStates()

@@ -47,7 +47,8 @@ def bordered_order(jacobian: ca.Sparsity, border: list[int]) -> BorderedOrder:
     rows, cols = jacobian.get_triplet()
     pattern = csr_matrix((np.ones(len(rows)), (rows, cols)), shape=(n, n))
     pattern = pattern + pattern.T
-    inner = [i for i in range(n) if i not in set(border)]
+    bordering = set(border)
+    inner = [i for i in range(n) if i not in bordering]
     count, labels = connected_components(pattern[inner][:, inner], directed=False)
     blocks = [[inner[i] for i in np.flatnonzero(labels == c)] for c in range(count)]
     sizes = sorted({len(b) for b in blocks})
