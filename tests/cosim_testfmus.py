@@ -679,6 +679,25 @@ def piezo_si_fmu(out_dir: Path, model_id="piezo_si") -> Path:
     )
 
 
+# the toy loop's signal flow (toy_loop_toml; scenarios that vary the loop's other keys reuse it)
+TOY_LOOP_CONNECTIONS = '''[[connections]]
+from = "controller.u_sig"
+to = "piezo_drive.u_sig"
+[[connections]]
+from = "piezo_drive.u_act"
+to = "mechanics.u_act"
+[[connections]]
+from = "mechanics.tip_velocity"
+to = "piezo_drive.tip_velocity"
+[[connections]]
+from = "mechanics.leg_x"
+to = "mocap.leg_x"
+[[connections]]
+from = "mocap.mocap_leg_x"
+to = "controller.leg_est_x"
+'''
+
+
 def toy_loop_toml(fmus: dict, *, circuit: str = "circuit", cycles: float = 5, extra: str = "", name: str = "toy",
                   circuit_lines: str = "") -> str:
     """The toy HAMR loop: controller -> circuit -> mechanics -> (tip velocity back to the circuit),
@@ -698,22 +717,7 @@ fmu = "{fmus['mechanics']}"
 [fmus.mocap]
 fmu = "{fmus['mocap']}"
 step = 0.002
-[[connections]]
-from = "controller.u_sig"
-to = "piezo_drive.u_sig"
-[[connections]]
-from = "piezo_drive.u_act"
-to = "mechanics.u_act"
-[[connections]]
-from = "mechanics.tip_velocity"
-to = "piezo_drive.tip_velocity"
-[[connections]]
-from = "mechanics.leg_x"
-to = "mocap.leg_x"
-[[connections]]
-from = "mocap.mocap_leg_x"
-to = "controller.leg_est_x"
-{extra}
+{TOY_LOOP_CONNECTIONS}{extra}
 '''
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from cosim_testfmus import Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
+from cosim_testfmus import TOY_LOOP_CONNECTIONS, Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
 from lxml import etree
 
 from hamr_cosim.cosim import read_results, run_scenario
@@ -245,22 +245,7 @@ fmu = "{test_fmus['mechanics']}"
 parameters = {{ mu = 0.29 }}
 [fmus.mocap]
 fmu = "{test_fmus['mocap']}"
-[[connections]]
-from = "controller.u_sig"
-to = "piezo_drive.u_sig"
-[[connections]]
-from = "piezo_drive.u_act"
-to = "mechanics.u_act"
-[[connections]]
-from = "mechanics.tip_velocity"
-to = "piezo_drive.tip_velocity"
-[[connections]]
-from = "mechanics.leg_x"
-to = "mocap.leg_x"
-[[connections]]
-from = "mocap.mocap_leg_x"
-to = "controller.leg_est_x"
-''')
+{TOY_LOOP_CONNECTIONS}''')
     ssp = export_ssp(scenario, tmp_path / "loop.ssp")
     theirs = simulate_ssp(str(ssp), stop_time=0.2, step_size=0.0004, parameter_set=read_ssv(str(ssp), resource=SSV_NAME))
     assert run_scenario(scenario, tmp_path / "o", isolation="none").status == "ok"
