@@ -38,7 +38,10 @@ DEFAULT_SCENARIO = "scenarios/trot_10hz_cardstock_heuristic.toml"
 _TRIAL = """
 import json, sys
 from pathlib import Path
-from hamr_cosim.cosim import run_scenario
+try:
+    from hamr_cosim.trial import run_scenario
+except ImportError:  # the baseline tree: the master recorded by itself
+    from hamr_cosim.cosim import run_scenario
 r = run_scenario(Path(sys.argv[2]), Path(sys.argv[3]), isolation=sys.argv[4])
 if r.status != "ok":
     raise SystemExit(f"run failed: {r.failure}")

@@ -1,5 +1,5 @@
 """Leaks across trials in one process: OS threads and resident memory after each of N short
-trials run back to back with `hamr_cosim.cosim.run_scenario` (as a batch, a sweep or the paper's
+trials run back to back with `hamr_cosim.trial.run_scenario` (as a batch, a sweep or the paper's
 comparison does), and the fitted growth per trial.
 
     .venv/bin/python benchmarks/bench_leaks.py [--trials N] [--cycles C] [--scenario PATH] [--live URL] [--json]
@@ -58,7 +58,7 @@ def short_scenario(tmp: Path, cycles: float, source: Path | None = None) -> Path
 
 def measure(scenario: Path, trials: int, out_root: Path, live: bool | str = False, echo=print) -> list[dict]:
     """Run the scenario `trials` times in this process; one row per trial."""
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
 
     rows = []
     for k in range(1, trials + 1):

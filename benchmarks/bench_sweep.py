@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / "benchmarks"))
 SERIAL = """
 import sys, time
 from pathlib import Path
-from hamr_cosim.cosim import run_scenario
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.sweep import expand, sweep_spec
 t0 = time.perf_counter()
 spec = sweep_spec(sys.argv[1], sets=[sys.argv[2]] + ([sys.argv[4]] if len(sys.argv) > 4 else []))

@@ -11,7 +11,7 @@ as it will for the real mechanics FMU. The toy FMUs are far faster than the real
 ratio measured here is an upper bound of the logging's share.
 
 Modes:
-  off      no recording at all (TrialRecording replaced by a no-op)
+  off      no recording at all (the master without observers: run_cosimulation)
   scalars  signals/<role>/<variable> only (what the master recorded before hamr_cosim.viz)
   full     everything hamr_cosim.viz records (the default of `hamr-cosim run`)
 Prints medians over N repeats and the process CPU time (user + system, all threads: Rerun
@@ -38,31 +38,16 @@ from bench_cosim import default_scenario  # noqa: E402 - the benchmarks share th
 TOY_RECORD = '[output]\nrecord = ["mechanics.tip_deflection", "mechanics.com_z"]\n'
 
 
-class _Off:
-    def __init__(self, *a, **k):
-        self.live_error = None
-
-    def send(self, t, values):
-        pass
-
-    def status(self, t, text, error):
-        pass
-
-    def close(self):
-        pass
-
-
-def _factory(mode: str, pose_hz: float):
-    from hamr_cosim.viz.recorder import TrialRecorder, VizOptions
+def _run(mode: str, pose_hz: float, scenario: Path, out: Path):
+    """One trial: no recording at all (the master alone), the signals only, or the full recording."""
+    from hamr_cosim.cosim import run_cosimulation
+    from hamr_cosim.trial import run_scenario
+    from hamr_cosim.viz.recorder import VizOptions
 
     if mode == "off":
-        return _Off
-
-    def make(path, name, columns, live=False):
-        opts = VizOptions(pose_rate_hz=pose_hz) if mode == "full" else VizOptions(pose_rate_hz=0, grouped=False)
-        return TrialRecorder(path, name, columns, live, options=opts)
-
-    return make
+        return run_cosimulation(scenario, out)
+    opts = VizOptions(pose_rate_hz=pose_hz) if mode == "full" else VizOptions(pose_rate_hz=0, grouped=False)
+    return run_scenario(scenario, out, viz=opts)
 
 
 def main() -> None:
@@ -72,32 +57,23 @@ def main() -> None:
     parser.add_argument("--pose-hz", type=float, default=200.0)
     args = parser.parse_args()
 
-    import hamr_cosim.cosim.master as master
-    from hamr_cosim.cosim import run_scenario
-
-    original = master.TrialRecording
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         scenario = args.scenario or default_scenario(tmp, TOY_RECORD)
         # warm-up: imports, model build, FMU unpacking caches
-        master.TrialRecording = _factory("full", args.pose_hz)
-        run_scenario(scenario, tmp / "warm")
+        _run("full", args.pose_hz, scenario, tmp / "warm")
         rows = {}
-        try:
-            for i in range(args.repeats):
-                for mode in ("off", "scalars", "full"):  # interleaved: the machine is shared
-                    master.TrialRecording = _factory(mode, args.pose_hz)
-                    t0, c0 = time.perf_counter(), os.times()
-                    r = run_scenario(scenario, tmp / f"{mode}{i}")
-                    total, c1 = time.perf_counter() - t0, os.times()
-                    cpu = c1.user - c0.user + c1.system - c0.system
-                    if r.status != "ok":
-                        raise SystemExit(f"run failed: {r.failure}")
-                    rows.setdefault(mode, []).append((r.sim_time / r.wall_time, r.wall_time, total))
-                    rrd = tmp / f"{mode}{i}" / "trial.rrd"
-                    rows[mode][-1] += (rrd.stat().st_size if rrd.exists() else 0, cpu)
-        finally:
-            master.TrialRecording = original
+        for i in range(args.repeats):
+            for mode in ("off", "scalars", "full"):  # interleaved: the machine is shared
+                t0, c0 = time.perf_counter(), os.times()
+                r = _run(mode, args.pose_hz, scenario, tmp / f"{mode}{i}")
+                total, c1 = time.perf_counter() - t0, os.times()
+                cpu = c1.user - c0.user + c1.system - c0.system
+                if r.status != "ok":
+                    raise SystemExit(f"run failed: {r.failure}")
+                rows.setdefault(mode, []).append((r.sim_time / r.wall_time, r.wall_time, total))
+                rrd = tmp / f"{mode}{i}" / "trial.rrd"
+                rows[mode][-1] += (rrd.stat().st_size if rrd.exists() else 0, cpu)
         print(f"scenario: {scenario}")
         print(f"3-D pose rate: {args.pose_hz:g} Hz; medians of {args.repeats} repeats")
         print(f"load average (1 min): {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores (the machine is shared)")

@@ -192,7 +192,7 @@ def run_command(
         stop.check()
         from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-        from hamr_cosim.cosim import run_scenario
+        from hamr_cosim.trial import run_scenario
 
         # The bar starts with the first simulated step, so a bad scenario prints only its error.
         bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), TextColumn("{task.fields[sim]}"),
@@ -209,13 +209,14 @@ def run_command(
                 bar.start()
             bar.update(task, completed=t / duration, sim=f"t = {t:.3f} / {duration:g} s")
 
-        try:
-            import os
+        from hamr_cosim.viz.recorder import VizOptions
 
-            if pose_hz is not None:  # read by hamr_cosim.viz.recorder.VizOptions.from_env
-                os.environ["HAMR_COSIM_VIZ_POSE_HZ"] = str(pose_hz)
-            if plan_ghost is not None:
-                os.environ["HAMR_COSIM_VIZ_PLAN"] = str(plan_ghost.resolve())
+        viz = VizOptions()
+        if pose_hz is not None:
+            viz.pose_rate_hz = pose_hz
+        if plan_ghost is not None:
+            viz.plan_json = plan_ghost.resolve()
+        try:
             if connect and (bind is not None or port is not None):
                 typer.echo("error: --bind and --port are for the viewer hamr-cosim starts; --connect streams to one "
                            "already running (its address is its own)", err=True)
@@ -227,7 +228,7 @@ def run_command(
             else:
                 live = False
             with _scenario_errors_exit_2():
-                result = run_scenario(scenario, out, live=live, progress=progress)
+                result = run_scenario(scenario, out, live=live, viz=viz, progress=progress)
         finally:
             bar.stop()
     m = result.metrics

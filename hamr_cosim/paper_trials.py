@@ -135,7 +135,7 @@ def _reusable(run_dir: Path, key: dict) -> dict | None:
 
 def _trial(path: Path, run_dir: Path, scale: float = 1.0, reuse: bool = False) -> Trial:
     from hamr_cosim import stop
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
 
     run_dir = Path(run_dir)
     try:

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
-from hamr_cosim.cosim import read_results, run_scenario
+from hamr_cosim.cosim import read_results
+from hamr_cosim.trial import run_scenario
 
 CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
 H = 0.0004  # the toy loop's master step

@@ -6,7 +6,7 @@ import json
 import pytest
 from cosim_testfmus import write
 
-from hamr_cosim.cosim import run_scenario
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.paths import SCENARIO_DIR
 from hamr_cosim.planner.plan import Plan
 

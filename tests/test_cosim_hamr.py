@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from cosim_testfmus import piezo_si_fmu, write
 
-from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
+from hamr_cosim.cosim import read_results, validate_scenario
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.cosim.compare import compare_runs
 from hamr_cosim.paths import REPO_ROOT, SCENARIO_DIR
 

@@ -9,7 +9,8 @@ import pytest
 from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 from test_cosim_master import chain_toml
 
-from hamr_cosim.cosim import read_results, run_scenario
+from hamr_cosim.cosim import read_results
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.paths import SCENARIO_DIR
 
 

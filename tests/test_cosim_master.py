@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
-from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
+from hamr_cosim.cosim import read_results, validate_scenario
+from hamr_cosim.trial import run_scenario
 
 
 def chain_toml(fmus, *, source="ramp", first="gain", second="gain", delay=False, duration=0.01, extra=""):

@@ -9,7 +9,8 @@ import pytest
 from cosim_testfmus import Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
 from scipy.integrate import solve_ivp
 
-from hamr_cosim.cosim import read_results, run_scenario
+from hamr_cosim.cosim import read_results
+from hamr_cosim.trial import run_scenario
 
 MU, X0, T_END = 1.0, (2.0, 0.0), 10.0
 

@@ -6,7 +6,8 @@ import types
 import pytest
 from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
-from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
+from hamr_cosim.cosim import read_results, validate_scenario
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.scenario import ScenarioError
 from hamr_cosim.scenario import loader
 

@@ -164,7 +164,7 @@ def test_the_cli_exports_a_run_folder(tmp_path, scenario_csv):
 
 
 def test_a_run_asked_for_csv_writes_it_beside_the_parquet(test_fmus, tmp_path):
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
 
     sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=2, extra="[output]\ncsv = true\nmantissa_bits = 52"))
     r = run_scenario(sc, tmp_path / "o")
@@ -183,7 +183,8 @@ def test_a_run_asked_for_csv_writes_it_beside_the_parquet(test_fmus, tmp_path):
 def test_the_metrics_do_not_depend_on_how_the_rows_are_flushed(test_fmus, tmp_path, monkeypatch):
     """The master flushes every flush_s of simulated time and also every 0.5 s of wall time, so a
     slow run writes smaller blocks; its metrics (sums over the rows) must be the same to the bit."""
-    from hamr_cosim.cosim import master, run_scenario
+    from hamr_cosim.cosim import master
+    from hamr_cosim.trial import run_scenario
 
     steady = run_scenario(write(tmp_path / "a.toml", toy_loop_toml(test_fmus, cycles=40)), tmp_path / "a", isolation="none")
     monkeypatch.setattr(master._TrialSink, "FLUSH_WALL_S", 0.0)  # a flush at every 64th row as well

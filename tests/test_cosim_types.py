@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 from cosim_testfmus import Var, build_test_fmu, write
 
-from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
+from hamr_cosim.cosim import read_results, validate_scenario
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.scenario import ScenarioError
 
 H = 0.01

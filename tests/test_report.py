@@ -39,7 +39,7 @@ def _sweep(path: Path, rows: list[dict], metadata: dict | None = None) -> Path:
 
 @pytest.fixture(scope="module")
 def inputs(built_fmus, test_fmus, tmp_path_factory):
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
 
     tmp = tmp_path_factory.mktemp("report")
     runs = {}

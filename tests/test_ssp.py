@@ -17,7 +17,8 @@ import pytest
 from cosim_testfmus import TOY_LOOP_CONNECTIONS, Var, build_test_fmu, test_fmus, write  # noqa: F401 - fixture
 from lxml import etree
 
-from hamr_cosim.cosim import read_results, run_scenario
+from hamr_cosim.cosim import read_results
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.paths import REPO_ROOT
 from hamr_cosim.scenario import ScenarioError, load_scenario
 from hamr_cosim.ssp import SCENARIO_ANNOTATION, export_ssp, load_ssp

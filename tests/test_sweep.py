@@ -16,7 +16,7 @@ import pyarrow as pa
 import pytest
 from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
-from hamr_cosim.cosim import run_scenario
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.scenario import ScenarioError
 from hamr_cosim.sweep import expand, read_table, run_sweep, sweep_spec, write_scenario_with
 from hamr_cosim.sweep.table import FIXED_COLUMNS

@@ -33,7 +33,7 @@ def _run(args, **kw):
 def two_runs(test_fmus, tmp_path_factory):
     tmp = tmp_path_factory.mktemp("viz_cli")
     sc = write(tmp / "toy.toml", toy_loop_toml(test_fmus, cycles=1, name="toy"))
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
 
     for run in ("a", "b"):
         assert run_scenario(sc, tmp / "runs" / run).status == "ok"

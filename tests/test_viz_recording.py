@@ -241,7 +241,7 @@ def test_pose_rate_is_configurable_and_zero_turns_the_3d_off(trial, tmp_path):
 
 
 def test_master_run_records_scenario_metrics_and_blueprint(test_fmus, tmp_path):
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
 
     sc = write(tmp_path / "toy.toml", toy_loop_toml(test_fmus, cycles=2))
     result = run_scenario(sc, tmp_path / "out")

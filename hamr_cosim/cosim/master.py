@@ -37,13 +37,13 @@ import tempfile
 import time as wallclock
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Sequence
 
 import numpy as np
 
 from hamr_cosim import stop
 from hamr_cosim.cosim.fmitypes import is_float
-from hamr_cosim.cosim.recording import TrialRecording
+from hamr_cosim.cosim.observer import Observers, TrialEnd, TrialObserver, TrialStart
 from hamr_cosim.cosim.results import Results, ResultsWriter, export_csv
 from hamr_cosim.cosim.runfolder import run_owner, settle_killed, write_metrics_json
 from hamr_cosim.cosim.stepping import Layout, RunFailure, Watch, step_loop  # noqa: F401 - RunFailure re-exported
@@ -83,11 +83,12 @@ def settle_run_folder(sc: LoadedScenario, out_dir: str | Path | None = None) -> 
     return settle_killed(out / sc.spec.output.metrics, out / sc.spec.output.results)
 
 
-def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: bool = False,
-                 progress: Callable[[float, float], None] | None = None, isolation: str | None = None) -> RunResult:
-    """Run a scenario file and write metrics.json, the results (Parquet) and trial.rrd into out_dir
-    (default runs/<scenario name>). Raises ScenarioError before anything runs for a bad scenario,
-    `stop.Interrupted` for a stop request before the trial starts."""
+def run_cosimulation(path: str | Path, out_dir: str | Path | None = None, *, observers: Sequence[TrialObserver] = (),
+                     progress: Callable[[float, float], None] | None = None, isolation: str | None = None) -> RunResult:
+    """Run a scenario file and write metrics.json and the results (Parquet) into out_dir (default
+    runs/<scenario name>), showing the trial to each observer (`cosim/observer.py`; the Rerun
+    recording is one: `hamr_cosim.trial.run_scenario` adds it). Raises ScenarioError before anything
+    runs for a bad scenario, `stop.Interrupted` for a stop request before the trial starts."""
     with stop.stop_signals():
         sc = load_scenario(path)
         build_system(sc, plan_file=None)  # every check first: a bad scenario leaves nothing behind
@@ -105,7 +106,7 @@ def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: b
             raise
         system = build_system(sc, plan_file)
         stop.check()
-        result = Master(system, out, live=live, progress=progress, isolation=isolation).run()
+        result = Master(system, out, observers=observers, progress=progress, isolation=isolation).run()
     if killed is not None:
         result.notes.insert(0, f"the previous run in {out} had been killed ({killed['rows']} rows kept); this run replaced it")
     return result
@@ -193,17 +194,17 @@ class _Batch:
 class _TrialSink:
     """Where the rows go in the master's process: the results file (handed to the OS every
     `flush_rows` rows and at least every FLUSH_WALL_S of wall time, so a kill -9 loses at most
-    that), the recording (the same rows, in blocks of at least `flush_rows`: the flushes a slow
-    trial makes by the wall clock would otherwise each be a chunk per entity) and the trial's
+    that), the observers (the same rows, in blocks of at least `flush_rows`: the flushes a slow
+    trial makes by the wall clock would otherwise each be a Rerun chunk per entity) and the trial's
     metrics (the rows that reached the file, at full precision: nothing is read back).  A write that fails (a full disk) is kept as
     `error` and stops the trial; nothing after it is written."""
 
     FLUSH_WALL_S = 0.5
     METRICS_ROWS = 4096  # the metrics take the blocks this many rows at a time: their cost is per call
 
-    def __init__(self, writer: ResultsWriter, recording: TrialRecording, flush_rows: int, on_flush=None,
+    def __init__(self, writer: ResultsWriter, observers: Observers, flush_rows: int, on_flush=None,
                  metrics: TrialMetrics | None = None, units: dict | None = None):
-        self.writer, self.recording, self.on_flush = writer, recording, on_flush
+        self.writer, self.observers, self.on_flush = writer, observers, on_flush
         self.metrics, self.units = metrics, units or {}
         self._for_recording, self._for_metrics = _Batch(flush_rows), _Batch(self.METRICS_ROWS)
         self.metrics_error: Exception | None = None
@@ -260,7 +261,7 @@ class _TrialSink:
 
 
     def _record(self, rows: np.ndarray) -> None:
-        self.recording.send(rows[:, 0], rows[:, 1:])
+        self.observers.rows(rows[:, 0], rows[:, 1:])
 
     def _measure(self, rows: np.ndarray) -> None:
         if self.metrics is None:
@@ -271,7 +272,7 @@ class _TrialSink:
             self.metrics_error, self.metrics = err, None
 
     def finish(self) -> None:
-        """The rows written and still gathered, to the recording and the metrics (the trial's end)."""
+        """The rows written and still gathered, to the observers and the metrics (the trial's end)."""
         for take, consume in ((self._for_recording.take, self._record), (self._for_metrics.take, self._measure)):
             rows = take()
             if rows is not None:
@@ -279,9 +280,10 @@ class _TrialSink:
 
 
 class Master:
-    def __init__(self, system: System, out_dir: Path, *, live: bool = False,
+    def __init__(self, system: System, out_dir: Path, *, observers: Sequence[TrialObserver] = (),
                  progress: Callable[[float, float], None] | None = None, isolation: str | None = None):
-        self.system, self.out, self.live, self.progress = system, Path(out_dir), live, progress
+        self.system, self.out, self.progress = system, Path(out_dir), progress
+        self.observers = Observers(list(observers))
         self.sc = system.scenario
         self.isolation = isolation or self.sc.spec.master.isolation  # "process" (supervised) or "none"
 
@@ -292,8 +294,7 @@ class Master:
     def _run(self) -> RunResult:
         sysm, spec = self.system, self.sc.spec
         layout = Layout.of(sysm)
-        files = {"results": self.out / spec.output.results, "rrd": self.out / spec.output.rrd,
-                 "metrics": self.out / spec.output.metrics}
+        files = {"results": self.out / spec.output.results, "metrics": self.out / spec.output.metrics}
         write_metrics_json(files["metrics"], {"status": "running", "scenario": spec.name, "file": str(self.sc.file),
                                               **run_owner()}, reserve=True)
         t0, duration = spec.master.start_time, self.sc.duration
@@ -301,14 +302,14 @@ class Master:
         exact = {f"{r}.{v}" for r, v in sysm.recorded if not is_float(sysm.roles[r].fmi_major, sysm.roles[r].variables[v].type)}
         writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], units,
                                mantissa_bits=spec.output.mantissa_bits, exact=exact)
-        recording = TrialRecording(files["rrd"], spec.name, sysm.recorded, live=self.live)
+        self.observers.start(TrialStart(spec.name, self.out, self.sc, list(sysm.recorded), units, sysm.plan_file))
 
         def on_flush(t: float) -> None:
             if self.progress is not None:
                 self.progress(t - t0, duration)
 
         trial = TrialMetrics(self.sc)
-        sink = _TrialSink(writer, recording, max(1, round(spec.output.flush_s / spec.master.step)), on_flush,
+        sink = _TrialSink(writer, self.observers, max(1, round(spec.output.flush_s / spec.master.step)), on_flush,
                           trial, units)
         wall0 = wallclock.perf_counter()
         workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
@@ -362,8 +363,10 @@ class Master:
         text = "run completed" if status == "ok" else str(failure["message"])
         if failure and failure.get("fmu"):
             text = f"FMU '{failure['fmu']}' failed at t = {failure['time']:.6g} s: {failure['message']}"
-        recording.status(sim_end, text, error=status != "ok")
-        recording.close(metrics, timeout_s=5.0 if sink.error is not None else 120.0)  # a full disk: do not wait long
+        full_disk = sink.error is not None
+        self.observers.finish(TrialEnd(status, text, sim_end, metrics, hurry=full_disk),
+                              timeout_s=5.0 if full_disk else 120.0)  # a full disk: do not wait long
+        files.update(self.observers.files())
         doc = {
             "status": status,
             "scenario": spec.name,
@@ -376,15 +379,14 @@ class Master:
             "rows": writer.rows_written,
             "isolation": self.isolation,
             "loop": outcome.loop,
-            "live_viewer": None if not self.live else (recording.live_error or "streamed"),
+            **self.observers.summary(),
             "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step,
                          "step_wall_s": outcome.step_wall.get(n, 0.0)}
                      for n, r in sysm.roles.items()},
             "metrics": metrics,
             "notes": notes,
         }
-        if recording.error is not None:
-            notes.append(f"{files['rrd'].name}: {recording.error}")
+        notes += self.observers.notes()
         doc["notes"] = notes
         try:
             write_metrics_json(files["metrics"], doc)

@@ -105,6 +105,7 @@ class System:
     order: list[str]  # exchange order: upstream of every direct-feedthrough path first
     recorded: list[tuple[str, str]]  # (role, output) columns of the results
     notes: list[str] = field(default_factory=list)  # what the run does differently from what was asked, and why
+    plan_file: Path | None = None  # the plan CSV handed to the controller (None at validate time)
 
 
 def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
@@ -178,7 +179,7 @@ def build_system(sc: LoadedScenario, plan_file: Path | None = None) -> System:
     order = _exchange_order(file, roles, links)
     recorded = _recorded(sc, roles, links)
     _check_results_buffer(sc, len(recorded))
-    return System(sc, roles, links, order, recorded, notes)
+    return System(sc, roles, links, order, recorded, notes, plan_file)
 
 
 def _check_results_buffer(sc: LoadedScenario, n_columns: int) -> None:

@@ -29,7 +29,7 @@ HEURISTIC_MODULE = "hamr_cosim.gaits.heuristic"
 HEURISTIC_FUNCTION = "heuristic_trot"
 MAX_EXTENDS = 20  # a chain of `extends` longer than this is a mistake, not a design
 MAX_NESTING = 32  # tables and arrays in tables: the schema's deepest is 4 ([fmus.r.parameters] x = [...])
-# Files the run writes into its folder besides [output]'s three (see master.run_scenario): the
+# Files the run writes into its folder besides [output]'s three (see cosim.master.run_cosimulation): the
 # plan the controller plays (heuristic and planned plans) and the planner's full plan.
 RUN_OWN_FILES = ("plan.plan.csv", "plan.plan.json")
 SSP_SUFFIX = ".ssp"  # a scenario packed as an SSP 1.0 archive

@@ -1,7 +1,7 @@
 """What runs on a Dask worker: one trial (`run_trial`), and the worker's set-up (`dask_setup`,
 loaded with `--preload hamr_cosim.sweep.worker`; our LocalCluster preloads it).
 
-A trial is `hamr_cosim.cosim.run_scenario` of the trial's expanded scenario in its own run
+A trial is `hamr_cosim.trial.run_scenario` of the trial's expanded scenario in its own run
 folder, so it is the same as `hamr-cosim run` of that file: the FMUs run in a supervised child
 process (a crash or hang of an FMU is a "failed" trial), metrics.json is written in every case.
 """
@@ -46,7 +46,7 @@ def run_trial(scenario_text: str, run_dir: str, metrics_file: str = "metrics.jso
     "failed" document, written to metrics.json like any failure."""
     from hamr_cosim import stop
     from hamr_cosim.atomic import write_atomic
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
     from hamr_cosim.cosim.runfolder import write_metrics_json
     from hamr_cosim.scenario.errors import ScenarioError
     from hamr_cosim.sweep.expand import SCENARIO_FILE

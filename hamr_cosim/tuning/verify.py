@@ -131,7 +131,7 @@ def verify_gains(model, kp: float, kd: float, dof: str, out_dir: Path | str, leg
     """Run the rig through the real FMUs and compare with the loop model (module docstring)."""
     import control
 
-    from hamr_cosim.cosim import run_scenario
+    from hamr_cosim.trial import run_scenario
     from hamr_cosim.tuning.loop import SAMPLE_S, LoopModel
     from hamr_cosim.tuning.plant import actuator_plant
 

@@ -11,6 +11,6 @@ _QUIET_FOOTER = "re_log_encoding::rrd::file_sink=error"
 if _QUIET_FOOTER not in os.environ.get("RUST_LOG", ""):
     os.environ["RUST_LOG"] = ",".join(x for x in (os.environ.get("RUST_LOG") or "warn", _QUIET_FOOTER))
 
-from hamr_cosim.viz.recorder import TrialContext, TrialRecorder, VizOptions, record_results  # noqa: E402
+from hamr_cosim.viz.recorder import RerunRecorder, TrialContext, TrialRecorder, VizOptions, record_results  # noqa: E402
 
-__all__ = ["TrialContext", "TrialRecorder", "VizOptions", "record_results"]
+__all__ = ["RerunRecorder", "TrialContext", "TrialRecorder", "VizOptions", "record_results"]

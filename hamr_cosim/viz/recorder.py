@@ -1,16 +1,16 @@
 """The trial recorder: everything an engineer opens to understand a trial, in one Rerun recording
 (`trial.rrd`, and a live viewer when asked), on the timeline `sim_time` (a duration, seconds).
 
-It is fed by the master through `hamr_cosim.cosim.recording.TrialRecording` in blocks of rows
-(one block per `output.flush_s` of simulated time), or from a results table after the fact
-(`record_results`). Per block it sends, in columnar batches (`send_columns`):
+It is fed by the master as one of its observers (`RerunRecorder`, a
+`hamr_cosim.cosim.observer.TrialObserver`) in blocks of rows (one block per `output.flush_s` of
+simulated time), or from a results table after the fact (`record_results`). Per block it sends, in columnar batches (`send_columns`):
 
 - `signals/<role>/<variable>`: every recorded column as the master records it (one entity per
   variable, one series per vector element);
 - the grouped plots of `hamr_cosim.viz.signals` (`legs/<leg>/...`, `actuators/<act>/...`,
   `chassis/...`), every row;
 - the 3-D scene of `hamr_cosim.viz.robot3d` (`world/...`), decimated to `pose_rate_hz`
-  (default 200 Hz, env HAMR_COSIM_VIZ_POSE_HZ; 0 turns the 3-D animation off).
+  (default 200 Hz, `VizOptions.pose_rate_hz`, `hamr-cosim run --pose-hz`; 0 turns the 3-D animation off).
 
 At the start: the scenario text, the static geometry (robot, ghost, ground) and the blueprint; at
 the end: the metrics (text and scalars) and per-cycle markers (`hamr_cosim.viz.annotations`).
@@ -18,9 +18,6 @@ the end: the metrics (text and scalars) and per-cycle markers (`hamr_cosim.viz.a
 
 from __future__ import annotations
 
-import json
-import os
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,6 +28,7 @@ import rerun as rr
 # default is to wait 1e38 s; past this the flush raises and the master stops the recording
 FLUSH_TIMEOUT_S = 30.0
 
+from hamr_cosim.cosim.observer import TrialEnd, TrialStart
 from hamr_cosim.model.description import DEFAULT_SIDECAR
 from hamr_cosim.viz import annotations
 from hamr_cosim.viz.blueprint import trial_blueprint
@@ -53,15 +51,6 @@ class VizOptions:
     plan_json: Path | None = None  # the plan for the full-body ghost (else found beside the plan CSV)
     sidecar: Path = DEFAULT_SIDECAR
 
-    @classmethod
-    def from_env(cls) -> "VizOptions":
-        opts = cls()
-        if os.environ.get("HAMR_COSIM_VIZ_POSE_HZ"):
-            opts.pose_rate_hz = float(os.environ["HAMR_COSIM_VIZ_POSE_HZ"])
-        if os.environ.get("HAMR_COSIM_VIZ_PLAN"):
-            opts.plan_json = Path(os.environ["HAMR_COSIM_VIZ_PLAN"])
-        return opts
-
 
 @dataclass
 class TrialContext:
@@ -74,54 +63,51 @@ class TrialContext:
     plan_file: Path | None = None
     mu: float | None = None
     frequency_hz: float | None = None
-    x_gains: tuple[float, float] = (140.0, 120.0)
+    x_gains: tuple[float, float] | None = None  # the encoder's X, swing and lift (m/s per A): the true i_m
     notes: list[str] = field(default_factory=list)
+
+    def _scenario_facts(self, sc) -> None:
+        self.scenario = sc
+        self.frequency_hz = sc.spec.plan.frequency_hz
+        self.mu = sc.spec.surface.mu if sc.spec.surface is not None else None
+        self.plan_file = self.plan_file or sc.plan_file
+
+    def _robot_facts(self, sidecar: Path) -> None:
+        from hamr_cosim.fmu.ports import sidecar_value
+        from hamr_cosim.model.description import load_description
+
+        try:
+            encoder = load_description(sidecar).sidecar.encoder
+            self.x_gains = (sidecar_value(encoder, "swing_gain", "m/s/A"), sidecar_value(encoder, "lift_gain", "m/s/A"))
+        except Exception as err:  # noqa: BLE001 - the plots without the true i_m are still useful
+            self.notes.append(f"the robot description {sidecar} was not read ({err}); no true i_m series")
+
+    @classmethod
+    def of_trial(cls, trial: TrialStart, sidecar: Path = DEFAULT_SIDECAR) -> "TrialContext":
+        """What the master knows of its trial (`TrialStart`)."""
+        ctx = cls(scenario_file=trial.scenario.file, units=trial.units or None,
+                  results_file=trial.run_folder / trial.scenario.spec.output.results, plan_file=trial.plan_file)
+        ctx._scenario_facts(trial.scenario)
+        ctx._robot_facts(sidecar)
+        return ctx
 
     @classmethod
     def for_scenario(cls, scenario_file: Path | str | None, results_file: Path | str | None = None,
                      sidecar: Path = DEFAULT_SIDECAR) -> "TrialContext":
+        """For a results file recorded after the fact: the scenario read from its file (if given)."""
         ctx = cls()
-        try:
-            enc = tomllib.loads(Path(sidecar).read_text()).get("encoder", {})
-            ctx.x_gains = (float(enc["swing_gain"]["value"]), float(enc["lift_gain"]["value"]))
-        except (OSError, KeyError, ValueError, tomllib.TOMLDecodeError):
-            ctx.notes.append("encoder X gains not found in the sidecar; i_m true uses X = 140 / 120")
+        ctx._robot_facts(sidecar)
         if scenario_file is not None:
             from hamr_cosim.scenario import load_scenario
 
             ctx.scenario_file = Path(scenario_file)
             try:
-                sc = load_scenario(ctx.scenario_file)
-                ctx.scenario = sc
-                ctx.frequency_hz = sc.spec.plan.frequency_hz
-                ctx.mu = sc.spec.surface.mu if sc.spec.surface is not None else None
-                ctx.plan_file = sc.plan_file
+                ctx._scenario_facts(load_scenario(ctx.scenario_file))
             except Exception as err:  # noqa: BLE001 - a recording without scenario facts is still useful
                 ctx.notes.append(f"scenario {scenario_file} not loaded: {err}")
         if results_file is not None:
             ctx.results_file = Path(results_file)
             ctx.units = _units_of(ctx.results_file)
-        return ctx
-
-    @classmethod
-    def discover(cls, rrd_path: Path, name: str, sidecar: Path = DEFAULT_SIDECAR) -> "TrialContext":
-        """The master writes metrics.json ("running", with the scenario file) and starts the
-        results file (its schema holds the units) before the recording starts: read them there."""
-        run = Path(rrd_path).parent
-        scenario_file, results = None, None
-        try:
-            doc = json.loads((run / "metrics.json").read_text())
-            if doc.get("scenario") == name and doc.get("file"):
-                scenario_file = Path(doc["file"])
-        except (OSError, ValueError):
-            pass
-        ctx = cls.for_scenario(scenario_file, None, sidecar)
-        if ctx.scenario is not None:
-            results = run / ctx.scenario.spec.output.results
-            ctx.results_file = results
-            ctx.units = _units_of(results)
-            if ctx.plan_file is None and (run / "plan.plan.csv").is_file():
-                ctx.plan_file = run / "plan.plan.csv"
         return ctx
 
 
@@ -221,9 +207,9 @@ class TrialRecorder:
     def __init__(self, path: Path | str, name: str, columns: list[tuple[str, str]], live: bool | str = False, *,
                  context: TrialContext | None = None, options: VizOptions | None = None):
         self.path, self.name, self.columns = Path(path), name, list(columns)
-        self.options = opts = options or VizOptions.from_env()
+        self.options = opts = options or VizOptions()
         self.rec, self.live_error = open_stream(self.path, name, live)
-        self.ctx = ctx = context if context is not None else TrialContext.discover(self.path, name, opts.sidecar)
+        self.ctx = ctx = context if context is not None else TrialContext.for_scenario(None, sidecar=opts.sidecar)
         self.index = index = ColumnIndex.build(self.columns, ctx.units)
         self.raw = raw_groups(self.columns)
         self.groups = resolve_groups(group_specs(ctx.x_gains), index) if opts.grouped else []
@@ -488,6 +474,50 @@ class TrialRecorder:
                                       (metrics or {}).get("per_cycle_mm"))
 
 
+class RerunRecorder:
+    """The trial recording as one of the master's observers (`hamr_cosim.cosim.observer`): opens
+    `output.rrd` in the run folder at the trial's start, takes the rows as the master writes them,
+    and ends with the status and the metrics the master computed.
+
+    live: False (file only), True (spawn a local viewer too) or a viewer's gRPC URL."""
+
+    def __init__(self, options: VizOptions | None = None, live: bool | str = False):
+        self.options, self.live = options or VizOptions(), live
+        self.recorder: TrialRecorder | None = None
+        self.broken = False
+        self.files: dict[str, Path] = {}
+        self.summary: dict = {"live_viewer": None}
+
+    def start(self, trial: TrialStart) -> None:
+        path = trial.run_folder / trial.scenario.spec.output.rrd
+        self.files["rrd"] = path
+        self.recorder = TrialRecorder(path, trial.name, trial.columns, self.live, options=self.options,
+                                      context=TrialContext.of_trial(trial, self.options.sidecar))
+        if self.live:
+            self.summary["live_viewer"] = self.recorder.live_error or "streamed"
+
+    def rows(self, t: np.ndarray, values: np.ndarray) -> None:
+        try:
+            self.recorder.send(t, values)
+        except Exception:
+            self.broken = True  # a sink that stopped (a full disk): the master stops calling rows
+            raise
+
+    def finish(self, end: TrialEnd) -> None:
+        if self.recorder is None:
+            return
+        if self.broken:  # only release the stream: its writer takes nothing more
+            self.recorder.rec.disconnect()
+            return
+        self.recorder.status(end.sim_end, end.text, error=end.status != "ok")
+        self.recorder.close(end.metrics)
+
+    def abandon(self) -> None:
+        """Rerun's exit-time flush of a stream whose writer stopped would wait forever: unregister it."""
+        rr.unregister_shutdown()
+        disable_stream_cleanup()
+
+
 def record_results(results, rrd_path: Path | str, *, name: str = "trial", scenario_file: Path | str | None = None,
                    context: TrialContext | None = None, options: VizOptions | None = None, live: bool | str = False,
                    metrics: dict | None = None, block_rows: int = 2500) -> TrialRecorder:
@@ -502,7 +532,7 @@ def record_results(results, rrd_path: Path | str, *, name: str = "trial", scenar
         results_file = Path(results)
         blocks, units = iter_results(results_file), read_units(results_file)
     if context is None:
-        context = TrialContext.for_scenario(scenario_file, results_file)
+        context = TrialContext.for_scenario(scenario_file, results_file, (options or VizOptions()).sidecar)
         if context.units is None:
             context.units = units or None
     rec = None

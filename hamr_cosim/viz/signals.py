@@ -91,9 +91,10 @@ def _s(label, unit, *terms) -> SeriesSpec:
     return SeriesSpec(label, list(terms), unit)
 
 
-def group_specs(x_gains: tuple[float, float] = (140.0, 120.0)) -> list[GroupSpec]:
+def group_specs(x_gains: tuple[float, float] | None) -> list[GroupSpec]:
     """Every plot hamr-cosim knows how to fill, by leg, by actuator and for the chassis.
-    `x_gains`: the encoder's X (m/s per A) of swing and lift actuators, for the true i_m."""
+    `x_gains`: the encoder's X (m/s per A) of swing and lift actuators, for the true i_m (the
+    robot description's encoder gains; None: not known, no true i_m series)."""
     out: list[GroupSpec] = []
     for leg_i, leg in enumerate(LEGS):
         for axis in ("x", "z"):
@@ -121,15 +122,12 @@ def group_specs(x_gains: tuple[float, float] = (140.0, 120.0)) -> list[GroupSpec
     out.append(GroupSpec("legs/all/tracking_error_z", "leg z tracking error, true - planned [mm]", "mm", [
         _s(leg, "mm", ("leg_z", i, 1.0), ("leg_des_z", i, -1.0)) for i, leg in enumerate(LEGS)]))
     for a_i, act in enumerate(ACTUATORS):
-        x_gain = x_gains[a_i % 2]
         out.append(GroupSpec(f"actuators/{act}/voltage", f"{act} voltage [V]", "V", [
             _s(v, "V", (v, a_i, 1.0)) for v in ("u_sig", "u_ff", "u_act", "u_drive")]))
+        # true mechanical current i_m = tip velocity / X (A per m/s, SI); actuators alternate swing, lift
+        true_current = [_s("i_m true", "uA", ("tip_velocity", a_i, 1.0 / x_gains[a_i % 2]))] if x_gains else []
         out.append(GroupSpec(f"actuators/{act}/current", f"{act} current [uA]", "uA", [
-            _s("i_shunt", "uA", ("i_shunt", a_i, 1.0)),
-            # true mechanical current i_m = tip velocity / X (A per m/s, SI)
-            _s("i_m true", "uA", ("tip_velocity", a_i, 1.0 / x_gain)),
-            _s("i_m estimated", "uA", ("i_m", a_i, 1.0)),
-        ]))
+            _s("i_shunt", "uA", ("i_shunt", a_i, 1.0)), *true_current, _s("i_m estimated", "uA", ("i_m", a_i, 1.0))]))
         out.append(GroupSpec(f"actuators/{act}/tip_deflection", f"{act} tip deflection [mm]", "mm", [
             _s("true", "mm", ("tip_deflection", a_i, 1.0))]))
     out.append(GroupSpec("chassis/height", "chassis height [mm]", "mm", [
