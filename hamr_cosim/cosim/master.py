@@ -292,81 +292,31 @@ class Master:
             return self._run()
 
     def _run(self) -> RunResult:
-        sysm, spec = self.system, self.sc.spec
-        layout = Layout.of(sysm)
+        spec = self.sc.spec
         files = {"results": self.out / spec.output.results, "metrics": self.out / spec.output.metrics}
         write_metrics_json(files["metrics"], {"status": "running", "scenario": spec.name, "file": str(self.sc.file),
                                               **run_owner()}, reserve=True)
-        t0, duration = spec.master.start_time, self.sc.duration
         units = self._units()
-        exact = {f"{r}.{v}" for r, v in sysm.recorded if not is_float(sysm.roles[r].fmi_major, sysm.roles[r].variables[v].type)}
-        writer = ResultsWriter(files["results"], [f"{r}.{v}" for r, v in sysm.recorded], units,
-                               mantissa_bits=spec.output.mantissa_bits, exact=exact)
-        self.observers.start(TrialStart(spec.name, self.out, self.sc, list(sysm.recorded), units, sysm.plan_file))
-
-        def on_flush(t: float) -> None:
-            if self.progress is not None:
-                self.progress(t - t0, duration)
-
-        trial = TrialMetrics(self.sc)
-        sink = _TrialSink(writer, self.observers, max(1, round(spec.output.flush_s / spec.master.step)), on_flush,
-                          trial, units)
+        writer = self._open_results(files["results"], units)
+        self.observers.start(TrialStart(spec.name, self.out, self.sc, list(self.system.recorded), units,
+                                        self.system.plan_file))
+        sink = _TrialSink(writer, self.observers, max(1, round(spec.output.flush_s / spec.master.step)),
+                          self._on_flush, TrialMetrics(self.sc), units)
         wall0 = wallclock.perf_counter()
-        workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
-        try:
-            if self.isolation == "process":
-                outcome = Supervised(sysm, layout, sink, workdir, spec.master.step_timeout_s).run()
-            else:
-                watch = Watch(lambda: stop.requested() is not None or sink.error is not None)
-                outcome = step_loop(sysm, layout, sink, watch, workdir)
-            sink.flush()
-        finally:
-            # the stop flag is still installed: a Ctrl-C now only sets it, the clean-up completes
-            shutil.rmtree(workdir, ignore_errors=True)
-        status, failure = outcome.status, outcome.failure
-        if sink.error is not None:
-            full = sink.error.errno == errno.ENOSPC or "errno 28" in str(sink.error)  # Arrow words it its own way
-            reason = "no space left on the device" if full else (sink.error.strerror or str(sink.error))
-            status, failure = "failed", {"fmu": None, "time": writer.last_time,
-                                         "message": f"could not write {files['results']}: {reason}. Fix: free space "
-                                                    "there, or give the run another folder (--out)."}
-        elif status == "interrupted":
-            signum = stop.requested() or signal.SIGINT
-            name = signal.Signals(signum).name
-            failure = {"fmu": None, "time": writer.last_time, "signal": name,
-                       "message": f"stopped by {'the user (Ctrl-C)' if signum == signal.SIGINT else name}",
-                       **({"worker": failure["message"]} if failure else {})}
-        try:
-            writer.close()
-        except OSError as err:
-            if status == "ok":
-                status, failure = "failed", {"fmu": None, "time": writer.last_time,
-                                             "message": f"could not write {files['results']}: {err.strerror or err}"}
-
+        outcome = self._step(sink)
+        status, failure = self._ending(outcome, sink, writer, files["results"])
         wall = wallclock.perf_counter() - wall0
+        t0, duration = spec.master.start_time, self.sc.duration
         sim_end = writer.last_time if writer.last_time is not None else t0
         if self.progress is not None and status == "ok":
             self.progress(duration, duration)
-        try:
-            sink.finish()
-            if sink.metrics_error is not None:
-                raise sink.metrics_error
-            metrics = trial.result()
-        except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
-            metrics = {"error": f"metrics could not be computed: {err}"}
-        notes = list(sysm.notes)
-        if spec.output.csv and files["results"].is_file():
-            try:
-                files["csv"] = export_csv(files["results"])
-            except (OSError, ValueError) as err:
-                notes.append(f"the CSV export could not be written: {getattr(err, 'strerror', None) or err}")
-        text = "run completed" if status == "ok" else str(failure["message"])
-        if failure and failure.get("fmu"):
-            text = f"FMU '{failure['fmu']}' failed at t = {failure['time']:.6g} s: {failure['message']}"
+        metrics = self._metrics(sink)
+        notes = list(self.system.notes) + self._csv_export(files)
         full_disk = sink.error is not None
-        self.observers.finish(TrialEnd(status, text, sim_end, metrics, hurry=full_disk),
+        self.observers.finish(TrialEnd(status, self._status_text(status, failure), sim_end, metrics, hurry=full_disk),
                               timeout_s=5.0 if full_disk else 120.0)  # a full disk: do not wait long
         files.update(self.observers.files())
+        notes += self.observers.notes()
         doc = {
             "status": status,
             "scenario": spec.name,
@@ -382,17 +332,96 @@ class Master:
             **self.observers.summary(),
             "fmus": {n: {"fmu": str(r.path), "interface": r.interface, "fmi": r.fmi_major, "step_s": r.step,
                          "step_wall_s": outcome.step_wall.get(n, 0.0)}
-                     for n, r in sysm.roles.items()},
+                     for n, r in self.system.roles.items()},
             "metrics": metrics,
             "notes": notes,
         }
-        notes += self.observers.notes()
-        doc["notes"] = notes
         try:
             write_metrics_json(files["metrics"], doc)
         except OSError as err:
             notes.append(f"metrics.json could not be written: {err.strerror or err}")
         return RunResult(status, self.out, sim_end - t0, wall, metrics, failure, files, notes)
+
+    def _open_results(self, path: Path, units: dict) -> ResultsWriter:
+        """The results file, its Real columns rounded to output.mantissa_bits, the others exact."""
+        sysm = self.system
+        exact = {f"{r}.{v}" for r, v in sysm.recorded if not is_float(sysm.roles[r].fmi_major, sysm.roles[r].variables[v].type)}
+        return ResultsWriter(path, [f"{r}.{v}" for r, v in sysm.recorded], units,
+                             mantissa_bits=self.sc.spec.output.mantissa_bits, exact=exact)
+
+    def _on_flush(self, t: float) -> None:
+        if self.progress is not None:
+            self.progress(t - self.sc.spec.master.start_time, self.sc.duration)
+
+    def _step(self, sink: _TrialSink):
+        """The stepping loop, in a supervised worker or in this process, until the end, a failure or a stop."""
+        workdir = Path(tempfile.mkdtemp(prefix="hamr-cosim-"))
+        try:
+            if self.isolation == "process":
+                outcome = Supervised(self.system, Layout.of(self.system), sink, workdir,
+                                     self.sc.spec.master.step_timeout_s).run()
+            else:
+                watch = Watch(lambda: stop.requested() is not None or sink.error is not None)
+                outcome = step_loop(self.system, Layout.of(self.system), sink, watch, workdir)
+            sink.flush()
+        finally:
+            # the stop flag is still installed: a Ctrl-C now only sets it, the clean-up completes
+            shutil.rmtree(workdir, ignore_errors=True)
+        return outcome
+
+    @staticmethod
+    def _ending(outcome, sink: _TrialSink, writer: ResultsWriter, results: Path) -> tuple[str, dict | None]:
+        """The trial's status and failure: the loop's, unless the results could not be written
+        (that fails it) or a stop signal ended it; the results file closed."""
+        status, failure = outcome.status, outcome.failure
+        if sink.error is not None:
+            full = sink.error.errno == errno.ENOSPC or "errno 28" in str(sink.error)  # Arrow words it its own way
+            reason = "no space left on the device" if full else (sink.error.strerror or str(sink.error))
+            status, failure = "failed", {"fmu": None, "time": writer.last_time,
+                                         "message": f"could not write {results}: {reason}. Fix: free space "
+                                                    "there, or give the run another folder (--out)."}
+        elif status == "interrupted":
+            signum = stop.requested() or signal.SIGINT
+            name = signal.Signals(signum).name
+            failure = {"fmu": None, "time": writer.last_time, "signal": name,
+                       "message": f"stopped by {'the user (Ctrl-C)' if signum == signal.SIGINT else name}",
+                       **({"worker": failure["message"]} if failure else {})}
+        try:
+            writer.close()
+        except OSError as err:
+            if status == "ok":
+                status, failure = "failed", {"fmu": None, "time": writer.last_time,
+                                             "message": f"could not write {results}: {err.strerror or err}"}
+        return status, failure
+
+    @staticmethod
+    def _metrics(sink: _TrialSink) -> dict:
+        """The trial's metrics from every row that reached the file (or why there are none)."""
+        try:
+            sink.finish()
+            if sink.metrics_error is not None:
+                raise sink.metrics_error
+            return sink.metrics.result()
+        except Exception as err:  # noqa: BLE001 - metrics of a partial run may be undefined
+            return {"error": f"metrics could not be computed: {err}"}
+
+    def _csv_export(self, files: dict) -> list[str]:
+        """results.csv beside the Parquet file when [output] csv asks for it; the note if it failed."""
+        if not (self.sc.spec.output.csv and files["results"].is_file()):
+            return []
+        try:
+            files["csv"] = export_csv(files["results"])
+        except (OSError, ValueError) as err:
+            return [f"the CSV export could not be written: {getattr(err, 'strerror', None) or err}"]
+        return []
+
+    @staticmethod
+    def _status_text(status: str, failure: dict | None) -> str:
+        if status == "ok":
+            return "run completed"
+        if failure and failure.get("fmu"):
+            return f"FMU '{failure['fmu']}' failed at t = {failure['time']:.6g} s: {failure['message']}"
+        return str(failure["message"])
 
     def _units(self) -> dict:
         units = {}
