@@ -10,7 +10,7 @@ from pathlib import Path
 from hamr_cosim.fmu import FmuSpec, Variable, ports, vector
 from hamr_cosim.model import load_description, load_model
 from hamr_cosim.planner.legtable import leg_table, write_leg_table
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import FMU_SOURCE_DIR
 
 LEGS = ["FL", "RL", "FR", "RR"]
 
@@ -39,7 +39,7 @@ def fmu_spec() -> FmuSpec:
         name="encoder",
         description="HAMR-VI shunt encoders (eq. 18) and low-latency leg position estimator (eqs. 19-21)",
         variables=variables,
-        c_sources=[REPO_ROOT / "fmus" / "models" / "encoder.c"],
+        c_sources=[FMU_SOURCE_DIR / "models" / "encoder.c"],
         resources={"legtable.csv": _table_csv()},
         discrete=True,
         # the sample of t_k from the inputs at t_k, as in one xPC tick (encoder.c)

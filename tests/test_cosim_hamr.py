@@ -10,9 +10,9 @@ from cosim_testfmus import piezo_si_fmu, write
 
 from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
 from hamr_cosim.cosim.compare import compare_runs
-from hamr_cosim.paths import REPO_ROOT, SCENARIO_DIR
+from hamr_cosim.paths import FMU_BUILD_DIR, SCENARIO_DIR
 
-BUILD = REPO_ROOT / "fmus" / "build"
+BUILD = FMU_BUILD_DIR
 BASELINE = SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml"
 CORE = ["controller", "sfb_mechanics", "mocap", "encoder"]
 

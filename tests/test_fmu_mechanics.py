@@ -130,9 +130,9 @@ def _fmu_steps(fmu, params, steps=3):
     """The chassis pose and actuator deflections after each of `steps` steps in contact under an
     uneven drive, one variational step per communication step; and Newton's iterations."""
     from hamr_cosim.fmu.build import load_definition
-    from hamr_cosim.paths import REPO_ROOT
+    from hamr_cosim.fmu.build import DEFINITIONS
 
-    mech = load_definition(REPO_ROOT / "mechanical" / "sfb_mechanics.py")
+    mech = load_definition(DEFINITIONS["sfb_mechanics"])
     with FmuHarness(fmu, {"substeps": 1, **params}) as h:
         contact = [h.get(name) for name in mech.CONTACT_PARAMETERS]
         h.set_vector("u_act", VOLTS)

@@ -48,13 +48,13 @@ def test_only_the_chassis_products_of_inertia_break_the_symmetry(model, tmp_path
     """[U]'s chassis has Ixy = 8.7e-4 and Iyz = -3.2e-3 g mm^2: zeroed, the Lagrangian is mirror
     symmetric to round-off; as published it differs by ~1e-5 of L at the sampled states."""
     from hamr_cosim.model import load_model
-    from hamr_cosim.paths import REPO_ROOT
+    from hamr_cosim.paths import ROBOT_DIR
 
     defect = symmetry_defect(model)
     assert defect["external_force"] == 0.0 and defect["foot_height"] == 0.0
     assert 1e-7 < defect["lagrangian"] < 1e-4
     folder = tmp_path / "hamr_vi"
-    shutil.copytree(REPO_ROOT / "mechanical" / "hamr_vi", folder)
+    shutil.copytree(ROBOT_DIR, folder)
     urdf = folder / "hamr_vi.urdf"
     text = urdf.read_text()
     assert 'ixy="0.00087"' in text and 'iyz="-0.0032"' in text

@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixture
 
-from hamr_cosim.paths import REPO_ROOT, SCENARIO_DIR
+from hamr_cosim.paths import SCENARIO_DIR, work_root
 from hamr_cosim.report import ReportError, read_sweep, write_report
 
 CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
@@ -113,7 +113,7 @@ def test_every_figure_is_a_png_and_every_image_the_report_shows_exists(rendered)
 
 
 def _parameter_sheet() -> Path | None:
-    for base in (os.environ.get("HAMR_REFERENCE_DIR"), REPO_ROOT.parent / "shared" / "reference", "/work/shared/reference"):
+    for base in (os.environ.get("HAMR_REFERENCE_DIR"), work_root().parent / "shared" / "reference", "/work/shared/reference"):
         if base and (Path(base) / "hamr_parameters.md").is_file():
             return Path(base) / "hamr_parameters.md"
     return None

@@ -18,12 +18,12 @@ from cosim_testfmus import TOY_LOOP_CONNECTIONS, Var, build_test_fmu, test_fmus,
 from lxml import etree
 
 from hamr_cosim.cosim import read_results, run_scenario
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import FMU_BUILD_DIR, SCENARIO_DIR
 from hamr_cosim.scenario import ScenarioError, load_scenario
 from hamr_cosim.ssp import SCENARIO_ANNOTATION, export_ssp, load_ssp
 
 CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
-SHIPPED = REPO_ROOT / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
+SHIPPED = SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml"
 SSD_NS = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 
 
@@ -91,7 +91,7 @@ def test_the_round_trip_loses_nothing_of_the_scenario(built_fmus, tmp_path):
 
 
 def test_a_plan_file_travels_in_the_archive(built_fmus, tmp_path):
-    plan = REPO_ROOT / "scenarios" / "plans" / "gait-10hz-cardstock.plan.csv"
+    plan = SCENARIO_DIR / "plans" / "gait-10hz-cardstock.plan.csv"
     scenario = write(tmp_path / "played.toml", f'''
 extends = "{SHIPPED}"
 name = "played"
@@ -372,7 +372,7 @@ to = "piezo_drive.tip_velocity"
 
 def test_foreign_master_step_comes_from_the_fmus_default_experiments(built_fmus, tmp_path):
     """Our own FMUs declare their rates (0.4 ms, mocap 2 ms) as DefaultExperiment stepSize."""
-    fmus = REPO_ROOT / "fmus" / "build"
+    fmus = FMU_BUILD_DIR
     ssd = foreign_ssd(components='''
       <ssd:Component name="mechanics" source="resources/sfb_mechanics.fmu"/>
       <ssd:Component name="mocap" source="resources/mocap.fmu"/>''', connections='''

@@ -22,10 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import BUILD_DIR
 
 SOURCE = Path(__file__).with_name("kernel.c")
-CACHE = REPO_ROOT / "build" / "kernel"
+CACHE = BUILD_DIR / "kernel"
 CALLS = {1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2SetRealInputDerivatives", 4: "fmi2DoStep"}
 NOT_FINITE = 5
 STATUS = {2: "discard", 3: "error", 4: "fatal", 5: "pending"}

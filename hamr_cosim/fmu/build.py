@@ -21,23 +21,23 @@ from hamr_cosim import __version__
 from hamr_cosim.atomic import replacing
 from hamr_cosim.fmu.spec import FmuSpec, Variable, c_macro
 from hamr_cosim.fmu.units import BASE_UNITS, UNITS
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import FMU_BUILD_DIR, FMU_SOURCE_DIR, data_dir
 
-WRAPPER_DIR = REPO_ROOT / "fmus" / "wrapper"
+WRAPPER_DIR = FMU_SOURCE_DIR / "wrapper"
 CASADI_MODEL_SOURCE = WRAPPER_DIR / "hamr_casadi_model.c"  # hooks for models made of CasADi functions only
 IMPLICIT_MODEL_SOURCE = WRAPPER_DIR / "hamr_implicit_model.c"  # hooks for implicit steps solved by damped Newton
-DEFAULT_BUILD_DIR = REPO_ROOT / "fmus" / "build"
+DEFAULT_BUILD_DIR = FMU_BUILD_DIR
 PLATFORM = "linux64"
 
 # The model definitions, in build order: (module file, function returning the spec).
 DEFINITIONS = {
-    "piezo_lumped": REPO_ROOT / "electrical" / "piezo_lumped.py",
-    "piezo_ideal": REPO_ROOT / "electrical" / "piezo_ideal.py",
-    "piezo_nonlinear": REPO_ROOT / "electrical" / "piezo_nonlinear.py",
-    "sfb_mechanics": REPO_ROOT / "mechanical" / "sfb_mechanics.py",
-    "encoder": REPO_ROOT / "electrical" / "encoder.py",
-    "mocap": REPO_ROOT / "fmus" / "models" / "mocap.py",
-    "controller": REPO_ROOT / "fmus" / "models" / "controller.py",
+    "piezo_lumped": data_dir("electrical") / "piezo_lumped.py",
+    "piezo_ideal": data_dir("electrical") / "piezo_ideal.py",
+    "piezo_nonlinear": data_dir("electrical") / "piezo_nonlinear.py",
+    "sfb_mechanics": data_dir("mechanical") / "sfb_mechanics.py",
+    "encoder": data_dir("electrical") / "encoder.py",
+    "mocap": FMU_SOURCE_DIR / "models" / "mocap.py",
+    "controller": FMU_SOURCE_DIR / "models" / "controller.py",
 }
 
 
@@ -378,7 +378,9 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
 
 
 def load_definition(path: Path):
-    """Import a model definition file (they live outside the package, beside their C sources)."""
+    """Import a model definition file.  They live in the data folders beside their C sources (the
+    repository's electrical/, mechanical/, fmus/models/, or a wheel's copies: `paths.data_dir`),
+    not in the package's import tree, hence by path."""
     spec = importlib.util.spec_from_file_location(f"hamr_fmu_def_{path.stem}", path)
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module

@@ -32,9 +32,9 @@ import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import BUILD_DIR
 
-DERIVATIVE_CACHE = REPO_ROOT / "build" / "planner"
+DERIVATIVE_CACHE = BUILD_DIR / "planner"
 # -Og: the interval Hessian, which takes most of the build, compiles in 54 s of CPU against 73 s at
 # -O1 (its Jacobian 13 against 17 s) and runs as fast (510-550 µs per evaluation either way), with
 # the same values to the bit; -O1 is 7.7x the SX virtual machine's speed, -O0 compiles in 9 s but

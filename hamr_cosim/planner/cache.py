@@ -9,16 +9,16 @@ from pathlib import Path
 
 import casadi as ca
 
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import BUILD_DIR, PACKAGE_DIR
 
-CACHE_DIR = REPO_ROOT / "build" / "plans"
-_PLANNER_SOURCES = ("hamr_cosim/planner", "hamr_cosim/gaits", "hamr_cosim/model")
+CACHE_DIR = BUILD_DIR / "plans"
+_PLANNER_SOURCES = ("planner", "gaits", "model")  # subpackages of hamr_cosim
 
 
 def _hash_files(paths) -> str:
     digest = hashlib.sha256()
     for path in sorted(paths):
-        digest.update(str(path.relative_to(REPO_ROOT)).encode())
+        digest.update(str(path.relative_to(PACKAGE_DIR.parent)).encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()
 
@@ -43,7 +43,7 @@ def model_hash(model) -> str:
 
 
 def code_hash() -> str:
-    files = [p for folder in _PLANNER_SOURCES for p in (REPO_ROOT / folder).rglob("*.py")]
+    files = [p for folder in _PLANNER_SOURCES for p in (PACKAGE_DIR / folder).rglob("*.py")]
     return _hash_files(files)
 
 

@@ -13,11 +13,11 @@ import time
 from pathlib import Path
 
 from hamr_cosim import paper_trials as pt
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import work_root
 from hamr_cosim.report.inputs import ReportError
 from hamr_cosim.report.report import Report, _shown, write_report
 
-DEFAULT_RUNS = REPO_ROOT / "runs" / "paper"
+DEFAULT_RUNS = work_root() / "runs" / "paper"
 README_START = "<!-- closed-loop-table: start (hamr-cosim report --paper writes this) -->"
 README_END = "<!-- closed-loop-table: end -->"
 LEG_RUNS = ("gait-2hz-cardstock", "gait-10hz-cardstock")  # the paper's Fig. 8 is the 2 Hz card-stock gait

@@ -17,7 +17,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from hamr_cosim.paper_trials import format_value
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import work_root
 from hamr_cosim.report import figures as F
 from hamr_cosim.report.inputs import METRIC_PREFIX, ReportError, Run, Sweep, read_input
 
@@ -48,7 +48,7 @@ class Report:
 def _shown(path: Path) -> str:
     """A path as the report prints it: relative to the repository or the working directory."""
     path = Path(path).resolve()
-    for base in (REPO_ROOT, Path.cwd()):
+    for base in (work_root(), Path.cwd()):
         try:
             return str(path.relative_to(base.resolve()))
         except ValueError:

@@ -19,7 +19,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from hamr_cosim.paths import REPO_ROOT
+from hamr_cosim.paths import search_roots
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RESOLUTION, Output, Scenario
 
@@ -169,8 +169,8 @@ def load_scenario_data(data: Any, file: str | Path) -> LoadedScenario:
 
 
 def resolve_path(text: str, scenario_file: Path) -> list[Path]:
-    """Where a relative path may live: beside the scenario file, then in the project root (fully
-    resolved: no '..', no symlinks)."""
+    """Where a relative path may live: beside the scenario file, then in the project's folders
+    (`paths.search_roots`; fully resolved: no '..', no symlinks)."""
     p = Path(text)
     try:
         p = p.expanduser()
@@ -178,7 +178,7 @@ def resolve_path(text: str, scenario_file: Path) -> list[Path]:
         pass
     if p.is_absolute():
         return [_resolved(p)]
-    return [_resolved(scenario_file.parent / p), _resolved(REPO_ROOT / p)]
+    return [_resolved(scenario_file.parent / p), *(_resolved(root / p) for root in search_roots())]
 
 
 def _resolved(p: Path) -> Path:
