@@ -9,7 +9,7 @@ import pytest
 
 from test_planner_plans import check_playback_rows
 
-from hamr_cosim.gaits import read_plan_csv
+from hamr_cosim.planfile import read_plan_csv
 from hamr_cosim.planner import plan_scenario
 from hamr_cosim.planner.checks import residuals
 from hamr_cosim.planner.plan import Plan

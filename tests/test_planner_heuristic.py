@@ -3,7 +3,9 @@
 import numpy as np
 import pytest
 
-from hamr_cosim.gaits import heuristic_jump, heuristic_trot, read_plan_csv, write_plan_csv
+from hamr_cosim.gaits import heuristic_jump, heuristic_trot
+from hamr_cosim.paths import data_dir
+from hamr_cosim.planfile import read_plan_csv, write_plan_csv
 from hamr_cosim.gaits.heuristic import actuator_gains
 
 
@@ -49,7 +51,9 @@ def test_plan_csv_round_trips_and_rejects_bad_arrays(tmp_path, model):
     path = trot.write_csv(tmp_path / "t.plan.csv")
     text = path.read_text().splitlines()
     assert text[0] == "# hamr-cosim plan v1" and "# periodic = 1" in text and "# period_s = 0.1" in text
-    assert text[3].startswith("time_s,u_FL_swing,u_FL_lift,u_RL_swing") and text[3].endswith("x_RR,z_RR")
+    # the header row is the one fmus/PORTS.md gives the controller
+    ports = (data_dir("fmus") / "PORTS.md").read_text()
+    assert text[3].startswith("time_s,u_FL_swing,u_FL_lift,u_RL_swing") and f"\n{text[3]}\n" in ports
     back = read_plan_csv(path)
     assert np.allclose(back["u"], trot.u) and np.allclose(back["leg_z"], trot.leg_z) and back["period_s"] == 0.1
     with pytest.raises(ValueError, match="period_s"):

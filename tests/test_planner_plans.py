@@ -4,7 +4,7 @@ solver's numbers), and their playback files consistent with their JSON."""
 import numpy as np
 import pytest
 
-from hamr_cosim.gaits import read_plan_csv
+from hamr_cosim.planfile import read_plan_csv
 from hamr_cosim.paths import SCENARIO_DIR
 from hamr_cosim.planner.cache import model_hash
 from hamr_cosim.planner.checks import residuals

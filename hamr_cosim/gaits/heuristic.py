@@ -10,7 +10,7 @@ Signs are read off the model (`transmission_signs`), not assumed: positive lift 
 every foot up (leg z ≈ +13.9 × deflection); positive swing deflection moves the front feet backward
 (leg x ≈ -14.2 × deflection) but the rear feet forward (the rear legs mirror x).
 
-The same module owns the plan playback CSV writer (format: fmus/PORTS.md), used by the planner too.
+They are written as plan playback files by hamr_cosim.planfile.
 """
 
 from __future__ import annotations
@@ -20,15 +20,14 @@ from pathlib import Path
 
 import numpy as np
 
+from hamr_cosim.planfile import write_plan_csv
+
 # [CG] trot: diagonal pairs FL+RR vs RL+FR, (swing, lift) phase per leg in leg order FL, RL, FR, RR
 TROT_PHASES = ((0.0, 0.0), (np.pi, np.pi), (np.pi, np.pi), (0.0, 0.0))
 SWING_AMPLITUDE_MM = 0.175  # [CG] SWINGAMP, actuator tip deflection
 LIFT_AMPLITUDE_MM = 0.15  # [CG] LIFTAMP
 JUMP_LIFT_FORCE_N = 0.35  # [CG] FmaxL of the heuristic jump
 
-PLAN_CSV_HEADER = "# hamr-cosim plan v1"
-LEGS = ("FL", "RL", "FR", "RR")
-ACTUATORS = ("FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift")
 
 
 @dataclass
@@ -208,63 +207,3 @@ def heuristic_jump(duration_s: float = 0.08, knots: int = 40, model=None, lift_f
     _, leg_x, leg_z = legs_of_deflections(deflections, model)
     return HeuristicTrajectory(times, u, leg_x, leg_z, deflections, False, None,
                                {"kind": "heuristic jump", "lift_up_mm": up, "lift_down_mm": down})
-
-
-def write_plan_csv(path: Path | str, times_s, u, leg_x, leg_z, periodic: bool, period_s: float | None) -> Path:
-    """Write a plan playback file (fmus/PORTS.md): one row per knot, time s, voltages V, leg x/z mm."""
-    times_s = np.asarray(times_s, float).ravel()
-    u, leg_x, leg_z = (np.asarray(a, float) for a in (u, leg_x, leg_z))
-    n = len(times_s)
-    if u.shape != (n, 8) or leg_x.shape != (n, 4) or leg_z.shape != (n, 4):
-        raise ValueError(f"plan arrays must be times (N,), u (N, 8), leg_x and leg_z (N, 4); got {n}, {u.shape}, "
-                         f"{leg_x.shape}, {leg_z.shape}")
-    if n == 0 or abs(times_s[0]) > 1e-12 or np.any(np.diff(times_s) <= 0):
-        raise ValueError("plan times must start at 0 s and increase")
-    if periodic and (period_s is None or period_s <= times_s[-1]):
-        raise ValueError(f"a periodic plan covers [0, period): period_s must exceed the last time {times_s[-1]}")
-    from hamr_cosim.model import load_description
-
-    low, high = load_description().drive_range
-    if np.any(u < low - 1e-9) or np.any(u > high + 1e-9):
-        raise ValueError(f"plan voltages must lie within the drive range {low:g}..{high:g} V")
-    path = Path(path)
-    columns = ["time_s", *[f"u_{a}" for a in ACTUATORS]]
-    for leg in LEGS:
-        columns += [f"x_{leg}", f"z_{leg}"]
-    lines = [PLAN_CSV_HEADER, f"# periodic = {int(bool(periodic))}"]
-    if period_s is not None:
-        lines.append(f"# period_s = {period_s:.12g}")
-    lines.append(",".join(columns))
-    for k in range(n):
-        row = [times_s[k], *np.clip(u[k], low, high)]
-        for leg in range(4):
-            row += [leg_x[k, leg], leg_z[k, leg]]
-        lines.append(",".join(f"{v:.10g}" for v in row))
-    from hamr_cosim.atomic import write_atomic
-
-    return write_atomic(path, "\n".join(lines) + "\n")  # atomic: plans in the shared cache are read by concurrent trials
-
-
-def read_plan_csv(path: Path | str) -> dict:
-    """Read a plan playback file back: {'periodic', 'period_s', 'times_s', 'u', 'leg_x', 'leg_z'}."""
-    meta, rows, header = {}, [], None
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("#"):
-            if "=" in line:
-                key, value = (s.strip() for s in line[1:].split("=", 1))
-                meta[key] = value
-            continue
-        if header is None:
-            header = line.split(",")
-            continue
-        rows.append([float(v) for v in line.split(",")])
-    data = np.asarray(rows)
-    return {
-        "periodic": meta.get("periodic", "0") == "1",
-        "period_s": float(meta["period_s"]) if "period_s" in meta else None,
-        "times_s": data[:, 0],
-        "u": data[:, 1:9],
-        "leg_x": data[:, 9::2][:, :4],
-        "leg_z": data[:, 10::2][:, :4],
-        "columns": header,
-    }

@@ -1,5 +1,5 @@
 """A plan as data and files: `NAME.plan.json` (everything) beside `NAME.plan.csv` (the controller's
-playback file, fmus/PORTS.md, written by hamr_cosim.gaits.heuristic.write_plan_csv)."""
+playback file, fmus/PORTS.md, written by hamr_cosim.planfile.write_plan_csv)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from hamr_cosim.atomic import write_atomic
-from hamr_cosim.gaits.heuristic import write_plan_csv
+from hamr_cosim.planfile import write_plan_csv
 
 PLAN_JSON_VERSION = 1
 

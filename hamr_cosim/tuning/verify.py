@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hamr_cosim.gaits.heuristic import write_plan_csv
+from hamr_cosim.planfile import write_plan_csv
 from hamr_cosim.paths import SCENARIO_DIR
 
 RIG_BASE = SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml"  # the FMUs and connections of the trials
