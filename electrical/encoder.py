@@ -1,23 +1,18 @@
 """encoder: the shunt-resistor piezoelectric encoders and the low-latency leg estimator
 (paper eqs. 18-21) as a discrete FMU (C, fmus/models/encoder.c), with the H(x, z) table of
-eq. 19 generated from the model's inverse kinematics and packed in resources/legtable.csv."""
+eq. 19 from the model's inverse leg map (hamr_cosim.model.legtable: the committed table, checked
+against the model at build time) packed in resources/legtable.csv."""
 
 from __future__ import annotations
 
-import tempfile
-from pathlib import Path
-
 from hamr_cosim.fmu import FmuSpec, Variable, ports, vector
 from hamr_cosim.model import load_description, load_model
-from hamr_cosim.planner.legtable import leg_table, write_leg_table
+from hamr_cosim.model.legtable import packed_leg_table
 from hamr_cosim.paths import FMU_SOURCE_DIR
 
 LEGS = ["FL", "RL", "FR", "RR"]
 
 
-def _table_csv() -> bytes:
-    with tempfile.TemporaryDirectory() as tmp:
-        return write_leg_table(Path(tmp) / "legtable.csv", leg_table(load_model())).read_bytes()
 
 
 def fmu_spec() -> FmuSpec:
@@ -40,7 +35,7 @@ def fmu_spec() -> FmuSpec:
         description="HAMR-VI shunt encoders (eq. 18) and low-latency leg position estimator (eqs. 19-21)",
         variables=variables,
         c_sources=[FMU_SOURCE_DIR / "models" / "encoder.c"],
-        resources={"legtable.csv": _table_csv()},
+        resources={"legtable.csv": packed_leg_table(load_model())},
         discrete=True,
         # the sample of t_k from the inputs at t_k, as in one xPC tick (encoder.c)
         feedthrough={"i_m": ["u_sig", "u_act"], "tip_velocity_est": ["u_sig", "u_act"],

@@ -411,7 +411,7 @@ def legtable_command(
 ) -> None:
     """Write the encoder's H(x, z) leg velocity table (eq. 19) from the model's inverse kinematics."""
     from hamr_cosim.model import load_model
-    from hamr_cosim.planner.legtable import leg_table, write_leg_table
+    from hamr_cosim.model.legtable import leg_table, write_leg_table
 
     table = leg_table(load_model(sidecar))
     path = write_leg_table(out, table)

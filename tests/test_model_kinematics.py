@@ -113,3 +113,39 @@ def test_contact_functions_follow_the_chassis(model):
     np.testing.assert_allclose(D[0::2, 0], 1.0)
     np.testing.assert_allclose(D[1::2, 1], 1.0)
     np.testing.assert_allclose(D[:, 2], 0.0)
+
+
+def test_many_frames_close_as_one_does_and_out_of_range_frames_are_marked(model, rng):
+    """`consistent_configurations` (the recording's batch) gives each frame's
+    `consistent_configuration`, and marks the frame whose deflections no loop closes."""
+    statics = model.statics
+    deflections = rng.uniform(-0.25, 0.25, (5, 8))
+    poses = np.concatenate([rng.uniform(-5, 5, (5, 3)), rng.uniform(-0.3, 0.3, (5, 3))], axis=1)
+    deflections[3] = 5.0  # 17 x the actuators' +-0.3 mm travel
+    Q, closed = statics.consistent_configurations(deflections, poses)
+    assert closed.tolist() == [True, True, True, False, True]
+    for i in (0, 1, 2, 4):
+        np.testing.assert_allclose(Q[i], statics.consistent_configuration(deflections[i], poses[i]), atol=1e-12)
+
+
+def test_inverse_leg_map_inverts_the_leg_map_at_the_sheets_transmission(model):
+    """Legs placed by `configuration_from_legs`: loops closed, legs where asked, and the actuator
+    deflections the sheet's small-signal ratios predict (swing 14.3, lift 13.2 mm/mm, front legs'
+    x reversed: [S] section 4), and the same q as the forward map from those deflections."""
+    from hamr_cosim.model.configuration import ConfigurationError
+
+    statics, kin = model.statics, model.kinematics
+    leg_x = np.array([-0.143, 0.143, -0.143, 0.143])  # 10 um of swing deflection on every leg
+    leg_z = np.full(4, 0.132)  # 10 um of lift deflection
+    q = statics.configuration_from_legs(leg_x, leg_z, chassis_pose=[1.0, 2.0, 12.0, 0.01, 0.02, 0.03])
+    assert np.abs(np.asarray(kin.functions["c"](q))).max() < 1e-10
+    legs = np.asarray(kin.functions["leg_position"](q))
+    np.testing.assert_allclose(legs[0], leg_x, atol=1e-10)
+    np.testing.assert_allclose(legs[2], leg_z, atol=1e-10)
+    np.testing.assert_allclose(q[:6], [1.0, 2.0, 12.0, 0.01, 0.02, 0.03])
+    deflections = q[statics.actuator_index]
+    np.testing.assert_allclose(np.abs(deflections), 0.01, rtol=0.05)
+    forward = statics.consistent_configuration(deflections, chassis_pose=q[:6], guess=q)
+    np.testing.assert_allclose(forward, q, atol=1e-9)
+    with pytest.raises(ConfigurationError, match="workspace"):
+        statics.configuration_from_legs(np.full(4, 40.0), np.zeros(4))  # 40 mm: further than a leg reaches

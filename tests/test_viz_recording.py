@@ -149,7 +149,7 @@ def test_robot_links_follow_the_model_pose_at_the_decimated_rate(trial):
     # the foot drawn at the end of FL_L4 is the model's foot: loop closure recovered from the deflections
     t, tr = rrd["/world/robot/FL_L4"].timed("Transform3D:translation")
     _, qu = rrd["/world/robot/FL_L4"].timed("Transform3D:quaternion")
-    foot_local = kin.model.kinematics._foot_local("FL")
+    foot_local = kin.model.kinematics.foot_point("FL")
     for k in (0, frames // 2, frames - 1):
         x, y, z, w = np.array(qu[k][0], float)
         R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
@@ -281,7 +281,7 @@ def test_legs_posed_from_leg_positions_when_deflections_are_not_recorded(trial, 
     t, tr = rrd["/world/robot/RR_L4"].timed("Transform3D:translation")
     _, qu = rrd["/world/robot/RR_L4"].timed("Transform3D:quaternion")
     rows = np.rint(t / H).astype(int)
-    foot_local = RobotKinematics().model.kinematics._foot_local("RR")
+    foot_local = RobotKinematics().model.kinematics.foot_point("RR")
     for k in range(len(t)):
         x, y, z, w = np.array(qu[k][0], float)
         R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

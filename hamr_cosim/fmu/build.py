@@ -391,7 +391,10 @@ def load_definition(path: Path):
 def fmu_spec(name: str) -> FmuSpec:
     if name not in DEFINITIONS:
         raise FmuBuildError(f"unknown FMU {name!r}; known: {', '.join(DEFINITIONS)}")
-    return load_definition(DEFINITIONS[name]).fmu_spec()
+    try:
+        return load_definition(DEFINITIONS[name]).fmu_spec()
+    except (OSError, ValueError) as err:  # a definition's input missing or stale (e.g. the encoder's leg table)
+        raise FmuBuildError(f"{name}: {err}") from None
 
 
 def build_fmus(out_dir: Path | str = DEFAULT_BUILD_DIR, names: list[str] | None = None,

@@ -1,7 +1,10 @@
 """Static problems on the model: consistent configurations, the standing equilibrium, the stride.
 
 - consistent configuration: given the 8 actuator deflections (and a chassis pose), solve the 24
-  loop constraints c(q) = 0 for the 24 flexure angles (Newton, CasADi rootfinder);
+  loop constraints c(q) = 0 for the 24 flexure angles (Newton, CasADi rootfinder), one frame or
+  many at once;
+- inverse leg map: given the 4 legs' x and z, solve c(q) = 0 and the leg map for the actuator
+  deflections and flexure angles (Newton), for the recording's 3-D legs and the encoder's table;
 - standing equilibrium: the robot at rest on flat ground under gravity with neutral drive
   (Fs = 0, u = Vb/2): the minimum of the potential energy subject to c(q) = 0 and the feet on the
   ground (IPOPT), with the feet sliding freely (default) or pinned at touchdown;
@@ -69,6 +72,60 @@ class Statics:
                 f"loop closure did not converge for actuator deflections {np.round(actuator_deflections, 4).tolist()} mm "
                 f"(|c| = {residual:.2e}); deflections must lie within the actuators' +-0.3 mm range"
             )
+        return q
+
+    def consistent_configurations(self, actuator_deflections, chassis_poses, guess=None) -> tuple[np.ndarray, np.ndarray]:
+        """Many frames at once: (Q (n, 38), closed (n,) bool).  One mapped Newton solve (in C),
+        each frame started from `guess` (default q = 0); a frame whose loops did not close
+        (|c| > 1e-10: outside the actuators' range, or too far from the guess) is returned as
+        solved but marked not closed, for the caller to solve again or skip."""
+        poses = np.atleast_2d(np.asarray(chassis_poses, float))
+        n = len(poses)
+        P = np.tile(np.zeros(self.n_q) if guess is None else np.asarray(guess, float), (n, 1))
+        P[:, :6] = poses
+        P[:, self.actuator_index] = actuator_deflections
+        Q = P.copy()
+        Q[:, self.dependent_index] = np.asarray(self._consistent_solver.map(n)(P[:, self.dependent_index].T, P.T)).T
+        residual = np.abs(np.asarray(self._c.map(n)(Q.T))).max(axis=0)
+        return Q, np.isfinite(residual) & (residual <= 1e-10)
+
+    @cached_property
+    def _from_legs_solver(self) -> tuple[ca.Function, np.ndarray]:
+        """Newton on (8 actuator deflections, 24 flexure angles): c(q) = 0 and the 4 legs' x and z
+        (the leg map f, body frame) at their targets; the chassis pose is a parameter."""
+        kin = self.kin
+        idx = np.concatenate([self.actuator_index, self.dependent_index])
+        x = ca.SX.sym("x", len(idx))
+        p = ca.SX.sym("p", self.n_q + 8)  # a full q (its leg entries ignored), then the targets x (4), z (4)
+        q = ca.SX(p[: self.n_q])
+        q[idx.tolist()] = x
+        legs = ca.substitute(kin.leg_position, kin.q, q)
+        target = p[self.n_q:]
+        g = ca.vertcat(ca.substitute(kin.constraints, kin.q, q), legs[0, :].T - target[0:4], legs[2, :].T - target[4:8])
+        solver = ca.rootfinder("from_legs", "newton", ca.Function("g", [x, p], [g]),
+                               {"abstol": 1e-14, "max_iter": 50, "error_on_fail": False})
+        return solver, idx
+
+    def configuration_from_legs(self, leg_x, leg_z, chassis_pose=None, guess=None) -> np.ndarray:
+        """The inverse leg map: q whose loops close and whose legs (leg x, z of each leg in legs
+        order, mm, body frame; leg y follows) are at leg_x, leg_z.  Newton from `guess` (default
+        q = 0), so a continuation over nearby targets stays on one branch; raises
+        ConfigurationError where it does not converge (a target outside the legs' workspace)."""
+        solver, idx = self._from_legs_solver
+        q = np.zeros(self.n_q) if guess is None else np.array(guess, float)
+        if chassis_pose is not None:
+            q[:6] = chassis_pose
+        targets = np.concatenate([np.asarray(leg_x, float).ravel(), np.asarray(leg_z, float).ravel()])
+        x = np.asarray(solver(q[idx], np.concatenate([q, targets]))).ravel()
+        q[idx] = x
+        legs = np.asarray(self.kin.functions["leg_position"](q))
+        residual = max(float(np.abs(np.asarray(self._c(q))).max()),
+                       float(np.abs(np.concatenate([legs[0], legs[2]]) - targets).max()))
+        if not np.isfinite(residual) or residual > 1e-10:
+            raise ConfigurationError(
+                f"no loop-closed configuration puts the legs at x = {np.round(leg_x, 4).tolist()} mm, "
+                f"z = {np.round(leg_z, 4).tolist()} mm (residual {residual:.2e}); the targets lie outside the legs' "
+                "workspace, or too far from the guess")
         return q
 
     def touchdown_configuration(self) -> np.ndarray:

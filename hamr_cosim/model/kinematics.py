@@ -137,10 +137,12 @@ class Kinematics:
         return self.constraints.numel()
 
     # ----- feet and legs -----
-    def _foot_local(self, leg: str) -> np.ndarray:
+    def foot_point(self, leg: str) -> np.ndarray:
+        """The leg's contact point in its foot link's frame (mm; the sidecar's point, mirrored)."""
         return self.description.mirror(leg) * self.description.sidecar.legs.foot_point.array()
 
-    def _foot_link(self, leg: str) -> str:
+    def foot_link(self, leg: str) -> str:
+        """The name of the leg's foot link."""
         return f"{leg}_{self.description.sidecar.legs.foot_link}"
 
     @cached_property
@@ -148,8 +150,8 @@ class Kinematics:
         """Foot points in the chassis frame, 3 x 4 (legs in order)."""
         cols = []
         for leg in self.description.leg_names:
-            r, p = self.relative_pose[self._foot_link(leg)]
-            cols.append(p + r @ ca.DM(self._foot_local(leg)))
+            r, p = self.relative_pose[self.foot_link(leg)]
+            cols.append(p + r @ ca.DM(self.foot_point(leg)))
         return ca.horzcat(*cols)
 
     @cached_property
@@ -163,7 +165,7 @@ class Kinematics:
         marker = self.description.sidecar.legs.marker_point.array()
         cols = []
         for leg in self.description.leg_names:
-            r, p = self.relative_pose[self._foot_link(leg)]
+            r, p = self.relative_pose[self.foot_link(leg)]
             cols.append(p + r @ ca.DM(self.description.mirror(leg) * marker))
         return self.base_position + self.base_rotation @ ca.horzcat(*cols)
 

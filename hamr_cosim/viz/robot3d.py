@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from functools import cached_property
 from pathlib import Path
 
 import casadi as ca
@@ -126,45 +125,28 @@ class RobotKinematics:
         self._fk = ca.Function("link_poses", [kin.q], [ca.horzcat(*cols)])
         self._feet = kin.functions["feet"]
         legs = d.leg_names
-        self._foot_links = np.array([self.links.index(kin._foot_link(leg)) for leg in legs])
-        self._foot_local = np.stack([kin._foot_local(leg) for leg in legs])  # (4, 3)
+        self._foot_links = np.array([self.links.index(kin.foot_link(leg)) for leg in legs])
+        self._foot_local = np.stack([kin.foot_point(leg) for leg in legs])  # (4, 3)
         self.n_q = kin.n_q
         self.neutral_feet = np.asarray(kin.neutral_feet)  # 3 x 4, chassis frame
         self.touchdown_z = float(self.model.statics.touchdown_configuration()[2])
         self.actuator_index = np.asarray(self.model.statics.actuator_index)
         self._guess: np.ndarray | None = None
 
-    @cached_property
-    def _from_legs_solver(self) -> ca.Function:
-        """Newton on (8 deflections, 24 flexure angles): loop closure c(q) = 0 and the leg map's
-        x, z equal to the targets (8)."""
-        st, kin = self.model.statics, self.model.kinematics
-        idx = np.concatenate([st.actuator_index, st.dependent_index]).tolist()
-        x = ca.SX.sym("x", len(idx))
-        p = ca.SX.sym("p", self.n_q + 8)
-        q = ca.SX(p[: self.n_q])
-        q[idx] = x
-        legs = ca.substitute(kin.leg_position, kin.q, q)
-        target = p[self.n_q:]
-        g = ca.vertcat(ca.substitute(kin.constraints, kin.q, q), legs[0, :].T - target[0:4], legs[2, :].T - target[4:8])
-        self._from_legs_index = np.array(idx)
-        return ca.rootfinder("from_legs", "newton", ca.Function("g", [x, p], [g]),
-                             {"abstol": 1e-10, "max_iter": 30, "error_on_fail": False})
-
     def configuration_from_legs(self, leg_x: np.ndarray, leg_z: np.ndarray, pose: np.ndarray) -> np.ndarray:
         """Loop-closed q whose leg positions (mm, body frame, PORTS.md legs order) are leg_x, leg_z:
         the 3-D legs when the actuator deflections were not recorded but the leg positions were."""
-        solver = self._from_legs_solver
-        q = np.zeros(self.n_q) if self._guess is None else self._guess.copy()
-        q[:6] = pose
-        x = np.asarray(solver(q[self._from_legs_index], np.concatenate([q, leg_x, leg_z]))).ravel()
-        q_new = q.copy()
-        q_new[self._from_legs_index] = x
-        residual = float(np.abs(np.asarray(self.model.kinematics.functions["c"](q_new))).max())
-        if not np.all(np.isfinite(x)) or residual > 1e-8:
-            return q  # not reached (outside the workspace): keep the last closed pose
-        self._guess = q_new
-        return q_new
+        from hamr_cosim.model.configuration import ConfigurationError
+
+        guess = np.zeros(self.n_q) if self._guess is None else self._guess
+        try:
+            q = self.model.statics.configuration_from_legs(leg_x, leg_z, pose, guess=guess)
+        except ConfigurationError:  # not reached (outside the workspace): keep the last closed pose
+            q = guess.copy()
+            q[:6] = pose
+            return q
+        self._guess = q
+        return q
 
     def configuration(self, deflections: np.ndarray | None, pose: np.ndarray) -> np.ndarray:
         """Loop-closed q for one frame (deflections mm in actuator order; pose x,y,z,roll,pitch,yaw)."""
@@ -191,16 +173,8 @@ class RobotKinematics:
             Q = np.zeros((n, self.n_q))
             Q[:, :6] = poses
             return Q
-        st = self.model.statics
-        guess = np.zeros(self.n_q) if self._guess is None else self._guess
-        P = np.tile(guess, (n, 1))
-        P[:, :6] = poses
-        P[:, st.actuator_index] = deflections
-        X = np.asarray(st._consistent_solver.map(n)(P[:, st.dependent_index].T, P.T)).T
-        Q = P.copy()
-        Q[:, st.dependent_index] = X
-        residual = np.abs(np.asarray(self.model.kinematics.functions["c"].map(n)(Q.T))).max(axis=0)
-        for i in np.flatnonzero(~np.isfinite(residual) | (residual > 1e-10)):
+        Q, closed = self.model.statics.consistent_configurations(deflections, poses, guess=self._guess)
+        for i in np.flatnonzero(~closed):
             Q[i] = self.configuration(deflections[i], poses[i])
         self._guess = Q[-1].copy()
         return Q

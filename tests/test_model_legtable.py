@@ -3,7 +3,7 @@
 import numpy as np
 
 from hamr_cosim.paths import SCENARIO_DIR
-from hamr_cosim.planner.legtable import leg_table, read_leg_table, write_leg_table
+from hamr_cosim.model.legtable import leg_table, read_leg_table, write_leg_table
 
 
 def test_leg_table_matches_the_model_and_the_committed_file(model, tmp_path):
@@ -25,3 +25,24 @@ def test_leg_table_matches_the_model_and_the_committed_file(model, tmp_path):
     assert rows[0, 1] == -3 and rows[0, 2] == -1.5 and rows[1, 1] > rows[0, 1]  # x varies fastest
     committed = SCENARIO_DIR / "plans" / "hamr_vi.legtable.csv"
     assert np.allclose(read_leg_table(committed), rows, atol=1e-8), "re-run `hamr-cosim legtable`"
+
+
+def test_the_encoder_packs_the_committed_table_and_refuses_a_stale_one(model, tmp_path):
+    """The encoder FMU's resources/legtable.csv is the committed file's bytes (a rebuild gives the
+    same FMU); a table that no longer matches the model (one H entry off by 1e-6) stops the build."""
+    import pytest
+
+    from hamr_cosim.model.legtable import packed_leg_table
+
+    committed = SCENARIO_DIR / "plans" / "hamr_vi.legtable.csv"
+    assert packed_leg_table(model, committed) == committed.read_bytes()
+    lines = committed.read_text().splitlines()
+    fields = lines[2 + 220].split(",")  # leg 1 at the grid's centre (x = 0, z = 0.75 mm)
+    assert (float(fields[1]), float(fields[2])) == (0.0, 0.75)
+    fields[3] = repr(float(fields[3]) + 1e-6)
+    stale = tmp_path / "stale.legtable.csv"
+    stale.write_text("\n".join([*lines[:222], ",".join(fields), *lines[223:]]) + "\n")
+    with pytest.raises(ValueError, match="stale.*hamr-cosim legtable"):
+        packed_leg_table(model, stale)
+    with pytest.raises(FileNotFoundError, match="hamr-cosim legtable"):
+        packed_leg_table(model, tmp_path / "missing.legtable.csv")
