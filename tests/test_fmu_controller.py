@@ -141,7 +141,7 @@ def test_bad_plan_file_is_a_clear_error(built_fmus, tmp_path, content, message):
     """The FMU refuses to initialise and logs one message naming the file and the line."""
     from fmpy import read_model_description
 
-    from hamr_cosim.cosim.fmu import CoSim2
+    from hamr_cosim.cosim.running_fmu import CoSim2
 
     path = tmp_path / "bad.plan.csv"
     path.write_text(content)

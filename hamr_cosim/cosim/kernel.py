@@ -174,7 +174,7 @@ class Kernel:
     @classmethod
     def for_slots(cls, slots, step_order, y, y_prev, rec_idx, words=None, ring=None) -> "Kernel | None":
         """The kernel for these slots, or None where it does not apply."""
-        from hamr_cosim.cosim.fmu import CoSim2
+        from hamr_cosim.cosim.running_fmu import CoSim2
 
         for s in slots:
             fmu = s.fmu

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import read_model_description
 
-from hamr_cosim.cosim.fmu import open_fmu
+from hamr_cosim.cosim.running_fmu import open_fmu
 
 POSE = ("chassis_x", "chassis_y", "chassis_z", "chassis_roll", "chassis_pitch", "chassis_yaw")
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hamr_cosim.cosim.fmu import open_fmu
+from hamr_cosim.cosim.running_fmu import open_fmu
 from hamr_cosim.cosim.kernel import NOT_FINITE, Kernel
 from hamr_cosim.cosim.system import System
 

@@ -86,7 +86,10 @@ class Role:
 
 
 @dataclass(frozen=True)
-class Link:
+class Connection:
+    """One connected signal: a source output and a destination input, with the unit factor
+    between them (not a URDF link: that is hamr_cosim.model.description.Link)."""
+
     src_role: str
     src: str
     dst_role: str
@@ -101,7 +104,7 @@ class Link:
 class System:
     scenario: LoadedScenario
     roles: dict[str, Role]  # in the scenario's declaration order
-    links: list[Link]
+    links: list[Connection]
     order: list[str]  # exchange order: upstream of every direct-feedthrough path first
     recorded: list[tuple[str, str]]  # (role, output) columns of the results
     notes: list[str] = field(default_factory=list)  # what the run does differently from what was asked, and why
@@ -332,9 +335,9 @@ def _expand(file: Path, role: Role, name: str, key: str, want: str) -> list[str]
                         f"{hint}its {want}s are: {listing or 'none'}.")
 
 
-def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list[Link]:
+def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list[Connection]:
     file = sc.file
-    links: list[Link] = []
+    links: list[Connection] = []
     seen: dict[tuple[str, str], str] = {}
     for i, c in enumerate(sc.spec.connections):
         key = f"connections[{i}]"
@@ -388,7 +391,7 @@ def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list
                             f"canInterpolateInputs), so '{target}' is held over each step, not extrapolated")
                     if note not in notes:
                         notes.append(note)
-                links.append(Link(src_role_name, s, dst_role_name, d, factor, c.delay, key, extrapolate))
+                links.append(Connection(src_role_name, s, dst_role_name, d, factor, c.delay, key, extrapolate))
     return links
 
 
@@ -516,7 +519,7 @@ def _shown(v) -> str:
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def _exchange_order(file: Path, roles: dict[str, Role], links: list[Link]) -> list[str]:
+def _exchange_order(file: Path, roles: dict[str, Role], links: list[Connection]) -> list[str]:
     """Roles in an order where every direct-feedthrough path runs forward; refuse algebraic loops."""
     # Variable-level graph: connection edges (not delayed) and feedthrough inside each FMU.
     succ: dict[tuple, list[tuple]] = {}
@@ -584,7 +587,7 @@ def _find_cycle(succ: dict) -> list | None:
     return None
 
 
-def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> list[tuple[str, str]]:
+def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Connection]) -> list[tuple[str, str]]:
     """Every connected output, the scenario's extra `output.record`, and the outputs the metrics
     read when the FMUs have them."""
     cols: list[tuple[str, str]] = []
