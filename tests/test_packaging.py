@@ -97,9 +97,13 @@ def test_model_info_from_the_wheel(installed):
 
 
 def _validate(installed):
+    """`validate scenarios/X.toml` from outside the repository names the shipped file: validate that."""
     python, cli, env, _, cwd = installed
-    scenario = _run([python, "-c", f"from hamr_cosim.paths import SCENARIO_DIR; print(SCENARIO_DIR / {SCENARIO!r})"], env, cwd)
-    return _run([cli, "validate", scenario.stdout.strip()], env, cwd)
+    site = _run([python, "-c", "import hamr_cosim; print(hamr_cosim.__file__)"], env, cwd).stdout.strip()
+    shipped = Path(site).parent / "data" / "scenarios" / SCENARIO
+    hint = _run([cli, "validate", f"scenarios/{SCENARIO}"], env, cwd)
+    assert hint.returncode == 2 and f"the shipped scenario of that name is {shipped}" in hint.stderr, hint.stderr
+    return _run([cli, "validate", shipped], env, cwd)
 
 
 def test_validate_a_shipped_scenario_from_the_wheel(installed, built_fmus):

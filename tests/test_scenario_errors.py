@@ -102,8 +102,18 @@ def test_an_unconnected_input_with_a_scenario_value_is_accepted(test_fmus, tmp_p
 
 
 def test_missing_scenario_file_names_it(tmp_path):
-    with pytest.raises(ScenarioError, match="does not exist"):
+    with pytest.raises(ScenarioError, match="does not exist") as err:
         validate_scenario(tmp_path / "nope.toml")
+    assert "shipped" not in str(err.value)
+
+
+def test_a_shipped_scenarios_name_from_elsewhere_points_at_the_shipped_file(tmp_path):
+    """`validate scenarios/X.toml` outside a clone (an installed wheel): the fix names the shipped file."""
+    from hamr_cosim.paths import SCENARIO_DIR
+
+    with pytest.raises(ScenarioError, match="does not exist") as err:
+        validate_scenario(tmp_path / "scenarios" / "trot_10hz_cardstock_heuristic.toml")
+    assert f"the shipped scenario of that name is {SCENARIO_DIR / 'trot_10hz_cardstock_heuristic.toml'}" in str(err.value)
 
 
 def test_the_cli_prints_the_message_and_no_traceback(test_fmus, tmp_path):

@@ -19,7 +19,7 @@ from typing import Any
 
 from pydantic import BaseModel, ValidationError
 
-from hamr_cosim.paths import search_roots
+from hamr_cosim.paths import SCENARIO_DIR, search_roots
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RESOLUTION, Output, Scenario
 
@@ -59,7 +59,10 @@ class LoadedScenario:
 
 def _read_toml(path: Path) -> dict:
     if not _is_file(path):
-        raise ScenarioError(path, "(file)", "the scenario file does not exist.", "give the path of an existing .toml file.")
+        shipped = SCENARIO_DIR / path.name  # e.g. scenarios/x.toml named from outside a clone
+        fix = (f"give the path of an existing .toml file (the shipped scenario of that name is {shipped})."
+               if path.name and _is_file(shipped) else "give the path of an existing .toml file.")
+        raise ScenarioError(path, "(file)", "the scenario file does not exist.", fix)
     try:
         data = tomllib.loads(path.read_bytes().decode("utf-8"))
     except OSError as err:
