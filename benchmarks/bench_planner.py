@@ -43,13 +43,13 @@ def main() -> None:
     from hamr_cosim.model import load_model
     from hamr_cosim.planner.api import setup_for
     from hamr_cosim.planner.nlp import build_and_solve
-    from hamr_cosim.planner.spec import load_scenario
+    from hamr_cosim.scenario import load_scenario
 
     variants = dict(_variant(text) for text in args.variant) or {"": {}}
     model = load_model()
     print(f"{'scenario':32s} {'median s':>9s} {'min s':>7s} {'CPU s':>6s} {'build s':>8s} {'iter':>5s} {'vars':>6s} {'cons':>6s}  status")
     for name in args.scenarios:
-        scenario = load_scenario(SCENARIO_DIR / f"{name}.toml")
+        scenario = load_scenario(SCENARIO_DIR / f"{name}.toml").planning_problem()
         runs = {variant: ([], [], [], None) for variant in variants}
         for _ in range(args.repeats):
             for variant, options in variants.items():

@@ -36,17 +36,12 @@ app.add_typer(model_app, name="model")
 
 @contextmanager
 def _scenario_errors_exit_2():
-    """A bad scenario is the user's to fix: its one message, exit code 2, no traceback.  (The
-    co-simulation's and the planner's schema each raise their own ScenarioError.)"""
+    """A bad scenario is the user's to fix: its one message, exit code 2, no traceback."""
+    from hamr_cosim.scenario.errors import ScenarioError
+
     try:
         yield
-    except Exception as err:
-        # imported here: the planner package is not loaded for commands that never plan
-        from hamr_cosim.planner.spec import ScenarioError as PlanScenarioError
-        from hamr_cosim.scenario import ScenarioError
-
-        if not isinstance(err, (ScenarioError, PlanScenarioError)):
-            raise
+    except ScenarioError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
 
@@ -344,16 +339,16 @@ def plan_command(
     no_cache: bool = typer.Option(False, "--no-cache", help="Re-plan even if a plan with the same content hash is cached."),
     verbose: bool = typer.Option(False, "--verbose", help="Print IPOPT's iterations."),
 ) -> None:
-    """Plan a gait or the jump with the variational contact-implicit optimiser (cached by content hash)."""
+    """Plan a gait or the jump with the variational contact-implicit optimiser (cached by content
+    hash). The scenario is checked as `validate` checks it (exit code 2 for a bad one)."""
+    from hamr_cosim.cosim import validate_scenario
     from hamr_cosim.planner import plan_scenario
-
     from hamr_cosim.planner.nlp import PlannerError
 
+    with _scenario_errors_exit_2():
+        problem = validate_scenario(scenario).scenario.planning_problem()
     try:
-        with _scenario_errors_exit_2():
-            plan, path = plan_scenario(scenario, out=out, use_cache=not no_cache, verbose=verbose)
-    except typer.Exit:
-        raise
+        plan, path = plan_scenario(problem, out=out, use_cache=not no_cache, verbose=verbose)
     except (PlannerError, RuntimeError) as err:  # the solver's own errors: one message, no traceback
         typer.echo(f"error: planning {scenario} failed: {str(err).strip().splitlines()[-1]}", err=True)
         raise typer.Exit(1) from None

@@ -92,7 +92,7 @@ def _plan_digest(sc) -> str | None:
     if plan.source == "planned":
         from hamr_cosim.planner import plan_scenario
 
-        made, _ = plan_scenario(sc.file)
+        made, _ = plan_scenario(sc.planning_problem())
         return _sha256(json.dumps(asdict(made), sort_keys=True).encode()) if made.solver.get("success") else None
     if plan.source == "heuristic":
         from hamr_cosim.gaits.heuristic import heuristic_trot

@@ -14,16 +14,17 @@ from hamr_cosim.planner import plan_scenario
 from hamr_cosim.planner.checks import residuals
 from hamr_cosim.planner.plan import Plan
 from hamr_cosim.planner.resimulate import resimulate_plan
-from hamr_cosim.planner.spec import parse_scenario
+from hamr_cosim.scenario import PlanScenario, PlanSpec
+from hamr_cosim.scenario.schema import Surface
 
-COARSE = {"name": "coarse-10hz-cardstock", "surface": {"mu": 0.51},
-          "plan": {"behaviour": "gait", "frequency_hz": 10, "knots": 6}}
+# the planner takes the parsed problem: no file
+COARSE = PlanScenario("coarse-10hz-cardstock", Surface(mu=0.51), PlanSpec(behaviour="gait", frequency_hz=10, knots=6))
 
 
 @pytest.fixture(scope="module")
 def coarse(tmp_path_factory, model):
     folder = tmp_path_factory.mktemp("plans")
-    scenario = parse_scenario(COARSE, "coarse.toml")
+    scenario = COARSE
     plan, path = plan_scenario(scenario, model=model, out=folder / "coarse.plan.json", cache_dir=folder / "cache")
     return scenario, plan, path, folder
 
@@ -75,7 +76,7 @@ def test_second_request_is_served_from_the_cache(coarse, model):
     again, cached_path = plan_scenario(scenario, model=model, cache_dir=folder / "cache")
     assert cached_path.parent == folder / "cache" and plan.metadata["cache_key"] in cached_path.name
     assert again.metadata["created_utc"] == plan.metadata["created_utc"]
-    changed = parse_scenario({**COARSE, "surface": {"mu": 0.29}})
+    changed = PlanScenario(COARSE.name, Surface(mu=0.29), COARSE.plan)
     from hamr_cosim.planner.cache import plan_key
 
     assert plan_key(model, changed) != plan.metadata["cache_key"]

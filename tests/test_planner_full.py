@@ -5,10 +5,11 @@ cache, checked against the issue's figures, and re-simulated.  The 2 Hz and 10 H
 import pytest
 
 from hamr_cosim.paths import SCENARIO_DIR
-from hamr_cosim.planner import load_scenario, plan_scenario
+from hamr_cosim.planner import plan_scenario
 from hamr_cosim.planner.cache import code_hash
 from hamr_cosim.planner.checks import residuals
 from hamr_cosim.planner.resimulate import resimulate_plan
+from hamr_cosim.scenario import load_scenario
 
 GAITS = [f"gait-{f}hz-{s}" for f in (2, 10, 30) for s in ("teflon", "cardstock", "sandpaper")]
 EVERY_RUN = {"gait-2hz-cardstock", "gait-10hz-cardstock"}
@@ -24,7 +25,7 @@ def _check(model, plan):
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=[] if n in EVERY_RUN else [pytest.mark.slow]) for n in GAITS])
 def test_gait_converges_and_walks(name, model, tmp_path):
-    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml"), model=model, cache_dir=tmp_path, use_cache=False)
+    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / f"{name}.toml").planning_problem(), model=model, cache_dir=tmp_path, use_cache=False)
     _check(model, plan)
     assert plan.metadata["code_hash"] == code_hash()  # solved by this code, not read from scenarios/plans/
     velocity = plan.metrics["mean_velocity_mm_per_cycle"]
@@ -37,7 +38,7 @@ def test_gait_converges_and_walks(name, model, tmp_path):
 
 @pytest.mark.slow
 def test_jump_reaches_the_apex(model, tmp_path):
-    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / "jump-cardstock.toml"), model=model, cache_dir=tmp_path, use_cache=False)
+    plan, _ = plan_scenario(load_scenario(SCENARIO_DIR / "jump-cardstock.toml").planning_problem(), model=model, cache_dir=tmp_path, use_cache=False)
     _check(model, plan)
     standing = model.statics.standing_equilibrium.com[2]
     assert plan.metrics["apex_com_mm"] >= 1.7 * standing

@@ -69,6 +69,11 @@ CASES = [
     ("missing-plan-file", lambda f: toy(f).replace("frequency_hz = 10", 'frequency_hz = 10\nsource = "file"\nfile = "nope.plan.csv"'), "plan.file", ["does not exist"]),
     ("surface-role-missing", lambda f: toy(f).replace("[fmus.mechanics]", "[fmus.legs]").replace('"mechanics.', '"legs.') + "[surface]\nmu = 0.5\n", "surface.role", ["role 'mechanics'"]),
     ("mu-negative", lambda f: toy(f) + "[surface]\nmu = -0.5\n", "surface.mu", ["greater than or equal to 0"]),
+    # above any dry friction (the paper's roughest surface: 1.02): the planner's bound too
+    ("mu-above-5", lambda f: toy(f) + "[surface]\nmu = 7.0\n", "surface.mu", ["less than or equal to 5"]),
+    ("master-step-zero", lambda f: toy(f) + "[master]\nstep = 0.0\n", "master.step", ["greater than 0", "positive"]),
+    ("frequency-zero", lambda f: toy(f).replace("frequency_hz = 10", "frequency_hz = 0"), "plan.frequency_hz", ["greater than or equal to 0.01"]),
+    ("planner-keys-without-planned", lambda f: toy(f).replace("frequency_hz = 10", "frequency_hz = 10\nknots = 20"), "plan.knots", ['source = "planned"']),
 ]
 
 

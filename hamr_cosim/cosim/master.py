@@ -148,12 +148,8 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
 def _planned(sc: LoadedScenario, out: Path) -> Path:
     """The scenario's own plan from the planner (its cache, or planned now), copied into the run folder."""
     from hamr_cosim.planner import plan_scenario
-    from hamr_cosim.planner.spec import ScenarioError as PlanError
 
-    try:
-        plan, _ = plan_scenario(sc.file, out=out / "plan.plan.json")
-    except PlanError as err:
-        raise ScenarioError(sc.file, "plan", str(err), "fix the [plan] table (see scenarios/README.md).") from None
+    plan, _ = plan_scenario(sc.planning_problem(), out=out / "plan.plan.json")
     if not plan.solver["success"]:
         raise ScenarioError(sc.file, "plan", f"the planner did not converge ({plan.solver['status']}).",
                             "change the plan's knots or weights, or play a plan file with source = \"file\".")

@@ -1,4 +1,6 @@
-"""The planner's library entry points: plan a scenario (cached), or make a plan from a spec."""
+"""The planner's library entry points: plan a scenario (cached), or make a plan from a spec.  They
+take the parsed problem (`hamr_cosim.scenario.PlanScenario`: `LoadedScenario.planning_problem()`);
+reading and checking the scenario file is the scenario package's."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from hamr_cosim.planner import checks
 from hamr_cosim.planner.cache import cached_plan_path, code_hash, model_hash, plan_key
 from hamr_cosim.planner.nlp import PlannerError, build_and_solve
 from hamr_cosim.planner.plan import Plan
-from hamr_cosim.planner.spec import PlanScenario, load_scenario
+from hamr_cosim.scenario.schema import PlanScenario
 
 
 def _model(model):
@@ -78,7 +80,7 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
         metrics["apex_ratio"] = metrics["apex_com_mm"] / standing
         metrics["apex_time_s"] = float(times[int(np.argmax(com[:, 2]))])
         metrics["final_com_xy_mm"] = com[-1, :2].tolist()
-    scenario_dump = {"name": scenario.name, "surface": scenario.surface.model_dump(mode="json"),
+    scenario_dump = {"name": scenario.name, "surface": scenario.surface.model_dump(mode="json", include={"mu", "name"}),
                      "plan": scenario.plan.model_dump(mode="json")}
     return Plan(
         name=scenario.name, behaviour=scenario.plan.behaviour, periodic=setup.periodic, period_s=period_s, mu=setup.mu,
@@ -138,13 +140,11 @@ def _planning(cached: Path):
             fcntl.flock(lock, fcntl.LOCK_UN)
 
 
-def plan_scenario(scenario: PlanScenario | Path | str, model=None, out: Path | str | None = None, use_cache: bool = True,
+def plan_scenario(scenario: PlanScenario, model=None, out: Path | str | None = None, use_cache: bool = True,
                   cache_dir: Path | None = None, verbose: bool = False) -> tuple[Plan, Path]:
     """Plan a scenario, or reuse the cached plan with the same content hash.  Returns the plan and
     the path of its .plan.json (written to `out` if given, else to the cache)."""
     model = _model(model)
-    if not isinstance(scenario, PlanScenario):
-        scenario = load_scenario(scenario)
     key = plan_key(model, scenario)
     cached = cached_plan_path(key, scenario.name, cache_dir)
     shipped = committed_plan(scenario, model) if use_cache else None

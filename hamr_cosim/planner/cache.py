@@ -12,7 +12,8 @@ import casadi as ca
 from hamr_cosim.paths import REPO_ROOT
 
 CACHE_DIR = REPO_ROOT / "build" / "plans"
-_PLANNER_SOURCES = ("hamr_cosim/planner", "hamr_cosim/gaits", "hamr_cosim/model")
+# the planner's code, and the scenario schema that holds the plan's defaults (PlanSpec)
+_PLANNER_SOURCES = ("hamr_cosim/planner", "hamr_cosim/gaits", "hamr_cosim/model", "hamr_cosim/scenario")
 
 
 def _hash_files(paths) -> str:
@@ -52,7 +53,7 @@ def plan_key(model, scenario) -> str:
     payload = {
         "model": model_hash(model),
         "code": code_hash(),
-        "surface": scenario.surface.model_dump(mode="json", exclude={"name"}),
+        "surface": {"mu": scenario.surface.mu},  # not its label, nor which FMU parameter the master sets
         "plan": scenario.plan.model_dump(mode="json"),
         "casadi": ca.__version__,
     }

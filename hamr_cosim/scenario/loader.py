@@ -21,7 +21,7 @@ from pydantic import BaseModel, ValidationError
 
 from hamr_cosim.paths import REPO_ROOT
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RESOLUTION, Output, Scenario
+from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RESOLUTION, Output, PlanScenario, Scenario
 
 ROLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 ENDPOINT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\.(.+)$")
@@ -46,6 +46,15 @@ class LoadedScenario:
     ratios: dict[str, int]  # role -> step / master step
     n_steps: int  # master steps to run
     plan_file: Path | None  # resolved plan CSV for source = "file"
+    planning: PlanScenario | None  # the planner's problem for source = "planned"
+
+    def planning_problem(self) -> PlanScenario:
+        """What the planner plans for this scenario; a ScenarioError if it plays no planned plan."""
+        if self.planning is None:
+            raise ScenarioError(self.file, "plan.source", f"the scenario plays no planned plan (source = "
+                                                         f"\"{self.spec.plan.source}\"): there is nothing to plan.",
+                                'set `source = "planned"` and the planner\'s keys (behaviour, ...) under [plan].')
+        return self.planning
 
     @property
     def duration(self) -> float:
@@ -320,6 +329,11 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
     elif plan.file is not None:
         raise ScenarioError(file, "plan.file", f"a plan file is given but plan.source is '{plan.source}'.",
                             "set `source = \"file\"` or remove `file`.")
+    planning = _planning(spec, file) if plan.source == "planned" else None
+    if plan.source != "planned" and plan.planner_keys_set:
+        keys = plan.planner_keys_set
+        raise ScenarioError(file, f"plan.{keys[0]}", f"{', '.join(keys)} describe a plan to optimise, but plan.source is "
+                                                     f"'{plan.source}'.", 'set `source = "planned"`, or remove them.')
     if plan.source == "heuristic":
         if plan.frequency_hz is None:
             raise ScenarioError(file, "plan.frequency_hz", "the heuristic gait needs its frequency.", "add `frequency_hz = 10` under [plan].")
@@ -331,7 +345,20 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
     elif plan.options:
         raise ScenarioError(file, "plan.options", "plan options only apply to source = 'heuristic'.", "remove [plan] options.")
 
-    return LoadedScenario(spec, file, fmu_paths, steps, ratios, n_steps, plan_file)
+    return LoadedScenario(spec, file, fmu_paths, steps, ratios, n_steps, plan_file, planning)
+
+
+def _planning(spec: Scenario, file: Path) -> PlanScenario:
+    """The planner's problem of a scenario with source = "planned": its [plan] keys and the
+    friction of [surface]."""
+    try:
+        problem = spec.plan.problem()
+    except ScenarioError as err:  # the plan's own rules name the key: add the file
+        raise ScenarioError(file, err.key, err.problem, err.fix) from None
+    if spec.surface is None:
+        raise ScenarioError(file, "surface.mu", "a plan to optimise needs the ground's friction.",
+                            "add a [surface] table with `mu = ...` (card-stock 0.51).")
+    return PlanScenario(spec.name, spec.surface, problem)
 
 
 def _max_start(step: float, duration: float) -> float:

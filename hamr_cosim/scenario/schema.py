@@ -7,9 +7,12 @@ descriptions (variables, units, causality, unconnected inputs, algebraic loops).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from hamr_cosim.scenario.errors import ScenarioError
 
 # A value of an FMU variable: its type (Real/Float, Integer/Int*, Boolean, String, an Enumeration's
 # item name or value) is checked against the model description in `hamr_cosim.cosim.system`; a
@@ -93,64 +96,161 @@ class Master(_Strict):
                                 "algorithm, the same results to the bit).")
 
 
+# Coulomb friction coefficient of the ground.  0 is frictionless ground, Coulomb's law's limit (the
+# robot slides; the planner's friction cone closes).  Dry friction between solids stays below ~2
+# (the paper's roughest surface, 1200-grit sandpaper: 1.02 +- 0.20; rubber on rough ground ~1-2),
+# so 5 leaves room for sweeps and perturbations and still refuses a slip of the decimal point
+# (51 for 0.51).  One bound for the co-simulation and the planner: both read this table.
+MAX_MU = 5.0
+
+# The planner's time step h = 1/(f*knots) between 0.1 ms and 50 ms: the model's fastest modes are
+# ~1 kHz flexure modes, the slowest gait the paper plans is 2 Hz.
+MIN_STEP_MS, MAX_STEP_MS = 0.1, 50.0
+# Swing clearance of the gaits: well above the closed loop's leg-z tracking error (0.2-0.6 mm RMS
+# measured with the first gains), well below the lift range (leg z -1.9 ... +3.3 mm)
+DEFAULT_GAIT_CLEARANCE_MM = 0.5
+# Each foot's mean height over a gait cycle: without it the optimiser finds shuffles with every foot
+# loaded all cycle (30 Hz on Teflon, the front pair at 30 Hz on card-stock); the trots it finds
+# otherwise lift their feet 0.29-0.69 mm on average
+DEFAULT_GAIT_LIFT_MM = 0.2
+
+
 class Surface(_Strict):
-    mu: float = Field(ge=0, le=10, description="Coulomb friction coefficient of the ground.")
+    mu: float = Field(ge=0, le=MAX_MU, description="Coulomb friction coefficient of the ground "
+                                                   "(Teflon 0.29, card-stock 0.51, 1200-grit sandpaper 1.02).")
     name: str | None = Field(None, description="A label (the planner's too).")
-    role: str = "mechanics"
-    parameter: str = "mu"
+    role: str = Field("mechanics", description="The FMU whose parameter is set from mu.")
+    parameter: str = Field("mu", description="That FMU's friction parameter.")
 
 
-class Plan(_Strict):
+class Weights(_Strict):
+    Q11: float = Field(20.0, gt=0.0, description="terminal weight on the chassis x goal (paper: 10..50)")
+    c1: float = Field(20.0, ge=0.0, description="velocity-difference weight (paper: 10..50)")
+    alpha: float = Field(100.0, gt=0.0, description="exact penalty on the complementarity slacks (paper: ~1e2)")
+    apex: float = Field(10.0, gt=0.0, description="jump: terminal weight on the COM height and vertical velocity")
+    swing_input: float = Field(1.0, ge=0.0, description="jump: R, input cost on the swing actuators (normalised drive)")
+    slide: float = Field(0.0, ge=0.0, description="cost per mm the feet slide over a cycle (0: the paper's cost only)")
+
+
+class SolverSpec(_Strict):
+    max_iter: int = Field(1500, ge=1, le=100000)
+    tol: float = Field(1e-8, gt=0.0, lt=1e-2)
+
+
+class _PlannerKeys(_Strict):
+    """The planner's keys of [plan] and their bounds, written once: the scenario's [plan] table
+    (`Plan`) and the planner's problem (`PlanSpec`) both are these keys."""
+
+    behaviour: Literal["gait", "jump"] | None = Field(None, description="'gait' (periodic, eq. 16) or 'jump' (eq. 17).")
+    frequency_hz: float | None = Field(None, ge=MIN_FREQUENCY_HZ, le=MAX_FREQUENCY_HZ,
+                                       description="Gait (stride) frequency, Hz; also defines a cycle.")
+    knots: int = Field(30, ge=4, le=400, description="gait: intervals per cycle; jump: intervals over the horizon")
+    goal_mm: float = Field(10.0, description="gait: chassis advance per cycle of the goal state x_g")
+    apex_mm: float = Field(24.0, gt=0.0, description="jump: COM apex height of the goal state")
+    duration_s: float = Field(0.09, gt=0.0, le=1.0, description="jump: horizon (initial; h is a decision variable)")
+    symmetry: Literal["trot", "none"] | None = Field(
+        None, description="gait: 'trot' plans half a cycle, the other half its mirror image (default); 'none' the whole cycle")
+    clearance_mm: float | None = Field(
+        None, ge=0.0, le=5.0, description="swing clearance d: an unloaded foot is at least this high (gait default 0.5; 0: off)")
+    clearance_load_mN: float = Field(
+        1.0, gt=0.0, le=14.0, description="a foot carrying at least this normal force may stay on the ground")
+    friction_margin: float = Field(1.0, gt=0.0, le=1.0, description="the plan uses friction up to this fraction of mu")
+    lift_mm: float | None = Field(
+        None, ge=0.0, le=5.0, description="each foot's height averaged over the cycle at least this (gait default 0.2; 0: off)")
+    weights: Weights = Field(default_factory=Weights)
+    solver: SolverSpec = Field(default_factory=SolverSpec)
+
+
+# the keys that describe a plan to optimise (frequency_hz is every gait's: the heuristic's too)
+PLANNER_KEYS = tuple(k for k in _PlannerKeys.model_fields if k != "frequency_hz")
+
+
+class PlanSpec(_PlannerKeys):
+    """The planner's problem: a [plan] table with source = "planned".  A problem the planner
+    cannot plan raises `ScenarioError` naming the key (the loader adds the file)."""
+
+    behaviour: Literal["gait", "jump"] = Field(description="'gait' (periodic, eq. 16) or 'jump' (eq. 17).")
+
+    @model_validator(mode="after")
+    def _behaviour_fields(self) -> "PlanSpec":
+        if self.behaviour == "gait":
+            if self.frequency_hz is None:
+                raise ScenarioError(None, "plan.frequency_hz", "a gait needs a stride frequency.",
+                                  "add `frequency_hz = 10` under [plan] (the paper's gaits: 2, 10, 30 Hz).")
+            step_ms = 1e3 / (self.frequency_hz * self.knots)
+            if not MIN_STEP_MS <= step_ms <= MAX_STEP_MS:
+                raise ScenarioError(
+                    None, "plan.frequency_hz", f"{self.frequency_hz:g} Hz with {self.knots} knots gives a time step of "
+                    f"{step_ms:.3g} ms, outside {MIN_STEP_MS}..{MAX_STEP_MS} ms.",
+                    f"choose a frequency between {1e3 / (MAX_STEP_MS * self.knots):.3g} and "
+                    f"{1e3 / (MIN_STEP_MS * self.knots):.3g} Hz, or change plan.knots.")
+            if self.gait_symmetry == "trot" and self.knots % 2:
+                raise ScenarioError(None, "plan.knots", f"the trot symmetry plans half a cycle, so knots must be even (got {self.knots}).",
+                                  f'use {self.knots + 1}, or set plan.symmetry = "none".')
+        else:
+            if self.frequency_hz is not None:
+                raise ScenarioError(None, "plan.frequency_hz", "a jump has no stride frequency.",
+                                  "remove the key (set plan.duration_s instead).")
+            if self.symmetry == "trot":
+                raise ScenarioError(None, "plan.symmetry", "the trot symmetry is a gait's.", "remove the key for a jump.")
+        return self
+
+    @property
+    def gait_symmetry(self) -> str:
+        """The layout's symmetry: a gait's default is the trot's glide reflection."""
+        if self.behaviour != "gait":
+            return "none"
+        return self.symmetry or "trot"
+
+    @property
+    def mean_lift_mm(self) -> float:
+        """The lift requirement: 0.2 mm for gaits unless set (a foot in the air a quarter of the
+        cycle at the clearance height meets it twice over), off for the jump."""
+        if self.lift_mm is not None:
+            return self.lift_mm
+        return DEFAULT_GAIT_LIFT_MM if self.behaviour == "gait" else 0.0
+
+    @property
+    def swing_clearance_mm(self) -> float:
+        """d of the clearance condition: 0.5 mm for gaits unless set, off for the jump unless set."""
+        if self.clearance_mm is not None:
+            return self.clearance_mm
+        return DEFAULT_GAIT_CLEARANCE_MM if self.behaviour == "gait" else 0.0
+
+
+class Plan(_PlannerKeys):
+    """`[plan]`: where the controller's plan comes from, and with source = "planned" the planner's
+    problem (the keys of `PlanSpec`; checked with the scenario in `hamr_cosim.scenario.loader`)."""
+
     source: Literal["heuristic", "file", "planned", "none"] = "none"
     file: str | None = Field(None, description="Plan CSV (source = 'file').")
-    frequency_hz: float | None = Field(None, ge=MIN_FREQUENCY_HZ, le=MAX_FREQUENCY_HZ,
-                                       description="Gait frequency; also defines a cycle.")
     options: dict[str, bool | int | float | str] = Field(
         default_factory=dict, description="Keyword arguments of the heuristic gait generator."
     )
     role: str = "controller"
     parameter: str = "plan_file"
-    # source = "planned": the planner's problem (hamr_cosim.planner.spec.PlanSpec), planned at run
-    # time or taken from the plan cache
-    behaviour: Literal["gait", "jump"] | None = None
-    knots: int | None = None
-    goal_mm: float | None = None
-    apex_mm: float | None = None
-    duration_s: float | None = None
-    symmetry: str | None = None
-    clearance_mm: float | None = None
-    clearance_load_mN: float | None = None
-    friction_margin: float | None = None
-    lift_mm: float | None = None
-    weights: dict[str, float] | None = None
-    solver: dict[str, float | int] | None = None
 
-    @model_validator(mode="after")
-    def _planner_problem(self) -> "Plan":
-        planner_keys = {k: getattr(self, k) for k in PLANNER_KEYS if getattr(self, k) is not None}
-        if self.source == "planned":
-            from hamr_cosim.planner.spec import PlanSpec
+    @property
+    def planner_keys_set(self) -> list[str]:
+        """The planner's keys the file gives (in the schema's order)."""
+        return [k for k in PLANNER_KEYS if k in self.model_fields_set]
 
-            try:
-                PlanSpec.model_validate({**planner_keys, "frequency_hz": self.frequency_hz})
-            except ValidationError as err:
-                first = err.errors()[0]
-                where = ".".join(str(x) for x in first["loc"])
-                raise ValueError(f"planned plan: {where}: {first['msg'].removeprefix('Value error, ')}") from None
-        elif planner_keys:
-            raise ValueError(f"{', '.join(planner_keys)} describe a plan to optimise: set source = \"planned\"")
-        return self
-
-    def planner_table(self) -> dict:
-        """The [plan] table as the planner reads it."""
-        table = {k: getattr(self, k) for k in PLANNER_KEYS if getattr(self, k) is not None}
-        if self.frequency_hz is not None:
-            table["frequency_hz"] = self.frequency_hz
-        return table
+    def problem(self) -> PlanSpec:
+        """The planner's problem of this table; a `ScenarioError` naming the key (not the file)
+        for one the planner cannot plan."""
+        if self.behaviour is None:
+            raise ScenarioError(None, "plan.behaviour", "a plan to optimise needs its behaviour.",
+                                'add `behaviour = "gait"` (or "jump") under [plan].')
+        return PlanSpec(**{k: getattr(self, k) for k in _PlannerKeys.model_fields})
 
 
-PLANNER_KEYS = ("behaviour", "knots", "goal_mm", "apex_mm", "duration_s", "symmetry", "clearance_mm",
-                "clearance_load_mN", "friction_margin", "lift_mm", "weights", "solver")
+@dataclass(frozen=True)
+class PlanScenario:
+    """What the planner plans: the scenario's name (the plan's), its surface and its [plan]."""
+
+    name: str
+    surface: Surface
+    plan: PlanSpec
 
 
 class Gains(_Strict):
