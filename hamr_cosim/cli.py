@@ -64,22 +64,34 @@ def model_info_command(
         typer.echo(json.dumps(info, indent=2))
         return
     typer.echo("HAMR-VI model")
-    for key, value in info.items():
+    _echo_table(info)
+
+
+def _echo_table(table: dict, indent: int = 2) -> None:
+    """One `key value` line each, numbers to 4 significant digits; a nested table as its key and
+    its own lines, indented."""
+    for key, value in table.items():
+        if isinstance(value, dict):
+            typer.echo(f"{'':{indent}s}{key}")
+            _echo_table(value, indent + 2)
+            continue
         if isinstance(value, float):
             value = f"{value:.4g}"
-        typer.echo(f"  {key:28s} {value}")
+        typer.echo(f"{'':{indent}s}{key:{30 - indent}s} {value}")
 
 
 @app.command("build-fmus")
 def build_fmus_command(
     out: Path = typer.Option(None, "--out", help="Output folder (default: fmus/build, ignored by git)."),
     only: list[str] = typer.Option(None, "--only", help="Build only these FMUs (repeatable)."),
+    force: bool = typer.Option(False, "--force", help="Rebuild even the FMUs that are up to date (same GUID)."),
 ) -> None:
-    """Generate and compile the FMI 2.0 Co-Simulation FMUs from the model definitions."""
+    """Generate and compile the FMI 2.0 Co-Simulation FMUs from the model definitions (an FMU whose
+    GUID, a hash of everything it is made from, is unchanged is kept unless --force)."""
     from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR, FmuBuildError, build_fmus
 
     try:
-        built = build_fmus(out or DEFAULT_BUILD_DIR, names=only or None)
+        built = build_fmus(out or DEFAULT_BUILD_DIR, names=only or None, force=force)
     except FmuBuildError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
@@ -401,17 +413,28 @@ def tune_command(
 
 @app.command("legtable")
 def legtable_command(
-    out: Path = typer.Option(Path("scenarios/plans/hamr_vi.legtable.csv"), "--out", help="Leg table CSV to write."),
+    out: Path = typer.Option(None, "--out", help="Leg table CSV to write."),
+    force: bool = typer.Option(False, "--force", help="Without --out: overwrite the committed table in scenarios/plans/."),
     sidecar: Path = typer.Option(DEFAULT_SIDECAR, help="Robot sidecar TOML (names its URDF)."),
 ) -> None:
-    """Write the encoder's H(x, z) leg velocity table (eq. 19) from the model's inverse kinematics."""
+    """Write the encoder's H(x, z) leg velocity table (eq. 19) from the model's inverse kinematics:
+    to --out, or over the committed table with --force."""
     from hamr_cosim.model import load_model
-    from hamr_cosim.planner.legtable import leg_table, write_leg_table
+    from hamr_cosim.planner.legtable import COMMITTED_LEG_TABLE, leg_table, write_leg_table
 
-    table = leg_table(load_model(sidecar))
+    if out is None and not force:
+        typer.echo(f"error: give --out FILE, or --force to overwrite the committed table {COMMITTED_LEG_TABLE}", err=True)
+        raise typer.Exit(2)
+    out = out or COMMITTED_LEG_TABLE
+    try:
+        table = leg_table(load_model(sidecar))
+    except DescriptionError as err:
+        typer.echo(f"error: {err}", err=True)
+        raise typer.Exit(2) from None
     path = write_leg_table(out, table)
     typer.echo(f"leg table: {path} ({table['H'].shape[0]} legs x {len(table['z'])} x {len(table['x'])}, "
                f"IK residual {table['residual']:.1e} mm)")
+
 
 @app.command("view")
 def view_command(

@@ -61,3 +61,41 @@ def test_version_and_help_texts_that_name_toml_tables():
     assert r.returncode == 0 and r.stdout.strip() == f"hamr-cosim {__version__}"
     r = subprocess.run([*CLI, "plan", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "[surface] and [plan]" in " ".join(r.stdout.split())
+
+
+def test_model_info_prints_lines_not_a_dict(model):
+    """The text form: one `key value` line each; the transmission ratios (a table) on lines of
+    their own, to 4 digits, the same numbers as --json."""
+    text = subprocess.run([*CLI, "model", "info"], check=True, capture_output=True, text=True).stdout
+    info = json.loads(subprocess.run([*CLI, "model", "info", "--json"], check=True, capture_output=True, text=True).stdout)
+    assert "{" not in text and "'" not in text
+    lines = {line.split()[0]: line.split()[1:] for line in text.splitlines()[1:]}
+    assert lines["transmission_mm_per_mm"] == []  # a heading: its ratios follow, indented
+    for key, ratio in info["transmission_mm_per_mm"].items():
+        assert float(lines[key][0]) == pytest.approx(ratio, rel=1e-3)
+    assert float(lines["mass_g"][0]) == pytest.approx(info["mass_g"], rel=1e-3)
+
+
+def test_build_fmus_keeps_an_up_to_date_fmu_unless_forced(tmp_path):
+    fmu = tmp_path / "mocap.fmu"
+    build = [*CLI, "build-fmus", "--only", "mocap", "--out", str(tmp_path)]
+    subprocess.run(build, check=True, capture_output=True)
+    first = fmu.stat().st_mtime_ns
+    subprocess.run(build, check=True, capture_output=True)
+    assert fmu.stat().st_mtime_ns == first  # same GUID: kept
+    subprocess.run([*build, "--force"], check=True, capture_output=True)
+    assert fmu.stat().st_mtime_ns != first  # rebuilt
+
+
+def test_legtable_does_not_overwrite_the_committed_table_by_default(tmp_path):
+    from hamr_cosim.paths import SCENARIO_DIR
+
+    committed = SCENARIO_DIR / "plans" / "hamr_vi.legtable.csv"
+    before = (committed.read_bytes(), committed.stat().st_mtime_ns)
+    r = subprocess.run([*CLI, "legtable"], capture_output=True, text=True)
+    assert r.returncode == 2 and "--out" in r.stderr and "--force" in r.stderr and "Traceback" not in r.stderr
+    out = tmp_path / "t.legtable.csv"
+    r = subprocess.run([*CLI, "legtable", "--out", str(out)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert (committed.read_bytes(), committed.stat().st_mtime_ns) == before
+    assert out.read_bytes() == before[0]  # the committed table is this model's

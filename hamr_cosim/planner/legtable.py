@@ -17,7 +17,10 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
+from hamr_cosim.paths import SCENARIO_DIR
+
 LEGTABLE_HEADER = "# hamr-cosim leg table v1"
+COMMITTED_LEG_TABLE = SCENARIO_DIR / "plans" / "hamr_vi.legtable.csv"  # the table the shipped scenarios use
 
 
 def leg_table(model) -> dict:
