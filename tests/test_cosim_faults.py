@@ -1,6 +1,6 @@
 """A trial survives its FMUs and its signals: an FMU that segfaults, aborts, exits or hangs, a
 SIGTERM, a SIGHUP, a Ctrl-C in the first instant, a kill -9 and a full disk each end with a
-status, the rows up to the fault and one message (the issue's fault list; README "Faults")."""
+status, the rows up to the fault and one message (README "Faults")."""
 
 import errno
 import json

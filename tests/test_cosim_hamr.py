@@ -1,4 +1,4 @@
-"""The issue's Must-show items on OUR FMUs (fmus/build/, made by `hamr-cosim build-fmus`) and the
+"""The closed loop on OUR FMUs (fmus/build/, made by `hamr-cosim build-fmus`) and the
 heuristic gait (hamr_cosim.gaits.heuristic). Skipped, with the reason, only while those files are
 absent; every piece of master logic they use is tested on hand-written FMUs in test_cosim_master.py."""
 

@@ -94,7 +94,7 @@ record = ["stairs.count"]
 
 def test_a_float64_to_float32_connection_is_refused_before_the_run(test_fmus, tmp_path):
     """Only the source's type was checked: the run then failed at t = 0 setting Float64 into a
-    Float32 input (issue 11, item 5)."""
+    Float32 input."""
 
     from hamr_cosim.cosim import validate_scenario
     from hamr_cosim.scenario import ScenarioError
@@ -118,7 +118,7 @@ to = "dst.u"
 
 
 def test_a_scheduled_execution_only_fmu_is_refused_saying_so(tmp_path):
-    """Not "use cs" / "use me" in a circle (issue 11, item 7): one message that names the interface."""
+    """Not "use cs" / "use me" in a circle: one message that names the interface."""
     from hamr_cosim.cosim import validate_scenario
     from hamr_cosim.scenario import ScenarioError
 
@@ -134,7 +134,7 @@ def test_a_scheduled_execution_only_fmu_is_refused_saying_so(tmp_path):
 @pytest.mark.parametrize("interface", ["cs", "me"])
 def test_the_start_value_of_a_state_is_set_before_initialisation(tmp_path, interface):
     """FMI 2.0: a variable with initial = "exact" takes a start value before initialisation, also
-    when it is an output (a state); one whose start the FMU computes is refused (issue 11, item 8)."""
+    when it is an output (a state); one whose start the FMU computes is refused."""
     from hamr_cosim.scenario import ScenarioError
 
     fmu = build_test_fmu(tmp_path, f"decay_{interface}", [Var("x", "output", "mm", 1.0, deps=[], initial="exact"),
@@ -166,7 +166,7 @@ record = ["d.x"]
 def test_a_discrete_input_of_a_model_exchange_fmu_is_set_in_event_mode(test_fmus, tmp_path):
     """FMI 2.0 ME: discrete inputs may change only in event mode (the test FMU refuses them in
     continuous-time mode, as the standard's state machine does); the master enters event mode,
-    sets them, iterates the event, and goes back (issue 11, item 4)."""
+    sets them, iterates the event, and goes back."""
     fmu = build_test_fmu(tmp_path, "held", [Var("k", "input", "mm", 0.0, variability="discrete"),
                                             Var("y", "output", "mm", deps=["k"]), Var("z", "output", "mm", deps=[])],
                          n_states=1, interfaces=("me",), derivatives="DX[0] = V(k);", outputs="V(y) = V(k); V(z) = X[0];")

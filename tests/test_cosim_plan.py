@@ -8,7 +8,6 @@ from cosim_testfmus import test_fmus, toy_loop_toml, write  # noqa: F401 - fixtu
 
 from hamr_cosim.cosim import read_results, run_scenario, validate_scenario
 from hamr_cosim.scenario import ScenarioError
-from hamr_cosim.scenario import loader
 
 PLAN = "# hamr-cosim plan v1\n# periodic = 1\n# period_s = 0.1\ntime_s,u\n0,112.5\n0.05,200\n"
 
@@ -27,10 +26,11 @@ def test_a_plan_file_is_handed_to_the_controller(test_fmus, tmp_path):
 
 
 def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeypatch):
-    # A stand-in for hamr_cosim.gaits.heuristic (planner branch) with its API: heuristic_trot(
-    # frequency_hz, **options) returns a trajectory whose write_csv(path) writes the plan CSV.
+    # A stand-in for hamr_cosim.gaits.heuristic (whose gait needs the robot model, not the toy
+    # FMUs') with its API: heuristic_trot(frequency_hz, **options) returns a trajectory whose
+    # write_csv(path) writes the plan CSV.
     calls = {}
-    module = types.ModuleType(loader.HEURISTIC_MODULE)
+    module = types.ModuleType("hamr_cosim.gaits.heuristic")
 
     class Trajectory:
         def write_csv(self, path):
@@ -40,15 +40,11 @@ def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeyp
         calls["args"] = (frequency_hz, amplitude)
         return Trajectory()
 
-    def write_plan_csv(path, *arrays):
-        raise AssertionError("the trajectory's own writer is used")
-
-    module.heuristic_trot, module.write_plan_csv = heuristic_trot, write_plan_csv
+    module.heuristic_trot = heuristic_trot
     package = types.ModuleType("hamr_cosim.gaits")
     package.__path__ = []
     monkeypatch.setitem(sys.modules, "hamr_cosim.gaits", package)
-    monkeypatch.setitem(sys.modules, loader.HEURISTIC_MODULE, module)
-    monkeypatch.setattr(loader, "module_available", lambda name: True)
+    monkeypatch.setitem(sys.modules, "hamr_cosim.gaits.heuristic", module)
     sc = write(tmp_path / "s.toml", with_plan(test_fmus, 'source = "heuristic"\noptions = { amplitude = 0.8 }'))
     r = run_scenario(sc, tmp_path / "o")
     assert r.status == "ok", r.failure
@@ -60,13 +56,6 @@ def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeyp
     with pytest.raises(ScenarioError, match=r"\[plan.options.amplitud\] heuristic_trot has no option 'amplitud'.*did you mean 'amplitude'"):
         run_scenario(bad, tmp_path / "b")
     assert not (tmp_path / "b").exists()
-
-
-def test_without_the_gait_module_the_heuristic_plan_is_a_clear_error(test_fmus, tmp_path, monkeypatch):
-    monkeypatch.setattr(loader, "HEURISTIC_MODULE", "hamr_cosim.no_such_gaits.heuristic")
-    sc = write(tmp_path / "s.toml", with_plan(test_fmus, 'source = "heuristic"'))
-    with pytest.raises(ScenarioError, match=r"\[plan.source\].*not installed.*Fix: merge the planner branch"):
-        validate_scenario(sc)
 
 
 def test_gains_set_the_controller_parameters_and_unknown_ones_are_refused(test_fmus, tmp_path):

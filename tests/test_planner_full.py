@@ -1,5 +1,5 @@
 """Full plans: the paper's 9 gaits and the vertical jump, planned from scratch into an empty
-cache, checked against the issue's figures, and re-simulated.  The 2 Hz and 10 Hz card-stock gaits
+cache, checked against the README's figures (goal advance, swing height), and re-simulated.  The 2 Hz and 10 Hz card-stock gaits
 (about 25 s each) run in the default suite; the rest are marked slow (`./dev test -m slow`)."""
 
 import pytest

@@ -1,4 +1,4 @@
-"""Every scenario input is checked before anything runs (issue 12): numbers are finite and within
+"""Every scenario input is checked before anything runs: numbers are finite and within
 the bounds of scenarios/README.md, integers fit their FMI type, declared ranges hold, paths are
 paths, [output] files stay in the run folder, recorded and metric signals exist. Each bad input
 gives one ScenarioError naming the key (and, from the CLI, exit 2, no traceback, no run folder)."""

@@ -424,7 +424,3 @@ def open_fmu(path: Path, md, interface: str, instance_name: str, workdir: Path, 
     if interface == "me":
         return (ModelExchange2 if major == 2 else ModelExchange3)(path, md, instance_name, workdir, tolerance)
     return (CoSim2 if major == 2 else CoSim3)(path, md, instance_name, workdir)
-
-
-def finite(values) -> bool:
-    return bool(np.all(np.isfinite(values)))

@@ -51,7 +51,7 @@ from hamr_cosim.cosim.supervisor import Supervised
 from hamr_cosim.cosim.system import System, build_system
 from hamr_cosim.cosim.trial_metrics import TrialMetrics
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.loader import HEURISTIC_MODULE, LoadedScenario, load_scenario
+from hamr_cosim.scenario.loader import LoadedScenario, load_scenario
 
 
 @dataclass
@@ -112,8 +112,8 @@ def run_scenario(path: str | Path, out_dir: str | Path | None = None, *, live: b
 
 
 def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
-    """The plan CSV the controller plays: a file, or the heuristic gait written into the run folder
-    (imported here, at run time, so the master works before the gait module exists)."""
+    """The plan CSV the controller plays: a file, the planner's plan, or the heuristic gait written
+    into the run folder (its module loads the robot model: imported only for a run that plays it)."""
     plan = sc.spec.plan
     if plan.source == "file":
         return sc.plan_file
@@ -121,24 +121,16 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
         return _planned(sc, out)
     if plan.source != "heuristic":
         return None
-    import importlib
+    from hamr_cosim.gaits.heuristic import heuristic_trot
 
     try:
-        module = importlib.import_module(HEURISTIC_MODULE)
-    except ImportError as err:
-        raise ScenarioError(sc.file, "plan.source", f"the heuristic gait module cannot be imported ({err}).",
-                            "merge the planner branch, or give a plan file with source = \"file\".") from None
-    try:
-        gait = module.heuristic_trot(plan.frequency_hz, **plan.options)
+        gait = heuristic_trot(plan.frequency_hz, **plan.options)
     except (TypeError, ValueError) as err:
         raise ScenarioError(sc.file, "plan.options", f"heuristic_trot does not accept these options ({err}).",
                             "use the keyword arguments of hamr_cosim.gaits.heuristic.heuristic_trot.") from None
     target = out / "plan.plan.csv"
     try:
-        if hasattr(gait, "write_csv"):  # the gait module's trajectory writes its own plan CSV
-            gait.write_csv(target)
-        else:
-            module.write_plan_csv(gait, target)
+        gait.write_csv(target)
     except (TypeError, ValueError) as err:
         raise ScenarioError(sc.file, "plan", f"the heuristic gait could not be written as a plan ({err}).",
                             "check [plan] frequency_hz and options against heuristic_trot's arguments.") from None

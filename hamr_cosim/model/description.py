@@ -188,9 +188,6 @@ class RobotDescription:
     def n_q(self) -> int:
         return len(self.coordinates)
 
-    def leg_coordinates(self, leg: str) -> list[str]:
-        return [f"{leg}_{s}" for s in self.sidecar.legs.coordinate_order]
-
     @cached_property
     def actuator_coordinates(self) -> tuple[str, ...]:
         """Actuator tip deflections in the actuator order (FL_swing, FL_lift, RL_swing, ...)."""

@@ -53,7 +53,6 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
     setup = setup_for(model, scenario)
     setup_time = time.perf_counter() - t0
     sol = build_and_solve(model, setup, verbose=verbose)
-    sol.mu = setup.mu
     res = checks.residuals(model, sol)
     q = sol.q
     legs = [np.asarray(model.kinematics.functions["leg_position"](qk)) for qk in q]

@@ -36,14 +36,12 @@ def residuals(model, sol) -> dict:
         vel = (np.asarray(kin["D"](sol.q[k + 1])) @ (sol.q[k + 1] - sol.q[k])) / sol.h
         beta = sol.beta[j].reshape(4, 4)
         eta = sol.eta[j].reshape(4, 4)
-        g2 = sol.mu * sol.gamma[j] - beta.sum(axis=1) if hasattr(sol, "mu") else None
+        g2 = sol.mu * sol.gamma[j] - beta.sum(axis=1)
         for f in range(4):
             g1 = DIRECTIONS @ vel[2 * f: 2 * f + 2] + sol.psi[j, f] - eta[f]
             g1_max = max(g1_max, float(np.abs(g1).max()))
-        products = [sol.gamma[j] * phi, sol.beta[j] * sol.eta[j]]
-        if g2 is not None:
-            products.append(sol.psi[j] * g2)
-            cone = max(cone, float((-g2).max()))
+        products = [sol.gamma[j] * phi, sol.beta[j] * sol.eta[j], sol.psi[j] * g2]
+        cone = max(cone, float((-g2).max()))
         comp_scaled = max(comp_scaled, float(np.max(np.abs(np.concatenate(products)))) * FORCE_SCALE)
     c = kin["c"]
     loop = max(float(np.abs(np.asarray(c(q))).max()) for q in sol.q)

@@ -36,7 +36,6 @@ def jump_setup(model, mu: float, n_intervals: int = 40, duration_s: float = 0.09
     gravity = float(-model.description.gravity[2])
     t_ms = jump.times_s * 1e3
     takeoff = 45.0  # ms: the heuristic's push ends here
-    com_fn = model.kinematics.functions["com"]
     q_all = [rest, rest]
     flight = max(t_ms[-1] - takeoff, 1e-6)
     v0 = gravity * flight  # ballistic rise that peaks at the end of the horizon

@@ -112,6 +112,7 @@ class Solution:
     eta: np.ndarray  # (K, 16) mm/ms
     s: np.ndarray  # (K,)
     h: float  # ms
+    mu: float  # the surface's friction coefficient the plan was made for
     dx: float  # mm per cycle (periodic)
     objective: float
     status: str
@@ -528,6 +529,7 @@ def _solve(model, setup: ProblemSetup, verbose: bool = False) -> Solution:
         eta=knot_values["eta"],
         s=knot_values["s"].ravel(),
         h=float(var.get(xs, "h").ravel()[0]),
+        mu=setup.mu,
         dx=float(var.get(xs, "dx").ravel()[0]) if setup.periodic else 0.0,
         objective=float(sol["f"]),
         status=str(stats["return_status"]),

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+import numpy as np
+
 from hamr_cosim.paper_trials import format_value
 from hamr_cosim.paths import REPO_ROOT
 from hamr_cosim.report import figures as F
@@ -75,7 +77,7 @@ def _jsonable(v):
         return {str(k): _jsonable(x) for k, x in v.items()}
     if isinstance(v, (list, tuple)):
         return [_jsonable(x) for x in v]
-    if hasattr(v, "tolist"):
+    if isinstance(v, (np.ndarray, np.generic)):  # numpy's arrays and scalars
         return _jsonable(v.tolist())
     return v
 

@@ -8,7 +8,6 @@ against the FMUs' model descriptions live in `hamr_cosim.cosim.system`.
 from __future__ import annotations
 
 import difflib
-import importlib.util
 import math
 import re
 import tomllib
@@ -25,8 +24,6 @@ from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RE
 
 ROLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 ENDPOINT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\.(.+)$")
-HEURISTIC_MODULE = "hamr_cosim.gaits.heuristic"
-HEURISTIC_FUNCTION = "heuristic_trot"
 MAX_EXTENDS = 20  # a chain of `extends` longer than this is a mistake, not a design
 MAX_NESTING = 32  # tables and arrays in tables: the schema's deepest is 4 ([fmus.r.parameters] x = [...])
 # Files the run writes into its folder besides [output]'s three (see master.run_scenario): the
@@ -59,11 +56,6 @@ class LoadedScenario:
     @property
     def duration(self) -> float:
         return self.n_steps * self.spec.master.step
-
-    @property
-    def cycle_s(self) -> float | None:
-        f = self.spec.plan.frequency_hz
-        return 1.0 / f if f else None
 
 
 def _read_toml(path: Path) -> dict:
@@ -218,14 +210,6 @@ def _existing(text: str, scenario_file: Path, key: str, what: str) -> Path:
                         f"correct the path, or create the file{hint}.")
 
 
-def module_available(name: str) -> bool:
-    """Whether a module can be imported, without importing it (the gait module is heavy)."""
-    try:
-        return importlib.util.find_spec(name) is not None
-    except ImportError:  # a missing parent package
-        return False
-
-
 def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
     master_step = spec.master.step
     roles = list(spec.fmus)
@@ -337,9 +321,6 @@ def _cross_checks(spec: Scenario, file: Path) -> LoadedScenario:
     if plan.source == "heuristic":
         if plan.frequency_hz is None:
             raise ScenarioError(file, "plan.frequency_hz", "the heuristic gait needs its frequency.", "add `frequency_hz = 10` under [plan].")
-        if not module_available(HEURISTIC_MODULE):
-            raise ScenarioError(file, "plan.source", f"the heuristic gait module {HEURISTIC_MODULE} is not installed.",
-                                "merge the planner branch (it provides heuristic_trot), or give a plan file with source = \"file\".")
         if plan.options:
             _check_heuristic_options(plan.options, file)
     elif plan.options:
@@ -391,19 +372,19 @@ def _check_output_files(spec: Scenario, file: Path) -> None:
 
 def _check_heuristic_options(options: dict, file: Path) -> None:
     """[plan] options are keyword arguments of heuristic_trot: known names, values of the default's type."""
-    import importlib
     import inspect
 
-    function = getattr(importlib.import_module(HEURISTIC_MODULE), HEURISTIC_FUNCTION)
+    from hamr_cosim.gaits.heuristic import heuristic_trot  # loads the robot model: only when options are given
+
     # the keywords a TOML value can give: those with a number, bool or string default
-    accepted = {name: p.default for name, p in list(inspect.signature(function).parameters.items())[1:]
+    accepted = {name: p.default for name, p in list(inspect.signature(heuristic_trot).parameters.items())[1:]
                 if p.default is not inspect.Parameter.empty and type(p.default) in (bool, int, float, str)}
     for name, value in options.items():
         key = f"plan.options.{name}"
         if name not in accepted:
             close = difflib.get_close_matches(name, list(accepted), n=1)
             hint = f"did you mean '{close[0]}'? " if close else ""
-            raise ScenarioError(file, key, f"{HEURISTIC_FUNCTION} has no option '{name}'.",
+            raise ScenarioError(file, key, f"heuristic_trot has no option '{name}'.",
                                 f"{hint}use one of: {', '.join(accepted)}.")
         default = accepted[name]
         want = (int, float) if type(default) is float else type(default)
