@@ -176,6 +176,8 @@ class _TypedBuffer:
 
 
 class CoSim2(RunningFMU):
+    _slope_vrs: list[int] | None = None  # the inputs whose derivatives the call's arrays are built for
+
     def _callbacks_into_log(self):
         """FMI 2.0 callbacks whose logger files the FMU's messages into `self.log` (quoted in a
         failure's message), for both interfaces; kept alive while the FMU runs."""
@@ -224,7 +226,7 @@ class CoSim2(RunningFMU):
         call's arrays are built once per list of inputs (the loop sends the same one every step)."""
         from ctypes import c_double, c_int, c_uint32
 
-        if getattr(self, "_slope_vrs", None) != vrs:
+        if self._slope_vrs != vrs:
             n = len(vrs)
             self._slope_vrs, self._slope_n = list(vrs), n
             self._slope_vr, self._slope_order = (c_uint32 * max(n, 1))(*vrs), (c_int * max(n, 1))(*([1] * n))

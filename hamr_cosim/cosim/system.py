@@ -394,7 +394,7 @@ def _links(sc: LoadedScenario, roles: dict[str, Role], notes: list[str]) -> list
 
 def _interpolates_inputs(role: Role) -> bool:
     """FMI 2 Co-Simulation with canInterpolateInputs: the FMU takes input derivatives."""
-    cs = getattr(role.md, "coSimulation", None)
+    cs = role.md.coSimulation  # fmpy's description: None without a Co-Simulation interface
     return role.fmi_major == 2 and role.interface == "cs" and bool(cs is not None and cs.canInterpolateInputs)
 
 
