@@ -97,10 +97,10 @@ class Master(_Strict):
 
 
 # Coulomb friction coefficient of the ground.  0 is frictionless ground, Coulomb's law's limit (the
-# robot slides; the planner's friction cone closes).  Dry friction between solids stays below ~2
-# (the paper's roughest surface, 1200-grit sandpaper: 1.02 +- 0.20; rubber on rough ground ~1-2),
-# so 5 leaves room for sweeps and perturbations and still refuses a slip of the decimal point
-# (51 for 0.51).  One bound for the co-simulation and the planner: both read this table.
+# robot slides; the planner's friction cone closes).  The paper measures 0.29 (Teflon) to 1.02 +-
+# 0.20 (1200-grit sandpaper, its roughest), and dry friction between solids stays of order 1, so 5
+# leaves room for sweeps and perturbations and still refuses a slipped decimal point (51 for
+# 0.51).  One bound for the co-simulation and the planner: both read this table.
 MAX_MU = 5.0
 
 # The planner's time step h = 1/(f*knots) between 0.1 ms and 50 ms: the model's fastest modes are
