@@ -327,3 +327,111 @@ def test_fuzzed_bytes_never_give_a_traceback(tmp_path_factory, data):
         load_scenario(path)
     except ScenarioError as err:
         assert " Fix: " in str(err)
+
+
+# -- every bound of the schema -------------------------------------------------------------------
+
+# (where in the fuzz's valid document, a value just outside the bound): written from the bounds of
+# scenarios/README.md; the planner's keys of [plan] are test_planner_spec.BAD_PLAN's
+BOUND_CASES = [
+    (("name",), ""), (("name",), "a" * 129), (("name",), "a/b"),
+    (("duration_s",), 0.0), (("duration_cycles",), 0), (("duration_cycles",), 100001),
+    (("master", "step"), 0.0), (("master", "start_time"), -1.0), (("fmus",), {}),
+    (("master", "step_timeout_s"), 0.0), (("master", "step_timeout_s"), 86401.0),
+    (("fmus", "piezo_drive", "fmu"), ""), (("fmus", "piezo_drive", "step"), 0.0),
+    (("fmus", "piezo_drive", "tolerance"), 0.0), (("fmus", "piezo_drive", "tolerance"), 1.0),
+    (("connections", 0, "from"), ""),
+    (("surface", "mu"), -0.1), (("surface", "mu"), 5.5),
+    (("plan", "frequency_hz"), 0.0), (("plan", "frequency_hz"), 1001.0),
+    (("gains", "ramp_time"), -1.0),
+    (("output", "results"), "r.csv"), (("output", "results"), "r" * 129 + ".parquet"),
+    (("output", "rrd"), "t.rr"), (("output", "rrd"), "t" * 129 + ".rrd"),
+    (("output", "metrics"), "m.txt"), (("output", "metrics"), "m" * 129 + ".json"),
+    (("output", "mantissa_bits"), 9), (("output", "mantissa_bits"), 53),
+    (("output", "flush_s"), 0.0), (("output", "flush_s"), 61.0),
+    (("metrics", "skip_cycles"), -1),
+]
+KIND_WORDS = {"gt": "greater than ", "ge": "greater than or equal to", "lt": "less than ", "le": "less than or equal to",
+              "min_length": "at least", "max_length": "at most", "pattern": "should match pattern"}
+
+
+def _kind(message: str) -> str:
+    """The bound a pydantic message names (the longer phrases first: 'greater than or equal')."""
+    for kind in ("ge", "le", "gt", "lt", "min_length", "max_length", "pattern"):
+        if KIND_WORDS[kind] in message:
+            return kind
+    raise AssertionError(f"no bound named in: {message}")
+
+
+def _generic(key: str) -> str:
+    """fmus.<role>.x -> fmus.*.x, connections[0].from -> connections.*.from"""
+    import re
+
+    return re.sub(r"\[\d+\]", ".*", re.sub(r"^fmus\.[^.]+\.", "fmus.*.", key))
+
+
+def _schema_bounds() -> set[tuple[str, str]]:
+    """(key, bound) of every bounded field of the schema, read from the pydantic models."""
+    import typing
+
+    from pydantic import BaseModel
+
+    from hamr_cosim.scenario.schema import Scenario
+
+    found = set()
+
+    def walk(model, prefix):
+        for name, field in model.model_fields.items():
+            key = f"{prefix}{field.alias or name}"
+            for m in field.metadata:
+                found.update((key, kind) for kind in KIND_WORDS if getattr(m, kind, None) is not None)
+            stack = [field.annotation]
+            while stack:  # Optional[X], dict[str, X], list[X]: the models inside
+                ann = stack.pop()
+                origin, args = typing.get_origin(ann), typing.get_args(ann)
+                if isinstance(ann, type) and issubclass(ann, BaseModel):
+                    walk(ann, f"{key}.")
+                elif origin is dict:
+                    inner = args[1]
+                    if isinstance(inner, type) and issubclass(inner, BaseModel):
+                        walk(inner, f"{key}.*.")
+                elif origin is list and args and isinstance(args[0], type) and issubclass(args[0], BaseModel):
+                    walk(args[0], f"{key}.*.")
+                else:
+                    stack.extend(a for a in args if a is not type(None))
+
+    walk(Scenario, "")
+    return found
+
+
+def _bound_error(fmus, where, value) -> ScenarioError:
+    import tomllib
+
+    doc = _mutated(tomllib.loads(_valid_document(fmus)), [(where, value)])
+    with pytest.raises(ScenarioError) as info:
+        load_scenario_data(doc, "bound.toml")
+    return info.value
+
+
+@pytest.mark.parametrize("where,value", BOUND_CASES, ids=[".".join(map(str, w)) + f"={v!r}"[:30] for w, v in BOUND_CASES])
+def test_each_bound_is_one_error_naming_the_key(test_fmus, where, value):
+    err = _bound_error(test_fmus, where, value)
+    assert err.key == ".".join(map(str, where)).replace(".0.", "[0]."), str(err)
+    assert str(err).startswith("bound.toml: [") and " Fix: " in str(err)
+    _kind(str(err))
+
+
+def test_every_bound_of_the_schema_has_a_bad_input_case(test_fmus):
+    """A bound added to the schema (or one removed: the case then passes and names no bound)
+    without a case here or in test_planner_spec fails this test."""
+    from test_planner_spec import BAD_PLAN, _gait
+
+    covered = {(_generic(e.key), _kind(str(e))) for e in (_bound_error(test_fmus, w, v) for w, v in BOUND_CASES)}
+    for key, value, _, _ in BAD_PLAN:
+        try:
+            load_scenario_data(_gait(**{key: value}), "g.toml")
+        except ScenarioError as err:
+            if any(w in str(err) for w in KIND_WORDS.values()):
+                covered.add((_generic(err.key), _kind(str(err))))
+    missing = _schema_bounds() - covered
+    assert not missing, f"bounds without a bad-input case: {sorted(missing)}"
