@@ -231,7 +231,7 @@ def test_fmpys_own_ssp_simulator_runs_the_exported_archive(test_fmus, tmp_path):
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssv
 
-    from hamr_cosim.ssp.common import SSV_NAME
+    from hamr_cosim.scenario.ssp_archive import SSV_NAME
 
     scenario = write(tmp_path / "loop.toml", f'''
 name = "loop"

@@ -42,7 +42,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from hamr_cosim import stop
-from hamr_cosim.cosim.fmitypes import is_float
+from hamr_cosim.fmitypes import is_float
 from hamr_cosim.cosim.observer import Observers, TrialEnd, TrialObserver, TrialStart
 from hamr_cosim.cosim.results import Results, ResultsWriter, export_csv
 from hamr_cosim.cosim.runfolder import run_owner, settle_killed, write_metrics_json

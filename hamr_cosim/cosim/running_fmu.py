@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from fmpy import extract
 
-from hamr_cosim.cosim.fmitypes import EXACT_IN_DOUBLE, FLOAT, STRING, fmi_type
+from hamr_cosim.fmitypes import EXACT_IN_DOUBLE, FLOAT, STRING, fmi_type
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 

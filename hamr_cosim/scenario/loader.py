@@ -20,9 +20,9 @@ from pydantic import BaseModel, ValidationError
 
 from hamr_cosim.paths import SCENARIO_DIR, search_roots
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.schema import MAX_DURATION_S, MAX_MASTER_STEPS, TIME_RESOLUTION, Output, PlanScenario, Scenario
+from hamr_cosim.scenario.schema import (MAX_DURATION_S, MAX_MASTER_STEPS, ROLE_NAME, TIME_RESOLUTION, Output, PlanScenario,
+                                       Scenario)
 
-ROLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 ENDPOINT = re.compile(r"^([A-Za-z_][A-Za-z0-9_]*)\.(.+)$")
 MAX_EXTENDS = 20  # a chain of `extends` longer than this is a mistake, not a design
 MAX_NESTING = 32  # tables and arrays in tables: the schema's deepest is 4 ([fmus.r.parameters] x = [...])
@@ -122,7 +122,7 @@ def read_scenario_document(path: str | Path, _seen: tuple[Path, ...] = ()) -> di
     (`hamr_cosim.ssp`)."""
     path = Path(path)
     if path.suffix.lower() == SSP_SUFFIX:
-        from hamr_cosim.ssp.read import read_ssp_document
+        from hamr_cosim.scenario.ssp_archive import read_ssp_document
 
         return read_ssp_document(path)
     data = _read_toml(path)

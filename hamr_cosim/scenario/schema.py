@@ -7,12 +7,16 @@ descriptions (variables, units, causality, unconnected inputs, algebraic loops).
 
 from __future__ import annotations
 
+import re
+
 from dataclasses import dataclass
 from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from hamr_cosim.scenario.errors import ScenarioError
+
+ROLE_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")  # a role (an FMU in [fmus.<role>]): an identifier
 
 # A value of an FMU variable: its type (Real/Float, Integer/Int*, Boolean, String, an Enumeration's
 # item name or value) is checked against the model description in `hamr_cosim.cosim.system`; a

@@ -19,13 +19,13 @@ import tomli_w
 from lxml import etree
 
 from hamr_cosim.atomic import replacing
-from hamr_cosim.cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type
+from hamr_cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type
 from hamr_cosim.cosim.system import Role, System, build_system
 from hamr_cosim.cosim.units import BASE
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import SSP_SUFFIX, load_scenario, read_scenario_document
-from hamr_cosim.ssp.common import (FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, RESOURCES, SCENARIO_ANNOTATION,
-                                   SSD_NAME, SSV_NAME, q)
+from hamr_cosim.scenario.ssp_archive import (FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, RESOURCES, SCENARIO_ANNOTATION,
+                                             SSD_NAME, SSV_NAME, q)
 
 SSC_TYPE = {FLOAT: "Real", INTEGER: "Integer", BOOLEAN: "Boolean", STRING: "String", ENUMERATION: "Enumeration"}
 FIXED_TIME = (1980, 1, 1, 0, 0, 0)  # zip entries' time: the same scenario exports to the same bytes

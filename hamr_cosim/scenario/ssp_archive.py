@@ -33,20 +33,37 @@ from pathlib import Path, PurePosixPath
 from lxml import etree
 from pydantic import ValidationError
 
-from hamr_cosim.cosim.fmitypes import BOOLEAN, FLOAT, STRING, fmi_major, fmi_type
+from hamr_cosim.fmitypes import BOOLEAN, FLOAT, STRING, fmi_major, fmi_type
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.loader import ROLE_NAME, LoadedScenario, load_scenario
-from hamr_cosim.scenario.schema import Master, Scenario
-from hamr_cosim.ssp.common import FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, SCENARIO_ANNOTATION, SSD_NAME, SSV_NAME, q
+from hamr_cosim.scenario.schema import ROLE_NAME, Master, Scenario
+
+# What the SSP writer (hamr_cosim.ssp.write) and this reader share: namespaces, archive layout, our annotations.
+SSD_NAME = "SystemStructure.ssd"  # the archive's system structure (SSP 1.0, 5.1: the default entry)
+SSV_NAME = "resources/parameters.ssv"
+RESOURCES = "resources/"
+
+NS = {
+    "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
+    "ssc": "http://ssp-standard.org/SSP1/SystemStructureCommon",
+    "ssv": "http://ssp-standard.org/SSP1/SystemStructureParameterValues",
+    "hc": "https://github.com/hamr-cosim/ssp",  # our annotations' elements
+}
+
+# Reverse-domain annotation types (SSP 1.0 requires them unique to their owner).
+SCENARIO_ANNOTATION = "org.hamr-cosim.scenario"  # the whole scenario document, TOML
+MASTER_ANNOTATION = "org.hamr-cosim.master"  # on DefaultExperiment: the master's fixed step (SSP 1.0 has no field for it)
+
+FMU_TYPE = "application/x-fmu-sharedlibrary"
+IMPLEMENTATION = {"cs": "CoSimulation", "me": "ModelExchange"}  # [fmus.<role>] interface -> Component implementation
+
+
+def q(prefix: str, tag: str) -> str:
+    """An element name in Clark notation for lxml: q('ssd', 'System')."""
+    return f"{{{NS[prefix]}}}{tag}"
 
 UNPACK_ROOT = "hamr-cosim-ssp"  # under tempfile.gettempdir()
 ELEMENT = re.compile(r"^(.+)\[(\d+)\]$")
 INTERFACE = {implementation: interface for interface, implementation in IMPLEMENTATION.items()}
-
-
-def load_ssp(path: str | Path) -> LoadedScenario:
-    """The scenario an SSP archive describes, every check of a scenario file done (ScenarioError)."""
-    return load_scenario(path)
 
 
 def read_ssp_document(path: str | Path) -> dict:
