@@ -84,7 +84,7 @@ class Connection(_Strict):
         return [self.to] if isinstance(self.to, str) else list(self.to)
 
 
-class Master(_Strict):
+class MasterSettings(_Strict):
     step: float = Field(0.0004, gt=0, description="Base (macro) step, s; every FMU's step is a whole multiple of it.")
     algorithm: Literal["jacobi"] = Field("jacobi", description="Stepping order (see README: the master).")
     start_time: float = Field(0.0, ge=0, description="Time of the first communication point, s (see the time resolution bound).")
@@ -143,7 +143,7 @@ class SolverSpec(_Strict):
 
 class _PlannerKeys(_Strict):
     """The planner's keys of [plan] and their bounds, written once: the scenario's [plan] table
-    (`Plan`) and the planner's problem (`PlanSpec`) both are these keys."""
+    (`PlanSettings`) and the planner's problem (`PlanSpec`) both are these keys."""
 
     behaviour: Literal["gait", "jump"] | None = Field(None, description="'gait' (periodic, eq. 16) or 'jump' (eq. 17).")
     frequency_hz: float | None = Field(None, ge=MIN_FREQUENCY_HZ, le=MAX_FREQUENCY_HZ,
@@ -222,7 +222,7 @@ class PlanSpec(_PlannerKeys):
         return DEFAULT_GAIT_CLEARANCE_MM if self.behaviour == "gait" else 0.0
 
 
-class Plan(_PlannerKeys):
+class PlanSettings(_PlannerKeys):
     """`[plan]`: where the controller's plan comes from, and with source = "planned" the planner's
     problem (the keys of `PlanSpec`; checked with the scenario in `hamr_cosim.scenario.loader`)."""
 
@@ -314,11 +314,11 @@ class Scenario(_Strict):
     description: str = ""
     duration_s: float | None = Field(None, gt=0)  # <= MAX_DURATION_S, checked with the duration in cycles
     duration_cycles: float | None = Field(None, gt=0, le=100000)
-    master: Master = Field(default_factory=Master)
+    master: MasterSettings = Field(default_factory=MasterSettings)
     fmus: dict[str, RoleSpec] = Field(min_length=1)
     connections: list[Connection] = Field(default_factory=list)
     surface: Surface | None = None
-    plan: Plan = Field(default_factory=Plan)
+    plan: PlanSettings = Field(default_factory=PlanSettings)
     gains: Gains | None = None
     output: Output = Field(default_factory=Output)
     metrics: MetricSignals = Field(default_factory=MetricSignals)

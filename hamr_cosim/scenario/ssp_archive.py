@@ -35,7 +35,7 @@ from pydantic import ValidationError
 
 from hamr_cosim.fmitypes import BOOLEAN, FLOAT, STRING, fmi_major, fmi_type
 from hamr_cosim.scenario.errors import ScenarioError
-from hamr_cosim.scenario.schema import ROLE_NAME, Master, Scenario
+from hamr_cosim.scenario.schema import ROLE_NAME, MasterSettings, Scenario
 
 # What the SSP writer (hamr_cosim.ssp.write) and this reader share: namespaces, archive layout, our annotations.
 SSD_NAME = "SystemStructure.ssd"  # the archive's system structure (SSP 1.0, 5.1: the default entry)
@@ -474,7 +474,7 @@ def _master_step(path: Path, root, descriptions: dict) -> float:
                                         f"stepSize {fixed.get('stepSize')!r} is not a number.",
                                         "give the master step in seconds, e.g. stepSize=\"0.0004\".") from None
     steps = [h for h in (_fmu_step(md) for md in descriptions.values()) if h is not None]
-    return min(steps) if steps else Master().step
+    return min(steps) if steps else MasterSettings().step
 
 
 def _fmu_step(md) -> float | None:
