@@ -28,7 +28,6 @@ import casadi as ca
 from hamr_cosim.fmu import FmuSpec, Variable, vector
 from hamr_cosim.fmu.bordered import bordered_order
 from hamr_cosim.fmu.build import IMPLICIT_MODEL_SOURCE
-from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model import load_model
 
 SUBSTEPS = 2  # default variational steps per communication step (h = 0.2 ms at 0.4 ms)
@@ -247,7 +246,7 @@ def variables() -> list[Variable]:
         if key is None:
             value = contact.mu.cardstock
         else:
-            value = getattr(contact, key).value * conversion_factor(getattr(contact, key).unit, unit)
+            value = getattr(contact, key).to(unit)
         out.append(Variable(name, "parameter", unit, value, text))
     out.append(Variable("initial_height_offset", "parameter", "mm", 0.0,
                         "start this far above start_q (a drop test)"))

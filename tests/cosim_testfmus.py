@@ -32,23 +32,12 @@ from pathlib import Path
 
 import pytest
 
-# SI base-unit exponents (kg, m, s, A) and factor of the units the test FMUs use.
-UNITS = {
-    "V": (1, 2, -3, -1, 1.0),
-    "A": (0, 0, 0, 1, 1.0),
-    "uA": (0, 0, 0, 1, 1e-6),
-    "mm": (0, 1, 0, 0, 1e-3),
-    "m": (0, 1, 0, 0, 1.0),
-    "m/s": (0, 1, -1, 0, 1.0),
-    "mm/s": (0, 1, -1, 0, 1e-3),
-    "s": (0, 0, 1, 0, 1.0),
-    "Hz": (0, 0, -1, 0, 1.0),
-    "Ohm": (1, 2, -3, -2, 1.0),
-    "F": (-1, -2, 4, 2, 1.0),
-    "nF": (-1, -2, 4, 2, 1e-9),
-    "m/s/A": (0, 1, -1, -1, 1.0),
-    "1": (0, 0, 0, 0, 1.0),
-}
+from hamr_cosim.units import parse
+
+# SI base-unit exponents (kg, m, s, A) and factor of the units the test FMUs use, as our own FMUs
+# declare them (hamr_cosim.units: the master under test reads only the XML written from these)
+UNITS = {name: (*parse(name).exponents[:4], parse(name).factor)
+         for name in ("V", "A", "uA", "mm", "m", "m/s", "mm/s", "s", "Hz", "Ohm", "F", "nF", "m/s/A", "1")}
 
 
 @dataclass

@@ -8,7 +8,23 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from hamr_cosim.fmu.build import DEFINITIONS
-from hamr_cosim.fmu.units import UNITS
+
+# What each unit our FMUs declare means, worked out by hand (not by the pint table under test):
+# SI base-unit exponents (kg, m, s, A, rad; K, mol, cd unused) and the factor to SI.
+_V = {"kg": 1, "m": 2, "s": -3, "A": -1}
+_OHM = {"kg": 1, "m": 2, "s": -3, "A": -2}
+BY_HAND = {
+    "1": ({}, 1.0), "s": ({"s": 1}, 1.0), "ms": ({"s": 1}, 1e-3), "Hz": ({"s": -1}, 1.0),
+    "m": ({"m": 1}, 1.0), "mm": ({"m": 1}, 1e-3), "m/s": ({"m": 1, "s": -1}, 1.0),
+    "rad": ({"rad": 1}, 1.0), "rad/s": ({"rad": 1, "s": -1}, 1.0),
+    "N": ({"kg": 1, "m": 1, "s": -2}, 1.0), "N/mm": ({"kg": 1, "s": -2}, 1e3),  # N/mm = 1e3 kg/s^2
+    "s/m": ({"s": 1, "m": -1}, 1.0), "N.mm": ({"kg": 1, "m": 2, "s": -2}, 1e-3),
+    "N.mm/rad": ({"kg": 1, "m": 2, "s": -2, "rad": -1}, 1e-3), "N/V": ({"m": -1, "s": 1, "A": 1}, 1.0),
+    "V": (_V, 1.0), "V/s": ({**_V, "s": -4}, 1.0), "V/mm": ({**_V, "m": 1}, 1e3),
+    "V.s/mm": ({**_V, "m": 1, "s": -2}, 1e3), "A": ({"A": 1}, 1.0), "uA": ({"A": 1}, 1e-6),
+    "Ohm": (_OHM, 1.0), "MOhm": (_OHM, 1e6), "nF": ({"kg": -1, "m": -2, "s": 4, "A": 2}, 1e-9),
+    "m/s/A": ({"m": 1, "s": -1, "A": -1}, 1.0),
+}
 
 
 @pytest.mark.parametrize("name", list(DEFINITIONS))
@@ -36,7 +52,11 @@ def test_every_variable_has_unit_and_description(built_fmus, name):
             assert v.unit in declared, v.name
             unit = declared[v.unit]
             assert unit.baseUnit is not None
-            assert float(unit.baseUnit.factor) == pytest.approx(UNITS[v.unit].factor)
+            assert v.unit in BY_HAND, f"{v.unit}: add its SI meaning to BY_HAND"
+            exponents, factor = BY_HAND[v.unit]
+            for base in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
+                assert int(getattr(unit.baseUnit, base)) == exponents.get(base, 0), (v.name, v.unit, base)
+            assert float(unit.baseUnit.factor) == pytest.approx(factor, rel=1e-12), (v.name, v.unit)
 
 
 # the feedthrough our FMUs declare: the encoder and the controller compute the sample of t_k from

@@ -16,13 +16,13 @@ from hamr_cosim.cosim.results import ResultsWriter, read_results
 from hamr_cosim.viz import TrialContext, VizOptions, record_results
 from hamr_cosim.viz.readback import blueprint_views, read_recording
 from hamr_cosim.viz.robot3d import RobotKinematics
+from hamr_cosim.units import parse
 from hamr_cosim.viz.signals import ACTUATORS, LEGS
 
 H = 0.0004
 DURATION = 0.2
 N_ROWS = round(DURATION / H) + 1
 FN = 3.6e-3  # N, a quarter of the robot's weight
-UNITS = {"V": 1.0, "uA": 1e-6, "mm": 1e-3, "rad": 1.0, "N": 1.0, "m/s": 1.0}
 
 
 def _vec(role, var, n, unit, values, cols):
@@ -75,7 +75,7 @@ def synthetic_trial(out: Path) -> dict:
     _vec("mocap", "mocap_leg_x", 4, "mm", np.roll(leg_x, 5, axis=0), cols)
     _vec("mocap", "mocap_leg_z", 4, "mm", np.roll(leg_z, 5, axis=0), cols)
     names = list(cols)
-    units = {n: {"unit": cols[n][0], "si_factor": UNITS[cols[n][0]]} for n in names}
+    units = {n: {"unit": cols[n][0], "si_factor": parse(cols[n][0]).factor} for n in names}
     writer = ResultsWriter(out / "results.parquet", names, units, buffer_rows=1000)
     values = np.column_stack([cols[n][1] for n in names])
     for i in range(N_ROWS):

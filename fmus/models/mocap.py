@@ -6,7 +6,6 @@ from pathlib import Path
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
 from hamr_cosim.fmu.spec import sensor_rate
-from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model.description import load_description
 
 HERE = Path(__file__).resolve().parent
@@ -26,7 +25,7 @@ def measured(prefix: str, causality: str, text: str) -> list[Variable]:
 def fmu_spec() -> FmuSpec:
     sensors = load_description().sidecar.sensors
     rate = sensor_rate("mocap_rate")
-    latency = sensors["mocap_latency"].value * conversion_factor(sensors["mocap_latency"].unit, "s")
+    latency = sensors["mocap_latency"].to("s")
     variables = [
         *measured("", "input", "true"),
         *measured("mocap_", "output", "measured (delayed)"),

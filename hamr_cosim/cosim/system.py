@@ -30,7 +30,7 @@ import fmpy
 from fmpy.model_description import read_model_description
 
 from hamr_cosim.cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type, is_float
-from hamr_cosim.cosim.units import Unit, conversion, unit_table, variable_unit
+from hamr_cosim.units import Unit, conversion, unit_table, variable_unit
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import ENDPOINT, LoadedScenario
 

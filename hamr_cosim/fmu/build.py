@@ -20,7 +20,7 @@ import casadi as ca
 from hamr_cosim import __version__
 from hamr_cosim.atomic import replacing
 from hamr_cosim.fmu.spec import FmuSpec, Variable, c_macro
-from hamr_cosim.fmu.units import BASE_UNITS, UNITS
+from hamr_cosim.units import BASE, parse
 from hamr_cosim.paths import REPO_ROOT
 
 WRAPPER_DIR = REPO_ROOT / "fmus" / "wrapper"
@@ -113,11 +113,12 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
     used = sorted({v.unit for v in spec.all_variables if v.type == "Real"})
     units = ET.SubElement(root, "UnitDefinitions")
     for name in used:
-        unit = ET.SubElement(units, "Unit", {"name": name})
-        attrs = {k: str(e) for k, e in UNITS[name].exponents.items() if k in BASE_UNITS}
-        if UNITS[name].factor != 1.0:
-            attrs["factor"] = repr(UNITS[name].factor)
-        ET.SubElement(unit, "BaseUnit", attrs)
+        element = ET.SubElement(units, "Unit", {"name": name})
+        unit = parse(name)  # pint's meaning of the name: the same the sidecar's units are read with
+        attrs = {k: str(e) for k, e in zip(BASE, unit.exponents) if e}
+        if unit.factor != 1.0:
+            attrs["factor"] = repr(unit.factor)
+        ET.SubElement(element, "BaseUnit", attrs)
     ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(spec.default_step_size)})
     variables = ET.SubElement(root, "ModelVariables")
     outputs = []

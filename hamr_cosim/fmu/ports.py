@@ -4,7 +4,6 @@ values from the robot's parameter file."""
 from __future__ import annotations
 
 from hamr_cosim.fmu import Variable, vector
-from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model.description import load_description
 
 ACTUATORS = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
@@ -12,8 +11,7 @@ ACTUATORS = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift"
 
 def sidecar_value(table: dict, key: str, unit: str) -> float:
     """A sidecar quantity converted to the FMU's declared unit."""
-    q = table[key]
-    return q.value * conversion_factor(q.unit, unit)
+    return table[key].to(unit)
 
 
 def circuit_parameters() -> list[Variable]:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import casadi as ca
 
-from hamr_cosim.fmu.units import UNITS
+from hamr_cosim.units import UnitError, parse
 
 CAUSALITIES = ("input", "output", "parameter", "local")
 
@@ -26,8 +26,11 @@ class Variable:
     def __post_init__(self):
         if self.causality not in CAUSALITIES:
             raise ValueError(f"variable {self.name}: causality {self.causality!r} not in {CAUSALITIES}")
-        if self.type == "Real" and self.unit not in UNITS:
-            raise ValueError(f"variable {self.name}: unit {self.unit!r} is not defined in hamr_cosim.fmu.units")
+        if self.type == "Real":
+            try:
+                parse(self.unit)
+            except UnitError as err:
+                raise ValueError(f"variable {self.name}: {err}") from None
         if self.causality in ("input", "parameter") and self.start is None:
             raise ValueError(f"variable {self.name}: {self.causality}s need a start value")
 
@@ -48,11 +51,9 @@ def vector(name: str, n: int, causality: str, unit: str = "1", start=None, descr
 
 def sensor_rate(key: str) -> float:
     """A rate of the sidecar's [sensors] table (control_rate, mocap_rate), in Hz."""
-    from hamr_cosim.fmu.units import conversion_factor
     from hamr_cosim.model.description import load_description
 
-    rate = load_description().sidecar.sensors[key]
-    return rate.value * conversion_factor(rate.unit, "Hz")
+    return load_description().sidecar.sensors[key].to("Hz")
 
 
 def c_macro(name: str) -> str:

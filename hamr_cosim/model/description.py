@@ -2,6 +2,13 @@
 
 This module only reads and checks the two files; it builds nothing symbolic.  Every number the
 symbolic model uses comes out of here, so the model code holds no robot figures of its own.
+
+Units: the schema below names, per sidecar key, the unit the model works in (mm, g, ms, so that
+1 g*mm/ms^2 = 1 N; V, nF, MOhm, Hz).  Each sidecar value is read in the unit it declares, checked
+to have that dimension and converted (`hamr_cosim.units`, pint), so a sidecar written in other
+units (N*m/rad, kg, s) gives the same model, and a value of the wrong kind is refused by name.
+After loading, every `Quantity.value` is in the schema's unit and `Quantity.unit` names it.
+The URDF carries no units: its lengths are mm, its masses g (mechanical/hamr_vi/make_urdf.py).
 """
 
 from __future__ import annotations
@@ -10,12 +17,14 @@ import tomllib
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import numpy as np
 import yourdfpy
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, ValidationError, field_validator
+from pydantic_core import PydanticCustomError
 
+from hamr_cosim import units
 from hamr_cosim.paths import ROBOT_DIR
 
 DEFAULT_SIDECAR = ROBOT_DIR / "hamr_vi.toml"
@@ -46,6 +55,41 @@ class Quantity(BaseModel):
     def array(self) -> np.ndarray:
         return np.asarray(self.value, dtype=float)
 
+    def to(self, unit: str) -> float | np.ndarray:
+        """The value in `unit` (an FMU's declared unit, say); UnitError if the dimension differs."""
+        k = units.factor(self.unit, unit)
+        return self.value * k if isinstance(self.value, float) else self.array() * k
+
+
+def _converter(unit: str):
+    def convert(q):
+        expected = units.parse(unit)
+        try:
+            found = units.parse(q.unit)
+        except units.UnitError as err:
+            raise PydanticCustomError("unit", "{problem}; expected '{unit}' ({dimension}) or another unit of that dimension",
+                                      {"problem": str(err), "unit": unit, "dimension": expected.dimension()}) from None
+        if found.exponents != expected.exponents:
+            raise PydanticCustomError(
+                "unit", "unit '{found}' ({found_dimension}) found, expected '{unit}' ({dimension}) or another unit "
+                "of that dimension; fix the unit (and the value with it)",
+                {"found": q.unit, "found_dimension": found.dimension(), "unit": unit, "dimension": expected.dimension()},
+            )
+        k = units.factor(q.unit, unit)
+        if k == 1.0:  # the model's own unit (today's sidecar): the value exactly as written
+            return q.model_copy(update={"unit": unit})
+        if isinstance(q, FrictionTable):
+            return q.model_copy(update={"teflon": q.teflon * k, "cardstock": q.cardstock * k,
+                                        "sandpaper": q.sandpaper * k, "unit": unit})
+        value = q.value * k if isinstance(q.value, float) else [v * k for v in q.value]
+        return q.model_copy(update={"value": value, "unit": unit})
+    return AfterValidator(convert)
+
+
+def In(unit: str):
+    """A Quantity the model reads in `unit`: checked and converted from the sidecar's unit."""
+    return Annotated[Quantity, _converter(unit)]
+
 
 class FrictionTable(BaseModel):
     model_config = ConfigDict(extra="forbid")
@@ -60,18 +104,25 @@ class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
 
+class _Table(_Strict):
+    """A section read by key (`sidecar.circuit["capacitance"]`), as the FMU definitions do."""
+
+    def __getitem__(self, key: str) -> Quantity:
+        return getattr(self, key)
+
+
 class ModelSection(_Strict):
     urdf: str
     base_link: str
-    gravity: Quantity
+    gravity: In("mm/ms^2")
 
 
 class LegsSection(_Strict):
     order: list[str]
     mirror: dict[str, list[int]]
     foot_link: str
-    foot_point: Quantity
-    marker_point: Quantity
+    foot_point: In("mm")
+    marker_point: In("mm")
     independent: list[str]
     dependent: list[str]
     coordinate_order: list[str]
@@ -83,44 +134,68 @@ class LoopJointSpec(_Strict):
     link_b: str
     axis: str
     rows: list[str]
-    point: Quantity
+    point: In("mm")
 
 
 class FlexureSpec(_Strict):
-    stiffness: Quantity
-    damping: Quantity
+    stiffness: In("N*mm/rad")
+    damping: In("N*mm*ms/rad")
 
 
 class ActuatorKind(_Strict):
-    core_thickness: Quantity
-    stiffness: Quantity
+    core_thickness: In("mm")
+    stiffness: In("N/mm")
 
 
 class ActuatorSection(_Strict):
     order: list[str]
-    orientation: Quantity
-    bias_voltage: Quantity
-    ground_voltage: Quantity
-    signal_min: Quantity
-    signal_max: Quantity
-    active_length: Quantity
-    width: Quantity
-    pzt_thickness: Quantity
-    f31_blocked: Quantity
-    f31_free: Quantity
-    geometry_factor: Quantity
-    damping: Quantity
+    orientation: In("1")
+    bias_voltage: In("V")
+    ground_voltage: In("V")
+    signal_min: In("V")
+    signal_max: In("V")
+    active_length: In("mm")
+    width: In("mm")
+    pzt_thickness: In("mm")
+    f31_blocked: In("N/(mm*V)")
+    f31_free: In("N/(mm*V)")
+    geometry_factor: In("1")
+    damping: In("N*ms/mm")
     swing: ActuatorKind
     lift: ActuatorKind
 
 
 class ContactSection(_Strict):
-    friction_directions: Quantity
-    mu: FrictionTable
-    stiffness: Quantity
-    damping: Quantity
-    smoothing: Quantity
-    friction_velocity: Quantity
+    friction_directions: In("1")
+    mu: Annotated[FrictionTable, _converter("1")]
+    stiffness: In("N/mm")
+    damping: In("s/m")  # Hunt-Crossley c; s/m = ms/mm in model units
+    smoothing: In("mm")
+    friction_velocity: In("m/s")  # m/s = mm/ms
+
+
+class CircuitSection(_Table):
+    capacitance: In("nF")
+    resistance: In("MOhm")
+    blocking_factor: In("1")
+    shunt_resistance: In("MOhm")
+    amplifier_bandwidth: In("Hz")
+    amplifier_slew_rate: In("V/s")
+    capacitance_voltage_coefficient: In("1")
+
+
+class EncoderSection(_Table):
+    swing_gain: In("m/s/A")
+    lift_gain: In("m/s/A")
+    table_samples: In("1")
+    table_leg_x: In("mm")
+    table_leg_z: In("mm")
+
+
+class SensorSection(_Table):
+    control_rate: In("Hz")
+    mocap_rate: In("Hz")
+    mocap_latency: In("ms")
 
 
 class Sidecar(_Strict):
@@ -130,9 +205,9 @@ class Sidecar(_Strict):
     flexure: dict[str, FlexureSpec]
     actuator: ActuatorSection
     contact: ContactSection
-    circuit: dict[str, Quantity]
-    encoder: dict[str, Quantity]
-    sensors: dict[str, Quantity]
+    circuit: CircuitSection
+    encoder: EncoderSection
+    sensors: SensorSection
 
 
 @dataclass(frozen=True)
@@ -272,6 +347,8 @@ def _load_sidecar(path: Path) -> tuple[Sidecar, dict]:
     except ValidationError as err:
         first = err.errors()[0]
         key = ".".join(str(p) for p in first["loc"])
+        if first["type"] == "unit":
+            raise DescriptionError(f"{path}: key '{key}': {first['msg']}") from None
         raise DescriptionError(
             f"{path}: key '{key}': {first['msg']}; every physical value is {{value, unit, source}} "
             "and only the keys of mechanical/hamr_vi/hamr_vi.toml are known"

@@ -21,7 +21,7 @@ from lxml import etree
 from hamr_cosim.atomic import replacing
 from hamr_cosim.cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type
 from hamr_cosim.cosim.system import Role, System, build_system
-from hamr_cosim.cosim.units import BASE
+from hamr_cosim.units import BASE
 from hamr_cosim.scenario.errors import ScenarioError
 from hamr_cosim.scenario.loader import SSP_SUFFIX, load_scenario, read_scenario_document
 from hamr_cosim.ssp.common import (FMU_TYPE, IMPLEMENTATION, MASTER_ANNOTATION, NS, RESOURCES, SCENARIO_ANNOTATION,

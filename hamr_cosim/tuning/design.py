@@ -143,10 +143,7 @@ def loop_models(model, mu: float, latency_s: float | None = None) -> dict[str, l
     from hamr_cosim.tuning.plant import MODES, actuator_plant
 
     if latency_s is None:
-        from hamr_cosim.fmu.units import conversion_factor
-
-        latency = model.description.sidecar.sensors["mocap_latency"]
-        latency_s = latency.value * conversion_factor(latency.unit, "s")
+        latency_s = model.description.sidecar.sensors["mocap_latency"].to("s")
     plants = [actuator_plant(model, mode, mu) for mode in MODES]
     return {dof: [LoopModel.of(p, leg, dof, latency_s=latency_s) for p in plants for leg in p.legs] for dof in DOFS}
 

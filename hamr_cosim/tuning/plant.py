@@ -104,12 +104,9 @@ def _parts(model):
 
 def contact_parameters(model, mu: float) -> dict:
     """The mechanics FMU's contact parameters from the sidecar in model units (mm, ms, N)."""
-    from hamr_cosim.fmu.units import conversion_factor
-
     c = model.description.sidecar.contact
-    value = lambda q, unit: q.value * conversion_factor(q.unit, unit)  # noqa: E731
-    return {"mu": mu, "stiffness": value(c.stiffness, "N/mm"), "damping": value(c.damping, "s/m"),
-            "friction_velocity": value(c.friction_velocity, "m/s")}  # s/m = ms/mm, m/s = mm/ms
+    return {"mu": mu, "stiffness": c.stiffness.to("N/mm"), "damping": c.damping.to("s/m"),
+            "friction_velocity": c.friction_velocity.to("m/s")}  # s/m = ms/mm, m/s = mm/ms
 
 
 def actuator_plant(model, mode: str = "held", mu: float | None = None) -> ActuatorPlant:

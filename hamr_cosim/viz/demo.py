@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from hamr_cosim.cosim.results import ResultsWriter
+from hamr_cosim.units import parse
 
 LEGS_PHASE = (0.0, math.pi, math.pi, 0.0)  # FL, RL, FR, RR: diagonal pairs in antiphase
 WEIGHT_N = 1.475e-3 * 9.81
@@ -94,10 +95,9 @@ def demo_results(out: Path, duration: float = 0.3, h: float = 0.0004, frequency:
     put("encoder.leg_est_z", "mm", legs[:, 2, :] - 0.03 * np.sin(3 * w * t)[:, None])
     put("mocap.mocap_leg_x", "mm", delayed(legs[:, 0, :]))
     put("mocap.mocap_leg_z", "mm", delayed(legs[:, 2, :]))
-    si = {"mm": 1e-3, "rad": 1.0, "m/s": 1.0, "N": 1.0, "V": 1.0, "uA": 1e-6}
     names = list(cols)
     out.mkdir(parents=True, exist_ok=True)
-    writer = ResultsWriter(out / "results.parquet", names, {c: {"unit": cols[c][0], "si_factor": si[cols[c][0]]} for c in names},
+    writer = ResultsWriter(out / "results.parquet", names, {c: {"unit": cols[c][0], "si_factor": parse(cols[c][0]).factor} for c in names},
                            buffer_rows=2500)
     values = np.column_stack([cols[c][1] for c in names])
     for i in range(n):

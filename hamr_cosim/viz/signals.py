@@ -14,20 +14,18 @@ unit; without that file the PORTS.md units are assumed.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hamr_cosim.cosim.system import ELEMENT
+from hamr_cosim.units import parse
 
 LEGS = ("FL", "RL", "FR", "RR")
 ACTUATORS = ("FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift")
 
-# SI factor of each PORTS.md unit (the unit assumed when results.columns.json is missing) and of
-# the display units.
-SI = {"V": 1.0, "uA": 1e-6, "A": 1.0, "mm": 1e-3, "m": 1.0, "m/s": 1.0, "N": 1.0, "mN": 1e-3, "rad": 1.0,
-      "deg": math.pi / 180.0, "1": 1.0}
+# the PORTS.md unit of each variable, assumed when the results carry no units; SI factors of these
+# and of the display units come from hamr_cosim.units
 PORTS_UNIT = {
     "u_sig": "V", "u_ff": "V", "u_act": "V", "u_drive": "V", "i_shunt": "uA", "i_m": "uA",
     "tip_deflection": "mm", "tip_velocity": "m/s", "tip_velocity_est": "m/s",
@@ -163,7 +161,7 @@ class ColumnIndex:
             if info is not None and info.get("si_factor") is not None:
                 idx.si[j] = float(info["si_factor"])
             else:
-                idx.si[j] = SI.get(PORTS_UNIT.get(base, "1"), 1.0)
+                idx.si[j] = parse(PORTS_UNIT.get(base, "1")).factor
         return idx
 
     def column(self, base: str, element: int) -> int | None:
@@ -181,7 +179,7 @@ def resolve_groups(specs: list[GroupSpec], index: ColumnIndex) -> list[Group]:
             cols = [index.column(var, el) for var, el, _ in s.terms]
             if any(c is None for c in cols):
                 continue
-            display = SI[s.unit]
+            display = parse(s.unit).factor
             # column value -> SI (its factor) -> display unit; e.g. i_m true: m/s / X = A -> uA
             weights = [(c, coef * index.si[c] / display) for c, (_, _, coef) in zip(cols, s.terms)]
             labels.append(s.label)
