@@ -12,8 +12,6 @@ from hamr_cosim.model import load_description, load_model
 from hamr_cosim.planner.legtable import leg_table, write_leg_table
 from hamr_cosim.paths import REPO_ROOT
 
-LEGS = ["FL", "RL", "FR", "RR"]
-
 
 def _table_csv() -> bytes:
     with tempfile.TemporaryDirectory() as tmp:
@@ -25,14 +23,14 @@ def fmu_spec() -> FmuSpec:
     variables = [
         *vector("u_sig", 8, "input", "V", neutral, "voltage before the shunt", ports.ACTUATORS),
         *vector("u_act", 8, "input", "V", neutral, "voltage after the shunt", ports.ACTUATORS),
-        *vector("leg_mocap_x", 4, "input", "mm", 0.0, "delayed motion-capture leg x", LEGS),
-        *vector("leg_mocap_z", 4, "input", "mm", 0.0, "delayed motion-capture leg z", LEGS),
+        *vector("leg_mocap_x", 4, "input", "mm", 0.0, "delayed motion-capture leg x", ports.LEGS),
+        *vector("leg_mocap_z", 4, "input", "mm", 0.0, "delayed motion-capture leg z", ports.LEGS),
         Variable("mocap_sample_time", "input", "s", 0.0, "when the motion-capture sample was taken (its time stamp)"),
         *vector("i_m", 8, "output", "uA", description="mechanical current estimate (eq. 18)", labels=ports.ACTUATORS),
         *vector("tip_velocity_est", 8, "output", "m/s", description="actuator tip velocity estimate X i_m",
                 labels=ports.ACTUATORS),
-        *vector("leg_est_x", 4, "output", "mm", description="low-latency leg x estimate (eq. 20)", labels=LEGS),
-        *vector("leg_est_z", 4, "output", "mm", description="low-latency leg z estimate (eq. 20)", labels=LEGS),
+        *vector("leg_est_x", 4, "output", "mm", description="low-latency leg x estimate (eq. 20)", labels=ports.LEGS),
+        *vector("leg_est_z", 4, "output", "mm", description="low-latency leg z estimate (eq. 20)", labels=ports.LEGS),
         *ports.circuit_parameters(),
     ]
     return FmuSpec(

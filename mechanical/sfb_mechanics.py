@@ -28,6 +28,7 @@ import casadi as ca
 from hamr_cosim.fmu import FmuSpec, Variable, vector
 from hamr_cosim.fmu.bordered import bordered_order
 from hamr_cosim.fmu.build import IMPLICIT_MODEL_SOURCE
+from hamr_cosim.fmu.ports import ACTUATORS, LEGS
 from hamr_cosim.model import load_model
 
 SUBSTEPS = 2  # default variational steps per communication step (h = 0.2 ms at 0.4 ms)
@@ -41,7 +42,6 @@ CONTACT_PARAMETERS = {
     "contact_smoothing": ("smoothing", "mm", "softplus width of the contact onset"),
     "friction_velocity": ("friction_velocity", "m/s", "slip speed below which Coulomb friction is regularised"),
 }
-LEGS = ["FL", "RL", "FR", "RR"]
 
 
 def _softplus(x, width):
@@ -219,17 +219,16 @@ def equations():
 
 
 def variables() -> list[Variable]:
-    labels_act = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
     neutral = _MODEL.description.neutral_voltage
-    out = [*vector("u_act", 8, "input", "V", neutral, "actuator voltage (eq. 3 force source)", labels_act)]
+    out = [*vector("u_act", 8, "input", "V", neutral, "actuator voltage (eq. 3 force source)", ACTUATORS)]
     scalar = lambda name, unit, text: Variable(name, "output", unit, description=text)  # noqa: E731
     out += [scalar(f"chassis_{a}", "mm", f"chassis frame origin {a}, world") for a in "xyz"]
     out += [scalar(f"chassis_{a}", "rad", f"chassis {a} (R = Rz(yaw) Ry(pitch) Rx(roll))") for a in ("roll", "pitch", "yaw")]
     out += [scalar(f"chassis_v{a}", "m/s", f"chassis velocity {a}, world") for a in "xyz"]
     out += [scalar(f"chassis_w{a}", "rad/s", f"{a} rate") for a in ("roll", "pitch", "yaw")]
     out += [scalar(f"com_{a}", "mm", f"whole-body centre of mass {a}, world") for a in "xyz"]
-    out += vector("tip_deflection", 8, "output", "mm", description="actuator tip deflection", labels=labels_act)
-    out += vector("tip_velocity", 8, "output", "m/s", description="actuator tip velocity", labels=labels_act)
+    out += vector("tip_deflection", 8, "output", "mm", description="actuator tip deflection", labels=ACTUATORS)
+    out += vector("tip_velocity", 8, "output", "m/s", description="actuator tip velocity", labels=ACTUATORS)
     out += vector("leg_x", 4, "output", "mm", description="leg x, body frame, from its neutral place", labels=LEGS)
     out += vector("leg_z", 4, "output", "mm", description="leg z, body frame, from its neutral place", labels=LEGS)
     for a in "xyz":
@@ -264,7 +263,7 @@ def variables() -> list[Variable]:
                         "initial_height_offset), 0: free"))
     out += vector("actuator_force_constant", 8, "parameter", "N/V", [float(v) for v in FORCE_CONSTANT_NOMINAL],
                   "C0 of the actuator force Fs = orientation C0 (Vb - 2 u) (default: the model's, from the bender "
-                  "geometry)", labels_act)
+                  "geometry)", ACTUATORS)
     out += vector("flexure_stiffness", len(FLEXURE_STIFFNESS_NOMINAL), "parameter", "N.mm/rad",
                   [float(v) for v in FLEXURE_STIFFNESS_NOMINAL], "flexure joint stiffness (default: the sidecar's)",
                   list(model.description.flexure_coordinates))

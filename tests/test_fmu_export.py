@@ -115,3 +115,48 @@ OWN_RATE_HZ = {"mocap": 500.0}
 def test_default_experiment_steps_at_the_fmus_own_rate(built_fmus, name):
     md = read_model_description(str(built_fmus[name]))
     assert float(md.defaultExperiment.stepSize) == pytest.approx(1.0 / OWN_RATE_HZ.get(name, 2500.0), rel=1e-12)
+
+
+# The robot figures every FMU is built with, written down from their sources, not read from the
+# description or the FMU under test: [P] the paper (Sec. III umin = 0 V, umax = 225 V; Sec. IV-A
+# Vicon at 500 Hz with 11 ms latency; Sec. IV-C Xs ~ 140, Xl ~ 120), [S] the sidecar's estimates
+# converted by hand (Rs = 1e-3 MOhm = 1000 Ohm). The neutral drive is mid-range: 112.5 V.
+CIRCUIT = {"C": 15.0, "R": 50.0, "zeta": 0.95, "Rs": 1000.0, "X_swing": 140.0, "X_lift": 120.0}
+NEUTRAL_V = 0.5 * (0.0 + 225.0)
+PAPER_PARAMETERS = {
+    "piezo_ideal": CIRCUIT, "piezo_lumped": CIRCUIT, "encoder": CIRCUIT,
+    "piezo_nonlinear": {**CIRCUIT, "bandwidth": 1000.0, "slew_rate": 5.0e4, "C_voltage_coefficient": 0.3},
+    "controller": {"drive_min": 0.0, "drive_max": 225.0},
+    "mocap": {"rate": 500.0, "latency": 0.011},
+    "sfb_mechanics": {"mu": 0.51, "contact_stiffness": 1.0, "contact_damping": 40.0},
+}
+LEGS = ["FL", "RL", "FR", "RR"]
+ACTUATORS = [f"{leg}_{kind}" for leg in LEGS for kind in ("swing", "lift")]
+
+
+@pytest.mark.parametrize("name", list(DEFINITIONS))
+def test_fmu_parameters_are_the_robots(built_fmus, name):
+    md = read_model_description(str(built_fmus[name]))
+    start = {v.name: v.start for v in md.modelVariables}
+    for parameter, value in PAPER_PARAMETERS[name].items():
+        assert float(start[parameter]) == pytest.approx(value, rel=1e-12), parameter
+    # every drive voltage input starts at the neutral voltage, where the piezo force is zero
+    drive = [v for v in md.modelVariables if v.causality == "input" and v.name.split("[")[0] in ("u_sig", "u_act")]
+    for v in drive:
+        assert float(v.start) == pytest.approx(NEUTRAL_V, rel=1e-12), v.name
+    if name == "sfb_mechanics":  # the bender's C0, parameter sheet 1.441e-3 N/V (swing)
+        assert float(start["actuator_force_constant[1]"]) == pytest.approx(1.441e-3, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", list(DEFINITIONS))
+def test_vector_elements_are_labelled_in_the_robots_order(built_fmus, name):
+    """4-vectors are legs FL, RL, FR, RR and 8-vectors actuators (swing, lift) per leg, the order
+    the mechanics, the encoder and the controller index their arrays by."""
+    md = read_model_description(str(built_fmus[name]))
+    labelled = [v for v in md.modelVariables if v.description.endswith(")") and "[" in v.name]
+    assert labelled or name == "mocap", "no labelled vector"
+    for v in labelled:
+        label = v.description.rsplit("(", 1)[1].rstrip(")")
+        if label in LEGS or label in ACTUATORS:
+            k = int(v.name.split("[")[1].rstrip("]")) - 1
+            assert label == (LEGS if label in LEGS else ACTUATORS)[k], v.name

@@ -217,3 +217,19 @@ def test_unknown_unit_is_refused_by_file_and_key(tmp_path):
     sidecar = _broken_copy(tmp_path, lambda s: s.replace('unit = "N*mm/rad"', 'unit = "N*mm/radd"', 1))
     with pytest.raises(DescriptionError, match=r"key 'flexure.qs1.stiffness': unit 'N\*mm/radd' is not a unit"):
         load_description(sidecar)
+
+
+def test_actuator_order_must_pair_swing_and_lift_per_leg(tmp_path):
+    """Every 8-vector is (swing, lift) per leg in leg order; an order that is not is refused."""
+    sidecar = _broken_copy(tmp_path, lambda s: s.replace('order = ["FL_swing", "FL_lift", "RL_swing", "RL_lift"',
+                                                         'order = ["FL_lift", "FL_swing", "RL_swing", "RL_lift"', 1))
+    with pytest.raises(DescriptionError, match=r"key 'actuator.order'.*each leg's swing then lift"):
+        load_description(sidecar)
+
+
+def test_robot_names_are_the_sidecars(model):
+    d = model.description
+    assert d.leg_names == ("FL", "RL", "FR", "RR")
+    assert d.actuator_names == ("FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift")
+    assert d.encoder_gains == (140.0, 120.0)  # paper Sec. IV-C: Xs ~ 140, Xl ~ 120
+    assert d.drive_range == (0.0, 225.0) and d.neutral_voltage == 112.5  # paper Sec. III: 0..225 V

@@ -17,12 +17,13 @@ from hamr_cosim.viz import TrialContext, VizOptions, record_results
 from hamr_cosim.viz.readback import blueprint_views, read_recording
 from hamr_cosim.viz.robot3d import RobotKinematics
 from hamr_cosim.units import parse
-from hamr_cosim.viz.signals import ACTUATORS, LEGS
 
 H = 0.0004
 DURATION = 0.2
 N_ROWS = round(DURATION / H) + 1
 FN = 3.6e-3  # N, a quarter of the robot's weight
+LEGS = ("FL", "RL", "FR", "RR")  # the sidecar's leg order; actuators (swing, lift) per leg
+ACTUATORS = tuple(f"{leg}_{kind}" for leg in LEGS for kind in ("swing", "lift"))
 
 
 def _vec(role, var, n, unit, values, cols):

@@ -7,11 +7,10 @@ from pathlib import Path
 import numpy as np
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
-from hamr_cosim.fmu.ports import ACTUATORS
+from hamr_cosim.fmu.ports import ACTUATORS, LEGS
 from hamr_cosim.model import load_description, load_model
 
 HERE = Path(__file__).resolve().parent
-LEGS = ["FL", "RL", "FR", "RR"]
 DRIVE_RANGE = load_description().drive_range
 
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.fmu.ports import LEGS
 from hamr_cosim.fmu.spec import sensor_rate
 from hamr_cosim.model.description import load_description
 
 HERE = Path(__file__).resolve().parent
-LEGS = ["FL", "RL", "FR", "RR"]
 POSE = [("chassis_x", "mm"), ("chassis_y", "mm"), ("chassis_z", "mm"),
         ("chassis_roll", "rad"), ("chassis_pitch", "rad"), ("chassis_yaw", "rad")]
 

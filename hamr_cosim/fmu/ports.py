@@ -6,7 +6,9 @@ from __future__ import annotations
 from hamr_cosim.fmu import Variable, vector
 from hamr_cosim.model.description import load_description
 
-ACTUATORS = ["FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift"]
+# the element labels of every 4-vector (legs) and 8-vector (actuators), from the robot description
+LEGS = load_description().leg_names
+ACTUATORS = load_description().actuator_names
 
 
 def sidecar_value(table: dict, key: str, unit: str) -> float:

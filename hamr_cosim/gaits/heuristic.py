@@ -27,8 +27,6 @@ LIFT_AMPLITUDE_MM = 0.15  # [CG] LIFTAMP
 JUMP_LIFT_FORCE_N = 0.35  # [CG] FmaxL of the heuristic jump
 
 PLAN_CSV_HEADER = "# hamr-cosim plan v1"
-LEGS = ("FL", "RL", "FR", "RR")
-ACTUATORS = ("FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift")
 
 
 @dataclass
@@ -224,12 +222,13 @@ def write_plan_csv(path: Path | str, times_s, u, leg_x, leg_z, periodic: bool, p
         raise ValueError(f"a periodic plan covers [0, period): period_s must exceed the last time {times_s[-1]}")
     from hamr_cosim.model import load_description
 
-    low, high = load_description().drive_range
+    d = load_description()
+    low, high = d.drive_range
     if np.any(u < low - 1e-9) or np.any(u > high + 1e-9):
         raise ValueError(f"plan voltages must lie within the drive range {low:g}..{high:g} V")
     path = Path(path)
-    columns = ["time_s", *[f"u_{a}" for a in ACTUATORS]]
-    for leg in LEGS:
+    columns = ["time_s", *[f"u_{a}" for a in d.actuator_names]]
+    for leg in d.leg_names:
         columns += [f"x_{leg}", f"z_{leg}"]
     lines = [PLAN_CSV_HEADER, f"# periodic = {int(bool(periodic))}"]
     if period_s is not None:

@@ -275,6 +275,11 @@ class RobotDescription:
             names += [f"{leg}_{swing}", f"{leg}_{lift}"]
         return tuple(names)
 
+    @property
+    def actuator_names(self) -> tuple[str, ...]:
+        """The actuators in the actuator order, the order of every 8-vector: FL_swing, FL_lift, RL_swing, ..."""
+        return tuple(self.sidecar.actuator.order)
+
     @cached_property
     def dependent_coordinates(self) -> tuple[str, ...]:
         return tuple(f"{leg}_{s}" for leg in self.leg_names for s in self.sidecar.legs.dependent)
@@ -317,7 +322,7 @@ class RobotDescription:
 
     @cached_property
     def actuator_stiffness(self) -> np.ndarray:
-        return np.asarray([self.actuator_kind(i).stiffness.value for i in range(8)])
+        return np.asarray([self.actuator_kind(i).stiffness.value for i in range(len(self.actuator_names))])
 
     @cached_property
     def actuator_orientation(self) -> np.ndarray:
@@ -328,6 +333,12 @@ class RobotDescription:
         """(ground, bias) voltage (V): the signal range of the drive, 0..225 V for HAMR-VI."""
         a = self.sidecar.actuator
         return float(a.ground_voltage.value), float(a.bias_voltage.value)
+
+    @property
+    def encoder_gains(self) -> tuple[float, float]:
+        """X of the swing and of the lift actuators, tip velocity per mechanical current (m/s/A)."""
+        e = self.sidecar.encoder
+        return float(e["swing_gain"].to("m/s/A")), float(e["lift_gain"].to("m/s/A"))
 
     @property
     def neutral_voltage(self) -> float:
@@ -390,6 +401,11 @@ def load_description(sidecar_path: Path | str = DEFAULT_SIDECAR) -> RobotDescrip
     if base != sidecar.model.base_link:
         raise DescriptionError(f"{sidecar_path}: key 'model.base_link' is '{sidecar.model.base_link}' but the URDF root is '{base}'")
     legs = tuple(sidecar.legs.order)
+    # actuator_kind and every 8-vector take the actuators as (swing, lift) pairs in leg order
+    pairs = [f"{leg}_{kind}" for leg in legs for kind in ("swing", "lift")]
+    if sidecar.actuator.order != pairs:
+        raise DescriptionError(f"{sidecar_path}: key 'actuator.order' is {sidecar.actuator.order}; it must be "
+                               f"{pairs}: each leg's swing then lift actuator, legs in the order of legs.order")
     coordinates = list(CHASSIS_COORDINATES)
     for leg in legs:
         coordinates += [f"{leg}_{s}" for s in sidecar.legs.coordinate_order]

@@ -145,7 +145,7 @@ def symmetry_defect(model, samples: int = 4, seed: int = 0) -> dict:
     for _ in range(samples):
         q = q0 + 0.05 * rng.standard_normal(len(q0))
         qd = 0.1 * rng.standard_normal(len(q0))
-        u = rng.uniform(0.0, 225.0, 8)
+        u = rng.uniform(*model.description.drive_range, len(model.description.actuator_names))
         l0, l1 = float(L(q, qd)), float(L(m.q(q), m.q(qd)))
         f0, f1 = np.asarray(F(q, qd, u)).ravel(), np.asarray(F(m.q(q), m.q(qd), m.u(u))).ravel()
         p0, p1 = np.asarray(phi(q)).ravel(), np.asarray(phi(m.q(q))).ravel()

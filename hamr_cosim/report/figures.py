@@ -13,7 +13,6 @@ from matplotlib.figure import Figure
 from hamr_cosim.paper_trials import PAPER, PAPER_JUMP, PAPER_SLIP
 from hamr_cosim.report.inputs import SURFACE_ORDER, Run, Sweep
 
-LEGS = ("FL", "RL", "FR", "RR")
 COLOURS = {"paper": "#1f4e9c", "plan": "#e8822a", "closed_loop": "#3a9ad9", "heuristic": "#8c8c8c",
            "heuristic_scaled": "#c7c7c7", "true": "#222222", "estimated": "#2ca02c", "mocap": "#9467bd"}
 DPI = 100
@@ -209,6 +208,9 @@ def leg_figure(run: Run):
     data = leg_data(run)
     if data is None:
         return None
+    from hamr_cosim.model.description import load_description
+
+    legs = load_description().leg_names
     signals, phase = data["signals"], data["phase"]
     n_legs = max(v.shape[1] for _, v in signals.values())
     axes_present = [axis for axis in ("x", "z") if any(a == axis for _, a in signals)]
@@ -226,7 +228,7 @@ def leg_figure(run: Run):
                     ax.plot(phase, signals[(kind, axis)][1][:, leg], **styles[kind])
             ax.grid(alpha=0.3)
             if r == 0:
-                ax.set_title(LEGS[leg] if leg < 4 else f"leg {leg + 1}", fontsize=9)
+                ax.set_title(legs[leg] if leg < len(legs) else f"leg {leg + 1}", fontsize=9)
             if leg == 0:
                 ax.set_ylabel(f"leg {axis} (mm)")
             if r == len(axes_present) - 1:

@@ -47,8 +47,8 @@ def write_design(model, designs: dict[str, DofDesign], gait_hz: float, mu: float
         d = designs[dof]
         c = pd_response(d.kp, d.kd, SAMPLE_S, f)
         for loop in loops[dof]:
-            if loop.leg not in ("FL", "RL"):
-                continue  # the right legs mirror the left ones
+            if model.description.mirror(loop.leg)[1] < 0:
+                continue  # the right legs (y mirrored) mirror the left ones
             L = c * loop.path_response(f)
             label = f"{loop.leg} {loop.mode}"
             axes[0, col].semilogx(f, 20 * np.log10(np.abs(L)), label=label)
@@ -73,8 +73,8 @@ def write_design(model, designs: dict[str, DofDesign], gait_hz: float, mu: float
     for col, dof in enumerate(DOFS):
         d = designs[dof]
         for loop in loops[dof]:
-            if loop.leg != "FL":
-                continue
+            if loop.leg != model.description.leg_names[0]:
+                continue  # one leg's steps: the others' differ by mirroring only
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 y = np.asarray(control.forced_response(loop.closed_loop(d.kp, d.kd), t, np.ones(len(t))).outputs).ravel()

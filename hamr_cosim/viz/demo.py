@@ -90,7 +90,7 @@ def demo_results(out: Path, duration: float = 0.3, h: float = 0.0004, frequency:
     put("controller.leg_des_z", "mm", ahead(legs[:, 2, :]))
     put("piezo_drive.u_act", "V", np.concatenate([u_sig[:1], u_sig[:-1]]) - 0.5)
     put("piezo_drive.i_shunt", "uA", np.gradient(u_sig, t, axis=0) * 2e-3)
-    put("encoder.i_m", "uA", tip_velocity / np.tile([140.0, 120.0], 4) * 1e6 * 0.95)
+    put("encoder.i_m", "uA", tip_velocity / np.tile(kin.model.description.encoder_gains, 4) * 1e6 * 0.95)
     put("encoder.leg_est_x", "mm", legs[:, 0, :] + 0.03 * np.sin(3 * w * t)[:, None])
     put("encoder.leg_est_z", "mm", legs[:, 2, :] - 0.03 * np.sin(3 * w * t)[:, None])
     put("mocap.mocap_leg_x", "mm", delayed(legs[:, 0, :]))

@@ -19,10 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hamr_cosim.cosim.system import ELEMENT
+from hamr_cosim.model.description import load_description
 from hamr_cosim.units import parse
 
-LEGS = ("FL", "RL", "FR", "RR")
-ACTUATORS = ("FL_swing", "FL_lift", "RL_swing", "RL_lift", "FR_swing", "FR_lift", "RR_swing", "RR_lift")
+_ROBOT = load_description()
+LEGS = _ROBOT.leg_names
+ACTUATORS = _ROBOT.actuator_names
 
 # the PORTS.md unit of each variable, assumed when the results carry no units; SI factors of these
 # and of the display units come from hamr_cosim.units
@@ -89,9 +91,11 @@ def _s(label, unit, *terms) -> SeriesSpec:
     return SeriesSpec(label, list(terms), unit)
 
 
-def group_specs(x_gains: tuple[float, float] = (140.0, 120.0)) -> list[GroupSpec]:
+def group_specs(x_gains: tuple[float, float] | None = None) -> list[GroupSpec]:
     """Every plot hamr-cosim knows how to fill, by leg, by actuator and for the chassis.
-    `x_gains`: the encoder's X (m/s per A) of swing and lift actuators, for the true i_m."""
+    `x_gains`: the encoder's X (m/s per A) of swing and lift actuators, for the true i_m
+    (default: the robot description's)."""
+    x_gains = x_gains or _ROBOT.encoder_gains
     out: list[GroupSpec] = []
     for leg_i, leg in enumerate(LEGS):
         for axis in ("x", "z"):
