@@ -83,9 +83,8 @@ def actuator_gains(model=None) -> np.ndarray:
 def deflections_to_voltages(deflections: np.ndarray, model=None) -> np.ndarray:
     """Voltages (V) whose quasi-static deflections are `deflections` (mm, actuator order), clipped to the drive range."""
     model = _model(model)
-    a = model.description.sidecar.actuator
     u = model.description.neutral_voltage + np.asarray(deflections, float) / actuator_gains(model)
-    return np.clip(u, a.signal_min.value, a.signal_max.value)
+    return np.clip(u, *model.description.signal_range)
 
 
 def legs_of_deflections(deflections: np.ndarray, model=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

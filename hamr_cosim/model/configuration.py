@@ -133,10 +133,9 @@ class Statics:
 
     def stride(self) -> dict[str, float]:
         """Fore/aft foot travel (mm) of each leg between u_swing = umin and umax, lift neutral."""
-        a = self.description.sidecar.actuator
         travel = {}
         positions = []
-        for swing_voltage in (a.signal_min.value, a.signal_max.value):
+        for swing_voltage in self.description.signal_range:
             u = np.full(8, self.description.neutral_voltage)
             u[0::2] = swing_voltage
             positions.append(np.asarray(self.kin.functions["leg_position"](self.quasi_static_configuration(u))))

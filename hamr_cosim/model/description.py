@@ -335,6 +335,13 @@ class RobotDescription:
         return float(a.ground_voltage.value), float(a.bias_voltage.value)
 
     @property
+    def signal_range(self) -> tuple[float, float]:
+        """(umin, umax) (V): the bounds the paper puts on the drive signal, 0..225 V (Sec. III),
+        within the drive range."""
+        a = self.sidecar.actuator
+        return float(a.signal_min.value), float(a.signal_max.value)
+
+    @property
     def encoder_gains(self) -> tuple[float, float]:
         """X of the swing and of the lift actuators, tip velocity per mechanical current (m/s/A)."""
         e = self.sidecar.encoder

@@ -162,10 +162,8 @@ def _q_bounds(model) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _u_normalisation(model) -> tuple[float, float]:
-    a = model.description.sidecar.actuator
-    centre = 0.5 * (a.signal_min.value + a.signal_max.value)
-    half = 0.5 * (a.signal_max.value - a.signal_min.value)
-    return centre, half
+    low, high = model.description.signal_range
+    return 0.5 * (low + high), 0.5 * (high - low)
 
 
 # Built solvers, keyed by what their graph depends on: the surface, the cost's numbers and α are
