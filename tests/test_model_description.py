@@ -1,5 +1,7 @@
 """The robot description files: the URDF and its sidecar, read and checked."""
 
+import importlib.util
+import re
 import shutil
 import subprocess
 import sys
@@ -8,7 +10,7 @@ import numpy as np
 import pytest
 
 from hamr_cosim.model import load_model
-from hamr_cosim.model.description import DescriptionError, load_description
+from hamr_cosim.model.description import DescriptionError, load_description, read_sidecar
 from hamr_cosim.paths import ROBOT_DIR
 
 
@@ -195,6 +197,16 @@ def test_sidecar_in_other_units_gives_the_same_model(model, tmp_path):
                                rtol=1e-12)
     np.testing.assert_allclose(converted.statics.standing_equilibrium.q, model.statics.standing_equilibrium.q,
                                rtol=1e-9, atol=1e-12)
+    # the URDF generator reads the sidecar's points in mm whatever the file's unit
+    spec = importlib.util.spec_from_file_location("make_urdf", ROBOT_DIR / "make_urdf.py")
+    make_urdf = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(make_urdf)
+    urdf = make_urdf.build_urdf(read_sidecar(tmp_path / "hamr_vi.toml").model_dump())
+    number = r"-?\d+(?:\.\d+)?(?:e-?\d+)?"
+    committed = (ROBOT_DIR / "hamr_vi.urdf").read_text()
+    assert re.split(number, urdf) == re.split(number, committed)
+    np.testing.assert_allclose([float(x) for x in re.findall(number, urdf)],
+                               [float(x) for x in re.findall(number, committed)], rtol=1e-9, atol=1e-9)
 
 
 @pytest.mark.parametrize("key, old, new, found, expected", [

@@ -373,6 +373,11 @@ def _load_sidecar(path: Path) -> tuple[Sidecar, dict]:
         ) from None
 
 
+def read_sidecar(path: Path | str = DEFAULT_SIDECAR) -> Sidecar:
+    """The sidecar alone, checked, its values in the model's units (DescriptionError if malformed)."""
+    return _load_sidecar(Path(path))[0]
+
+
 def _load_urdf(path: Path) -> tuple[dict[str, Link], dict[str, Joint], str]:
     if not path.is_file():
         raise DescriptionError(f"{path}: URDF not found; the sidecar's [model] urdf names it relative to the sidecar")

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 import sys
-import tomllib
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -261,7 +260,10 @@ def build_urdf(sidecar: dict) -> str:
 
 
 def main(argv: list[str]) -> int:
-    sidecar = tomllib.loads((HERE / "hamr_vi.toml").read_text())
+    from hamr_cosim.model.description import read_sidecar
+
+    # the checked sidecar, in the model's units (mm) whatever units the file is written in
+    sidecar = read_sidecar(HERE / "hamr_vi.toml").model_dump()
     out = Path(argv[1]) if len(argv) > 1 else HERE / sidecar["model"]["urdf"]
     out.write_text(build_urdf(sidecar))
     print(f"wrote {out}")
