@@ -17,14 +17,14 @@ from hamr_cosim.fmu.build import CASADI_MODEL_SOURCE
 from hamr_cosim.model.description import load_description
 
 
-def equations(neutral_voltage: float):
+def equations():
     x = ca.SX.sym("x", 16)  # v_amp[8], u_act[8] (V)
     u = ca.SX.sym("u", 16)  # u_sig[8] (V), tip_velocity[8] (m/s)
-    p = ca.SX.sym("p", 9)  # C, R, zeta, Rs, X_swing, X_lift, bandwidth (Hz), slew (V/s), k
+    p = ca.SX.sym("p", 10)  # C, R, zeta, Rs, X_swing, X_lift, bandwidth (Hz), slew (V/s), k, neutral (V)
     v_amp, u_act = x[:8], x[8:]
     u_sig, v = u[:8], u[8:]
     cap, res, zeta, rs = p[0] * 1e-9, p[1] * 1e6, p[2], p[3]
-    bandwidth, slew, k = p[6], p[7], p[8]
+    bandwidth, slew, k, neutral_voltage = p[6], p[7], p[8], p[9]
     i_m = ports.mechanical_current(v, p[4], p[5])
     cap_u = cap * (1 + k * ((u_act - neutral_voltage) / neutral_voltage) ** 2)
     dv_amp = slew * ca.tanh(2 * ca.pi * bandwidth * (u_sig - v_amp) / slew)
@@ -50,6 +50,8 @@ def fmu_spec() -> FmuSpec:
                  "amplifier slew-rate limit"),
         Variable("C_voltage_coefficient", "parameter", "1", circuit["capacitance_voltage_coefficient"].value,
                  "relative rise of C at the drive's extremes"),
+        Variable("neutral_voltage", "parameter", "V", description.neutral_voltage,
+                 "mid-range of the drive (Vb/2), where C(u) is smallest"),
     ]
     return FmuSpec(
         name="piezo_nonlinear",
@@ -57,7 +59,7 @@ def fmu_spec() -> FmuSpec:
         variables=[*ports.drive_ports(), *ports.circuit_parameters(), *extra],
         c_sources=[CASADI_MODEL_SOURCE],
         input_hold=True,
-        casadi_functions=equations(description.neutral_voltage),
+        casadi_functions=equations(),
         n_states=16,
         uses_cvode=True,
         rel_tol=1e-9,

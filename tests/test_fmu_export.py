@@ -125,7 +125,8 @@ CIRCUIT = {"C": 15.0, "R": 50.0, "zeta": 0.95, "Rs": 1000.0, "X_swing": 140.0, "
 NEUTRAL_V = 0.5 * (0.0 + 225.0)
 PAPER_PARAMETERS = {
     "piezo_ideal": CIRCUIT, "piezo_lumped": CIRCUIT, "encoder": CIRCUIT,
-    "piezo_nonlinear": {**CIRCUIT, "bandwidth": 1000.0, "slew_rate": 5.0e4, "C_voltage_coefficient": 0.3},
+    "piezo_nonlinear": {**CIRCUIT, "bandwidth": 1000.0, "slew_rate": 5.0e4, "C_voltage_coefficient": 0.3,
+                        "neutral_voltage": NEUTRAL_V},
     "controller": {"drive_min": 0.0, "drive_max": 225.0},
     "mocap": {"rate": 500.0, "latency": 0.011},
     "sfb_mechanics": {"mu": 0.51, "contact_stiffness": 1.0, "contact_damping": 40.0},
