@@ -69,11 +69,19 @@ def contact_forces(kin, q2, v, p_contact):
 
 _MODEL = load_model()  # built once: the step's equations and the FMU's variables both read it
 # The robot as built may differ from the model the planner and the controller use (the paper's
-# manufacturing imperfections): its actuators' force constants C0 (Fs = orientation C0 (Vb - 2 u))
-# and flexure stiffnesses are FMU parameters, nominally the model's.  The model is linear in both,
-# so the difference enters the step exactly as extra terms (`_as_built_rows`).
+# manufacturing imperfections): its actuators' force constants C0 (Fs = orientation C0 (Vb - 2 u)),
+# flexure stiffnesses and the bias voltage Vb of its drive are FMU parameters, nominally the
+# model's.  The model is affine in each, so the difference enters the step exactly as extra terms
+# (`_as_built_rows`), zero at the nominal values.
 FORCE_CONSTANT_NOMINAL = _MODEL.description.actuator_force_per_volt  # N/V, actuator order
 FLEXURE_STIFFNESS_NOMINAL = _MODEL.dynamics.flexure_stiffness  # N mm/rad, description.flexure_coordinates
+BIAS_VOLTAGE_NOMINAL = _MODEL.description.drive_range[1]  # V
+N_FORCE, N_FLEXURE = len(FORCE_CONSTANT_NOMINAL), len(FLEXURE_STIFFNESS_NOMINAL)
+
+
+def _split_built(built):
+    """The as-built parameters (FMU parameter order): C0 per actuator, flexure stiffnesses, Vb."""
+    return built[:N_FORCE], built[N_FORCE:N_FORCE + N_FLEXURE], built[N_FORCE + N_FLEXURE]
 
 
 def _as_built_spring_gradient(model, q, stiffness):
@@ -86,7 +94,7 @@ def _as_built_spring_gradient(model, q, stiffness):
 
 def _as_built_spring_energy(model, q, built):
     theta = q[model.dynamics.flexure_index]
-    stiffness = built[len(FORCE_CONSTANT_NOMINAL):]
+    _, stiffness, _ = _split_built(built)
     return 0.5 * ca.dot(stiffness - ca.DM(FLEXURE_STIFFNESS_NOMINAL), theta**2)
 
 
@@ -95,10 +103,12 @@ def _as_built_rows(model, q0, q1, q2, u, h, built):
     force over the two half intervals (h dF, the drive held) and the extra spring force at the two
     midpoints (the discrete Lagrangian's -h/2 dV_q at each)."""
     dyn, d = model.dynamics, model.description
-    force_constant, stiffness = built[:len(FORCE_CONSTANT_NOMINAL)], built[len(FORCE_CONSTANT_NOMINAL):]
-    vb = d.sidecar.actuator.bias_voltage.value
+    force_constant, stiffness, bias = _split_built(built)
+    vb = BIAS_VOLTAGE_NOMINAL
     extra_force = ca.DM(dyn.B.T) @ ((force_constant - ca.DM(FORCE_CONSTANT_NOMINAL)) * ca.DM(d.actuator_orientation)
                                     * (vb - 2 * u))
+    # Fs of the as-built C0 at the as-built bias, less the above: orientation C0 (Vb - Vb_nominal)
+    extra_force += ca.DM(dyn.B.T) @ (force_constant * ca.DM(d.actuator_orientation) * (bias - vb))
     springs = (_as_built_spring_gradient(model, 0.5 * (q0 + q1), stiffness)
                + _as_built_spring_gradient(model, 0.5 * (q1 + q2), stiffness))
     return h * extra_force - 0.5 * h * springs
@@ -121,7 +131,7 @@ def equations():
     share_fixed, share_coupling = var.previous_interval_share(q0_, q1_, u_, h_)
     previous_share = ca.Function("previous_share", [q0_, q1_, u_, h_], [share_fixed, share_coupling.nz[:]])
     # ... and the robot's own actuator force constants and flexure stiffnesses (FMU parameters)
-    n_built = len(FORCE_CONSTANT_NOMINAL) + len(FLEXURE_STIFFNESS_NOMINAL)
+    n_built = N_FORCE + N_FLEXURE + 1
     n_base = 2 * n + 8 + 1 + 5 + 1 + n_built
     par = ca.SX.sym("par", n_base + n + share_coupling.nnz())
     q0, q1, u, h, p_contact = par[:n], par[n:2 * n], par[2 * n:2 * n + 8], par[2 * n + 8], par[2 * n + 9:2 * n + 14]
@@ -157,7 +167,8 @@ def equations():
     x = ca.SX.sym("x", 2 * n + 1)  # q, v, and the last step h (ms)
     u_in = ca.SX.sym("u_in", 8)
     # FMU real parameters, in declaration order: the contact parameters, initial_height_offset,
-    # start_q (38), start_v (38), hold_chassis, actuator_force_constant (8), flexure_stiffness (24)
+    # start_q (38), start_v (38), hold_chassis, actuator_force_constant (8), flexure_stiffness (24),
+    # bias_voltage
     p = ca.SX.sym("p", 6 + 2 * n + 1 + n_built)
     h_s = ca.SX.sym("h_s")  # step in s
     h_ms = h_s * 1e3
@@ -267,6 +278,8 @@ def variables() -> list[Variable]:
     out += vector("flexure_stiffness", len(FLEXURE_STIFFNESS_NOMINAL), "parameter", "N.mm/rad",
                   [float(v) for v in FLEXURE_STIFFNESS_NOMINAL], "flexure joint stiffness (default: the sidecar's)",
                   list(model.description.flexure_coordinates))
+    out.append(Variable("bias_voltage", "parameter", "V", BIAS_VOLTAGE_NOMINAL,
+                        "bias voltage Vb of the drive in Fs = orientation C0 (Vb - 2 u) (default: the sidecar's)"))
     out.append(Variable("substeps", "parameter", start=SUBSTEPS, type="Integer",
                         description="variational steps per communication step (split further where Newton fails)"))
     out.append(Variable("newton_iterations", "local", "1", description="Newton iterations so far"))

@@ -129,7 +129,7 @@ PAPER_PARAMETERS = {
                         "neutral_voltage": NEUTRAL_V},
     "controller": {"drive_min": 0.0, "drive_max": 225.0},
     "mocap": {"rate": 500.0, "latency": 0.011},
-    "sfb_mechanics": {"mu": 0.51, "contact_stiffness": 1.0, "contact_damping": 40.0},
+    "sfb_mechanics": {"mu": 0.51, "contact_stiffness": 1.0, "contact_damping": 40.0, "bias_voltage": 225.0},
 }
 LEGS = ["FL", "RL", "FR", "RR"]
 ACTUATORS = [f"{leg}_{kind}" for leg in LEGS for kind in ("swing", "lift")]

@@ -210,3 +210,26 @@ def test_a_robot_built_otherwise_is_the_model_of_its_own_parameters(built_fmus, 
     np.testing.assert_allclose(fmu, reference, rtol=0, atol=1e-9)
     nominal, _, _, _ = _fmu_steps(built_fmus["sfb_mechanics"], {})
     assert np.abs(fmu - nominal).max() > 1e3 * 1e-9  # and the difference is not within the tolerance
+
+
+def test_the_bias_voltage_parameter_is_the_model_of_that_bias(built_fmus, model, tmp_path):
+    """bias_voltage (Vb of Fs = orientation C0 (Vb - 2 u)) makes the FMU the model of a sidecar
+    with that bias: 240 V instead of the paper's 225 V, under the same uneven drive."""
+    import shutil
+
+    from hamr_cosim.model import load_model
+    from hamr_cosim.paths import ROBOT_DIR
+
+    robot = tmp_path / "robot"
+    shutil.copytree(ROBOT_DIR, robot)
+    sidecar = robot / "hamr_vi.toml"
+    text = sidecar.read_text()
+    assert text.count("bias_voltage = { value = 225.0,") == 1
+    sidecar.write_text(text.replace("bias_voltage = { value = 225.0,", "bias_voltage = { value = 240.0,"))
+    biased = load_model(sidecar)
+    assert biased.description.drive_range == (0.0, 240.0)
+    fmu, contact, _, mech = _fmu_steps(built_fmus["sfb_mechanics"], {"bias_voltage": 240.0})
+    reference = _del_reference(biased, model.statics.standing_equilibrium.q, contact, mech)
+    np.testing.assert_allclose(fmu, reference, rtol=0, atol=1e-9)
+    nominal, _, _, _ = _fmu_steps(built_fmus["sfb_mechanics"], {})
+    assert np.abs(fmu - nominal).max() > 1e3 * 1e-9  # 15 V more bias moves the robot beyond the tolerance
