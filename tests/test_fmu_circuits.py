@@ -5,11 +5,15 @@ import pytest
 
 from fmu_harness import FmuHarness
 
-NEUTRAL = 112.5
+NEUTRAL = 112.5  # V, mid-range of the paper's 0..225 V drive
+# the circuit as the sidecar gives it (nF, MOhm, 1, Ohm: its 1e-3 MOhm shunt is 1 kOhm) and the
+# paper's X ((m/s)/A): the closed forms below use these, not the FMU's own values
+CIRCUIT = {"C": 15.0, "R": 50.0, "zeta": 0.95, "Rs": 1000.0, "X_swing": 140.0, "X_lift": 120.0}
 
 
 def _params(h):
-    return {n: h.get(n) for n in ("C", "R", "zeta", "Rs", "X_swing", "X_lift")}
+    assert {n: h.get(n) for n in CIRCUIT} == pytest.approx(CIRCUIT, rel=1e-12)
+    return dict(CIRCUIT)
 
 
 def _linear_response(p, t, u0_act, drive, velocity):

@@ -32,7 +32,7 @@ def _run(built_fmus, f, cycles, legs_of=None):
     circuit = FmuHarness(built_fmus["piezo_lumped"])
     encoder = FmuHarness(built_fmus["encoder"])
     mocap = FmuHarness(built_fmus["mocap"]) if legs_of else None
-    X = np.array([circuit.get("X_swing"), circuit.get("X_lift")] * 4)
+    X = np.array([140.0, 120.0] * 4)  # the paper's Xs, Xl ((m/s)/A, Sec. IV-C), not the FMU's own
     rows = []
     try:
         for k in range(int(round(cycles / f / DT))):
