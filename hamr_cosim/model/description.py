@@ -6,7 +6,7 @@ symbolic model uses comes out of here, so the model code holds no robot figures 
 Units: the schema below names, per sidecar key, the unit the model works in (mm, g, ms, so that
 1 g*mm/ms^2 = 1 N; V, nF, MOhm, Hz).  Each sidecar value is read in the unit it declares, checked
 to have that dimension and converted (`hamr_cosim.units`, pint), so a sidecar written in other
-units (N*m/rad, kg, s) gives the same model, and a value of the wrong kind is refused by name.
+units (N*m/rad, m, s, kOhm) gives the same model, and a value of the wrong kind is refused by name.
 After loading, every `Quantity.value` is in the schema's unit and `Quantity.unit` names it.
 The URDF carries no units: its lengths are mm, its masses g (mechanical/hamr_vi/make_urdf.py).
 """
