@@ -8,7 +8,23 @@ from fmpy import read_model_description
 from fmpy.validation import validate_fmu
 
 from hamr_cosim.fmu.build import DEFINITIONS
-from hamr_cosim.fmu.units import UNITS
+
+# What each unit our FMUs declare means, worked out by hand (not by the pint table under test):
+# SI base-unit exponents (kg, m, s, A, rad; K, mol, cd unused) and the factor to SI.
+_V = {"kg": 1, "m": 2, "s": -3, "A": -1}
+_OHM = {"kg": 1, "m": 2, "s": -3, "A": -2}
+BY_HAND = {
+    "1": ({}, 1.0), "s": ({"s": 1}, 1.0), "ms": ({"s": 1}, 1e-3), "Hz": ({"s": -1}, 1.0),
+    "m": ({"m": 1}, 1.0), "mm": ({"m": 1}, 1e-3), "m/s": ({"m": 1, "s": -1}, 1.0),
+    "rad": ({"rad": 1}, 1.0), "rad/s": ({"rad": 1, "s": -1}, 1.0),
+    "N": ({"kg": 1, "m": 1, "s": -2}, 1.0), "N/mm": ({"kg": 1, "s": -2}, 1e3),  # N/mm = 1e3 kg/s^2
+    "s/m": ({"s": 1, "m": -1}, 1.0), "N.mm": ({"kg": 1, "m": 2, "s": -2}, 1e-3),
+    "N.mm/rad": ({"kg": 1, "m": 2, "s": -2, "rad": -1}, 1e-3), "N/V": ({"m": -1, "s": 1, "A": 1}, 1.0),
+    "V": (_V, 1.0), "V/s": ({**_V, "s": -4}, 1.0), "V/mm": ({**_V, "m": 1}, 1e3),
+    "V.s/mm": ({**_V, "m": 1, "s": -2}, 1e3), "A": ({"A": 1}, 1.0), "uA": ({"A": 1}, 1e-6),
+    "Ohm": (_OHM, 1.0), "MOhm": (_OHM, 1e6), "nF": ({"kg": -1, "m": -2, "s": 4, "A": 2}, 1e-9),
+    "m/s/A": ({"m": 1, "s": -1, "A": -1}, 1.0),
+}
 
 
 @pytest.mark.parametrize("name", list(DEFINITIONS))
@@ -36,7 +52,11 @@ def test_every_variable_has_unit_and_description(built_fmus, name):
             assert v.unit in declared, v.name
             unit = declared[v.unit]
             assert unit.baseUnit is not None
-            assert float(unit.baseUnit.factor) == pytest.approx(UNITS[v.unit].factor)
+            assert v.unit in BY_HAND, f"{v.unit}: add its SI meaning to BY_HAND"
+            exponents, factor = BY_HAND[v.unit]
+            for base in ("kg", "m", "s", "A", "K", "mol", "cd", "rad"):
+                assert int(getattr(unit.baseUnit, base)) == exponents.get(base, 0), (v.name, v.unit, base)
+            assert float(unit.baseUnit.factor) == pytest.approx(factor, rel=1e-12), (v.name, v.unit)
 
 
 # the feedthrough our FMUs declare: the encoder and the controller compute the sample of t_k from
@@ -95,3 +115,49 @@ OWN_RATE_HZ = {"mocap": 500.0}
 def test_default_experiment_steps_at_the_fmus_own_rate(built_fmus, name):
     md = read_model_description(str(built_fmus[name]))
     assert float(md.defaultExperiment.stepSize) == pytest.approx(1.0 / OWN_RATE_HZ.get(name, 2500.0), rel=1e-12)
+
+
+# The robot figures every FMU is built with, written down from their sources, not read from the
+# description or the FMU under test: [P] the paper (Sec. III umin = 0 V, umax = 225 V; Sec. IV-A
+# Vicon at 500 Hz with 11 ms latency; Sec. IV-C Xs ~ 140, Xl ~ 120), [S] the sidecar's estimates
+# converted by hand (Rs = 1e-3 MOhm = 1000 Ohm). The neutral drive is mid-range: 112.5 V.
+CIRCUIT = {"C": 15.0, "R": 50.0, "zeta": 0.95, "Rs": 1000.0, "X_swing": 140.0, "X_lift": 120.0}
+NEUTRAL_V = 0.5 * (0.0 + 225.0)
+PAPER_PARAMETERS = {
+    "piezo_ideal": CIRCUIT, "piezo_lumped": CIRCUIT, "encoder": CIRCUIT,
+    "piezo_nonlinear": {**CIRCUIT, "bandwidth": 1000.0, "slew_rate": 5.0e4, "C_voltage_coefficient": 0.3,
+                        "neutral_voltage": NEUTRAL_V},
+    "controller": {"drive_min": 0.0, "drive_max": 225.0},
+    "mocap": {"rate": 500.0, "latency": 0.011},
+    "sfb_mechanics": {"mu": 0.51, "contact_stiffness": 1.0, "contact_damping": 40.0, "bias_voltage": 225.0},
+}
+LEGS = ["FL", "RL", "FR", "RR"]
+ACTUATORS = [f"{leg}_{kind}" for leg in LEGS for kind in ("swing", "lift")]
+
+
+@pytest.mark.parametrize("name", list(DEFINITIONS))
+def test_fmu_parameters_are_the_robots(built_fmus, name):
+    md = read_model_description(str(built_fmus[name]))
+    start = {v.name: v.start for v in md.modelVariables}
+    for parameter, value in PAPER_PARAMETERS[name].items():
+        assert float(start[parameter]) == pytest.approx(value, rel=1e-12), parameter
+    # every drive voltage input starts at the neutral voltage, where the piezo force is zero
+    drive = [v for v in md.modelVariables if v.causality == "input" and v.name.split("[")[0] in ("u_sig", "u_act")]
+    for v in drive:
+        assert float(v.start) == pytest.approx(NEUTRAL_V, rel=1e-12), v.name
+    if name == "sfb_mechanics":  # the bender's C0, parameter sheet 1.441e-3 N/V (swing)
+        assert float(start["actuator_force_constant[1]"]) == pytest.approx(1.441e-3, rel=1e-3)
+
+
+@pytest.mark.parametrize("name", list(DEFINITIONS))
+def test_vector_elements_are_labelled_in_the_robots_order(built_fmus, name):
+    """4-vectors are legs FL, RL, FR, RR and 8-vectors actuators (swing, lift) per leg, the order
+    the mechanics, the encoder and the controller index their arrays by."""
+    md = read_model_description(str(built_fmus[name]))
+    labelled = [v for v in md.modelVariables if v.description.endswith(")") and "[" in v.name]
+    assert labelled or name == "mocap", "no labelled vector"
+    for v in labelled:
+        label = v.description.rsplit("(", 1)[1].rstrip(")")
+        if label in LEGS or label in ACTUATORS:
+            k = int(v.name.split("[")[1].rstrip("]")) - 1
+            assert label == (LEGS if label in LEGS else ACTUATORS)[k], v.name

@@ -5,12 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from hamr_cosim.fmu import FmuSpec, Variable, vector
+from hamr_cosim.fmu.ports import LEGS
 from hamr_cosim.fmu.spec import sensor_rate
-from hamr_cosim.fmu.units import conversion_factor
 from hamr_cosim.model.description import load_description
 
 HERE = Path(__file__).resolve().parent
-LEGS = ["FL", "RL", "FR", "RR"]
 POSE = [("chassis_x", "mm"), ("chassis_y", "mm"), ("chassis_z", "mm"),
         ("chassis_roll", "rad"), ("chassis_pitch", "rad"), ("chassis_yaw", "rad")]
 
@@ -26,7 +25,7 @@ def measured(prefix: str, causality: str, text: str) -> list[Variable]:
 def fmu_spec() -> FmuSpec:
     sensors = load_description().sidecar.sensors
     rate = sensor_rate("mocap_rate")
-    latency = sensors["mocap_latency"].value * conversion_factor(sensors["mocap_latency"].unit, "s")
+    latency = sensors["mocap_latency"].to("s")
     variables = [
         *measured("", "input", "true"),
         *measured("mocap_", "output", "measured (delayed)"),

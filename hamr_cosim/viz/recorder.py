@@ -73,12 +73,10 @@ class TrialContext:
         self.plan_file = self.plan_file or sc.plan_file
 
     def _robot_facts(self, sidecar: Path) -> None:
-        from hamr_cosim.fmu.ports import sidecar_value
         from hamr_cosim.model.description import load_description
 
         try:
-            encoder = load_description(sidecar).sidecar.encoder
-            self.x_gains = (sidecar_value(encoder, "swing_gain", "m/s/A"), sidecar_value(encoder, "lift_gain", "m/s/A"))
+            self.x_gains = load_description(sidecar).encoder_gains
         except Exception as err:  # noqa: BLE001 - the plots without the true i_m are still useful
             self.notes.append(f"the robot description {sidecar} was not read ({err}); no true i_m series")
 
