@@ -1,12 +1,13 @@
-/* hamr_fmu.c - FMI 2.0 Co-Simulation API and time integration shared by all hamr-cosim FMUs.
- * See hamr_fmu.h.  The FMI headers come from the fmpy package at build time and ship in each FMU's sources/. */
+/* hamr_fmu.c - the model- and version-independent core of every hamr-cosim FMU: instances, the
+ * Co-Simulation state machine, get/set, input interpolation and the time integration of a step.
+ * See hamr_fmu.h; the FMI 2.0 and 3.0 calls are thin layers over it (hamr_fmi2.c, hamr_fmi3.c),
+ * so both versions of an FMU compute the same thing from the same code. */
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "fmi2Functions.h"
 #include "hamr_fmu.h"
 
 #if HAMR_WITH_CVODE
@@ -18,47 +19,24 @@
 #endif
 
 /* ------------------------------------------------------------------ logging */
-/* The logger gets the finished text as its format string, with '%' doubled: a logger that
- * formats it (as FMI 2.0 says it may) prints the text unchanged, and one that cannot (a ctypes
- * callback, variadic arguments out of its reach) still gets the text instead of "%s". */
-static void emit(const fmi2CallbackFunctions *cb, const char *instance_name, fmi2Status status, const char *category,
-                 const char *fmt, va_list ap) {
-    if (!cb || !cb->logger) return;
-    char message[1024], escaped[2 * sizeof message];
+static void hamr_log(HamrInstance *inst, HamrStatus status, const char *category, const char *fmt, va_list ap) {
+    if (!inst->logger || !(inst->logging_on || status >= HAMR_STATUS_WARNING)) return;
+    char message[1024];
     vsnprintf(message, sizeof message, fmt, ap);
-    size_t w = 0;
-    for (const char *r = message; *r; ++r) {
-        if (*r == '%') escaped[w++] = '%';
-        escaped[w++] = *r;
-    }
-    escaped[w] = 0;
-    cb->logger(cb->componentEnvironment, instance_name, status, category, escaped);
-}
-
-static void hamr_log(HamrInstance *inst, fmi2Status status, const char *category, const char *fmt, va_list ap) {
-    if (inst->logging_on || status >= fmi2Warning)
-        emit((const fmi2CallbackFunctions *)inst->callbacks, inst->instance_name, status, category, fmt, ap);
-}
-
-/* An error before there is an instance to log through (fmi2Instantiate refusing). */
-static void log_instantiation_error(const fmi2CallbackFunctions *cb, const char *instance_name, const char *fmt, ...) {
-    va_list ap;
-    va_start(ap, fmt);
-    emit(cb, instance_name, fmi2Error, "logStatusError", fmt, ap);
-    va_end(ap);
+    inst->logger(inst, status, category, message);
 }
 
 void hamr_log_error(HamrInstance *inst, const char *fmt, ...) {
     va_list ap;
     va_start(ap, fmt);
-    hamr_log(inst, fmi2Error, "logStatusError", fmt, ap);
+    hamr_log(inst, HAMR_STATUS_ERROR, "logStatusError", fmt, ap);
     va_end(ap);
 }
 
 void hamr_log_info(HamrInstance *inst, const char *fmt, ...) {
     va_list ap;
     va_start(ap, fmt);
-    hamr_log(inst, fmi2OK, "logAll", fmt, ap);
+    hamr_log(inst, HAMR_STATUS_OK, "logAll", fmt, ap);
     va_end(ap);
 }
 
@@ -82,31 +60,6 @@ double hamr_input(const HamrInstance *inst, int vr, double t) {
     int k = input_slot(inst, vr);
     if (k < 0) return inst->r[vr];
     return inst->r_input_at_step[k] + inst->r_input_der[k] * (t - inst->time);
-}
-
-/* Resource location is a file URI (file:///path or file:/path): keep the path. */
-static char *resource_path(const char *uri) {
-    if (!uri) return dup_string("");
-    const char *p = uri;
-    if (strncmp(p, "file://", 7) == 0) p += 7;
-    else if (strncmp(p, "file:", 5) == 0) p += 5;
-    if (strncmp(p, "localhost/", 10) == 0) p += 9;
-    char *path = dup_string(p);
-    /* decode %XX escapes */
-    char *w = path;
-    for (const char *r = path; *r; ++r) {
-        if (r[0] == '%' && r[1] && r[2]) {
-            char hex[3] = {r[1], r[2], 0};
-            *w++ = (char)strtol(hex, NULL, 16);
-            r += 2;
-        } else {
-            *w++ = *r;
-        }
-    }
-    *w = 0;
-    size_t n = strlen(path);
-    while (n > 1 && path[n - 1] == '/') path[--n] = 0;
-    return path;
 }
 
 /* ------------------------------------------------------------------ CasADi calls */
@@ -248,24 +201,7 @@ static void integrator_free(HamrInstance *inst) { (void)inst; }
 static int integrator_advance(HamrInstance *inst, double t_end) { (void)inst; (void)t_end; return -1; }
 #endif
 
-/* ------------------------------------------------------------------ FMI state machine */
-/* Where each call is legal (FMI 2.0, section 4.2.4, the Co-Simulation state machine). */
-#define EVERY_STATE (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR | HAMR_FATAL)
-#define STATES_SET_DEBUG_LOGGING (EVERY_STATE & ~HAMR_FATAL)
-#define STATES_SETUP_EXPERIMENT HAMR_INSTANTIATED
-#define STATES_ENTER_INITIALIZATION HAMR_INSTANTIATED
-#define STATES_EXIT_INITIALIZATION HAMR_INITIALIZATION_MODE
-#define STATES_TERMINATE HAMR_STEP_COMPLETE
-#define STATES_RESET (EVERY_STATE & ~HAMR_FATAL)
-#define STATES_GET (HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR)
-/* which variables may be set in which of these states is the variable's kind's business */
-#define STATES_SET (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE)
-#define STATES_SET_INPUT_DERIVATIVES (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE)
-#define STATES_GET_OUTPUT_DERIVATIVES (HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR)
-#define STATES_DO_STEP HAMR_STEP_COMPLETE
-#define STATES_GET_STATUS (HAMR_STEP_COMPLETE | HAMR_TERMINATED)
-#define STATES_FMU_STATE (EVERY_STATE & ~HAMR_FATAL)
-
+/* ------------------------------------------------------------------ state machine */
 static const char *state_name(HamrState state) {
     switch (state) {
     case HAMR_INSTANTIATED: return "instantiated";
@@ -278,22 +214,22 @@ static const char *state_name(HamrState state) {
     return "unknown";
 }
 
-/* The instance failed (the reason is logged): after fmi2Error only getters, fmi2Reset and
- * fmi2FreeInstance are legal; fatal stays fatal. */
-static fmi2Status failed(HamrInstance *inst) {
+/* The instance failed (the reason is logged): after an error only getters, reset and
+ * freeing the instance are legal; fatal stays fatal. */
+static HamrStatus failed(HamrInstance *inst) {
     if (inst->state != HAMR_FATAL) inst->state = HAMR_ERROR;
-    return fmi2Error;
+    return HAMR_STATUS_ERROR;
 }
 
-static fmi2Status fail(HamrInstance *inst, const char *fmt, ...) {
+HamrStatus hamr_fail(HamrInstance *inst, const char *fmt, ...) {
     va_list ap;
     va_start(ap, fmt);
-    hamr_log(inst, fmi2Error, "logStatusError", fmt, ap);
+    hamr_log(inst, HAMR_STATUS_ERROR, "logStatusError", fmt, ap);
     va_end(ap);
     return failed(inst);
 }
 
-static int call_allowed(HamrInstance *inst, const char *function, unsigned states) {
+int hamr_begin(HamrInstance *inst, const char *function, unsigned states) {
     if (inst->state & states) return 1;
     char legal[160] = "";
     for (unsigned bit = HAMR_INSTANTIATED; bit <= HAMR_FATAL; bit <<= 1) {
@@ -301,56 +237,58 @@ static int call_allowed(HamrInstance *inst, const char *function, unsigned state
         if (*legal) strncat(legal, ", ", sizeof legal - strlen(legal) - 1);
         strncat(legal, state_name((HamrState)bit), sizeof legal - strlen(legal) - 1);
     }
-    fail(inst, "%s is not allowed in state %s (only in: %s)", function, state_name(inst->state), legal);
+    hamr_fail(inst, "%s is not allowed in state %s (only in: %s)", function, state_name(inst->state), legal);
     return 0;
 }
 
-/* The start of every FMI call on an instance: a NULL instance cannot even log. */
+/* The start of every call on an instance: a NULL instance cannot even log. */
 #define BEGIN_CALL(states)                                                   \
-    HamrInstance *inst = (HamrInstance *)c;                                 \
-    if (!inst) return fmi2Error;                                            \
-    if (!call_allowed(inst, __func__, (states))) return fmi2Error
+    if (!inst) return HAMR_STATUS_ERROR;                                    \
+    if (!hamr_begin(inst, function, (states))) return HAMR_STATUS_ERROR
 
 static const char *const KIND_NAME[] = {"an input", "a fixed parameter", "a tunable parameter", "calculated (an output or local)"};
 
-/* FMI 2.0: before and in initialisation every input and parameter may be set; between steps
- * only inputs and tunable parameters; outputs and locals never. */
-static int in_range(HamrInstance *inst, const char *function, const char *type, fmi2ValueReference vr, int n) {
+static int in_range(HamrInstance *inst, const char *function, const char *type, unsigned int vr, int n) {
     if ((int)vr >= 0 && (int)vr < n) return 1;
-    fail(inst, "%s: value reference %u is out of range (this FMU has %d %s variables)", function, (unsigned)vr, n, type);
+    hamr_fail(inst, "%s: value reference %u is out of range (this FMU has %d %s variables)", function, vr, n, type);
     return 0;
 }
 
-static int settable(HamrInstance *inst, const char *function, const char *type, fmi2ValueReference vr, int n, const unsigned char *kinds) {
+/* Before and in initialisation every input and parameter may be set; between steps only inputs
+ * and tunable parameters; outputs and locals never. */
+static int settable(HamrInstance *inst, const char *function, const char *type, unsigned int vr, int n, const unsigned char *kinds) {
     if (!in_range(inst, function, type, vr, n)) return 0;
     HamrVariableKind kind = (HamrVariableKind)kinds[vr];
     int ok = kind == HAMR_INPUT || kind == HAMR_TUNABLE_PARAMETER ||
              (kind == HAMR_FIXED_PARAMETER && inst->state != HAMR_STEP_COMPLETE);
     if (!ok) {
-        fail(inst, "%s: %s variable %u is %s, which cannot be set in state %s", function, type, (unsigned)vr,
-             KIND_NAME[kind], state_name(inst->state));
+        hamr_fail(inst, "%s: %s variable %u is %s, which cannot be set in state %s", function, type, vr,
+                  KIND_NAME[kind], state_name(inst->state));
         return 0;
     }
     return 1;
 }
 
-static fmi2Status no_booleans(HamrInstance *inst, const char *function, const fmi2ValueReference vr[], size_t nvr) {
-    if (!nvr) return fmi2OK;
-    return fail(inst, "%s: value reference %u: this FMU has no Boolean variables", function, (unsigned)vr[0]);
+HamrStatus hamr_no_variables(HamrInstance *inst, const char *function, unsigned states, const char *type,
+                             const unsigned int vr[], size_t nvr) {
+    BEGIN_CALL(states);
+    if (!nvr) return HAMR_STATUS_OK;
+    return hamr_fail(inst, "%s: value reference %u: this FMU has no %s variables", function, vr[0], type);
 }
 
-/* ------------------------------------------------------------------ FMI: common */
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-const char *fmi2GetVersion(void) { return fmi2Version; }
-
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t n, const fmi2String categories[]) {
-    (void)n; (void)categories;
-    BEGIN_CALL(STATES_SET_DEBUG_LOGGING);
-    inst->logging_on = loggingOn;
-    return fmi2OK;
+HamrStatus hamr_unsupported(HamrInstance *inst, const char *function, const char *what) {
+    BEGIN_CALL(HAMR_STATES_UNSUPPORTED);
+    return hamr_fail(inst, "%s: %s", function, what);
 }
 
-/* The model's data and the integrator, made by fmi2ExitInitializationMode. */
+/* ------------------------------------------------------------------ instances */
+HamrStatus hamr_set_debug_logging(HamrInstance *inst, const char *function, int logging_on) {
+    BEGIN_CALL(HAMR_STATES_SET_DEBUG_LOGGING);
+    inst->logging_on = logging_on;
+    return HAMR_STATUS_OK;
+}
+
+/* The model's data and the integrator, made at the end of initialisation. */
 static void release_model(HamrInstance *inst) {
     if (inst->user && inst->info->free_model) inst->info->free_model(inst);
     integrator_free(inst);
@@ -358,7 +296,7 @@ static void release_model(HamrInstance *inst) {
 }
 
 /* Every variable back to its start value and every trace of a run gone: the state right after
- * fmi2Instantiate.  Returns -1 if a string could not be copied. */
+ * instantiation.  Returns -1 if a string could not be copied. */
 static int restore_start(HamrInstance *inst) {
     const HamrModelInfo *m = inst->info;
     memcpy(inst->r, m->real_start, sizeof(double) * (size_t)m->n_real);
@@ -397,27 +335,20 @@ static void free_instance(HamrInstance *inst) {
     free(inst);
 }
 
-fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
-                              fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
-                              fmi2Boolean visible, fmi2Boolean loggingOn) {
-    (void)visible;
+
+HamrInstance *hamr_instantiate(const char *instance_name, const char *resource_dir, int logging_on, HamrLogFn logger) {
     const HamrModelInfo *m = &HAMR_MODEL;
-    if (fmuType != fmi2CoSimulation) {
-        log_instantiation_error(functions, instanceName, "%s supports Co-Simulation only", m->model_identifier);
-        return NULL;
-    }
-    if (!fmuGUID || strcmp(fmuGUID, m->guid) != 0) {
-        log_instantiation_error(functions, instanceName, "GUID %s does not match this binary's %s: rebuild the FMU",
-                                fmuGUID ? fmuGUID : "(null)", m->guid);
-        return NULL;
-    }
     HamrInstance *inst = (HamrInstance *)calloc(1, sizeof(HamrInstance));
     if (!inst) return NULL;
     inst->info = m;
-    inst->callbacks = functions;
-    inst->logging_on = loggingOn;
-    inst->instance_name = dup_string(instanceName);
-    inst->resource_dir = resource_path(fmuResourceLocation);
+    inst->logger = logger;
+    inst->logging_on = logging_on;
+    inst->instance_name = dup_string(instance_name);
+    inst->resource_dir = dup_string(resource_dir);
+    if (inst->resource_dir) { /* without trailing slashes */
+        size_t n = strlen(inst->resource_dir);
+        while (n > 1 && inst->resource_dir[n - 1] == '/') inst->resource_dir[--n] = 0;
+    }
     inst->r = (double *)calloc((size_t)m->n_real + 1, sizeof(double));
     inst->i = (int *)calloc((size_t)m->n_integer + 1, sizeof(int));
     inst->s = (char **)calloc((size_t)m->n_string + 1, sizeof(char *));
@@ -429,7 +360,6 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     if (!inst->instance_name || !inst->resource_dir || !inst->r || !inst->i || !inst->s || !inst->x ||
         !inst->r_input_at_step || !inst->r_input_der || !inst->r_input_prev || !inst->r_input_der_set ||
         restore_start(inst)) {
-        log_instantiation_error(functions, instanceName, "%s: out of memory", m->model_identifier);
         free_instance(inst);
         return NULL;
     }
@@ -437,71 +367,69 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 }
 
 /* Legal in every state: whatever happened, the master must be able to give the memory back. */
-void fmi2FreeInstance(fmi2Component c) {
-    if (c) free_instance((HamrInstance *)c);
+void hamr_free_instance(HamrInstance *inst) {
+    if (inst) free_instance(inst);
 }
 
-fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
-                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
-    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
-    BEGIN_CALL(STATES_SETUP_EXPERIMENT);
-    inst->time = startTime;
-    return fmi2OK;
+HamrStatus hamr_setup_experiment(HamrInstance *inst, const char *function, double start_time) {
+    BEGIN_CALL(HAMR_STATES_SETUP_EXPERIMENT);
+    inst->time = start_time;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
-    BEGIN_CALL(STATES_ENTER_INITIALIZATION);
+HamrStatus hamr_enter_initialization(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_ENTER_INITIALIZATION);
     inst->state = HAMR_INITIALIZATION_MODE;
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
 /* The model set up from the values set so far, and its outputs at the start time: at the end of
  * initialisation, and before, when a master reads the initial unknowns in initialisation mode. */
-static fmi2Status start_model(HamrInstance *inst) {
+static HamrStatus start_model(HamrInstance *inst) {
     const HamrModelInfo *m = inst->info;
     release_model(inst);
     for (int k = 0; k < m->n_real_inputs; ++k)
         inst->r_input_prev[k] = inst->r_input_at_step[k] = inst->r[m->real_input_vr[k]];
     if (m->input_hold_vr >= 0 && (inst->i[m->input_hold_vr] < 0 || inst->i[m->input_hold_vr] > 1))
-        return fail(inst, "input_hold must be 0 (zero-order) or 1 (first-order), got %d", inst->i[m->input_hold_vr]);
+        return hamr_fail(inst, "input_hold must be 0 (zero-order) or 1 (first-order), got %d", inst->i[m->input_hold_vr]);
     if (m->initialize && m->initialize(inst)) return failed(inst);
-    if (m->n_states > 0 && integrator_create(inst)) return fail(inst, "cannot create the CVODE integrator");
+    if (m->n_states > 0 && integrator_create(inst)) return hamr_fail(inst, "cannot create the CVODE integrator");
     if (m->outputs && m->outputs(inst, inst->time, inst->x)) return failed(inst);
     inst->inputs_changed = 0;
     inst->model_started = 1;
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
-    BEGIN_CALL(STATES_EXIT_INITIALIZATION);
-    fmi2Status status = start_model(inst);
-    if (status == fmi2OK) inst->state = HAMR_STEP_COMPLETE;
+HamrStatus hamr_exit_initialization(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_EXIT_INITIALIZATION);
+    HamrStatus status = start_model(inst);
+    if (status == HAMR_STATUS_OK) inst->state = HAMR_STEP_COMPLETE;
     return status;
 }
 
-fmi2Status fmi2Terminate(fmi2Component c) {
-    BEGIN_CALL(STATES_TERMINATE);
+HamrStatus hamr_terminate(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_TERMINATE);
     inst->state = HAMR_TERMINATED;
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2Reset(fmi2Component c) {
-    BEGIN_CALL(STATES_RESET);
+HamrStatus hamr_reset(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_RESET);
     release_model(inst);
     if (restore_start(inst)) {
         inst->state = HAMR_FATAL;
-        hamr_log_error(inst, "fmi2Reset: out of memory restoring the start values");
-        return fmi2Fatal;
+        hamr_log_error(inst, "%s: out of memory restoring the start values", function);
+        return HAMR_STATUS_FATAL;
     }
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
 /* ------------------------------------------------------------------ get / set */
-fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[]) {
-    BEGIN_CALL(STATES_GET);
+HamrStatus hamr_get_real(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr, double value[]) {
+    BEGIN_CALL(HAMR_STATES_GET);
     if (inst->state == HAMR_INITIALIZATION_MODE && (!inst->model_started || inst->inputs_changed)) {
         /* the initial unknowns (the outputs) from the values set so far */
-        if (start_model(inst) != fmi2OK) return fmi2Error;
+        if (start_model(inst) != HAMR_STATUS_OK) return HAMR_STATUS_ERROR;
     }
     if (inst->inputs_changed && inst->state == HAMR_STEP_COMPLETE && inst->info->has_feedthrough && inst->info->outputs) {
         /* outputs with direct feedthrough follow inputs set since the last step */
@@ -509,17 +437,17 @@ fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         inst->inputs_changed = 0;
     }
     for (size_t k = 0; k < nvr; ++k) {
-        if (!in_range(inst, __func__, "Real", vr[k], inst->info->n_real)) return fmi2Error;
+        if (!in_range(inst, function, "Real", vr[k], inst->info->n_real)) return HAMR_STATUS_ERROR;
         value[k] = inst->r[vr[k]];
     }
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Real value[]) {
-    BEGIN_CALL(STATES_SET);
+HamrStatus hamr_set_real(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr, const double value[]) {
+    BEGIN_CALL(HAMR_STATES_SET);
     /* all or nothing: check the whole batch before changing any value */
     for (size_t k = 0; k < nvr; ++k)
-        if (!settable(inst, __func__, "Real", vr[k], inst->info->n_real, inst->info->real_kind)) return fmi2Error;
+        if (!settable(inst, function, "Real", vr[k], inst->info->n_real, inst->info->real_kind)) return HAMR_STATUS_ERROR;
     for (size_t k = 0; k < nvr; ++k) {
         inst->r[vr[k]] = value[k];
         int slot = input_slot(inst, (int)vr[k]);
@@ -530,106 +458,72 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
         }
     }
     if (nvr) inst->inputs_changed = 1;
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Integer value[]) {
-    BEGIN_CALL(STATES_GET);
+HamrStatus hamr_get_integer(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr, int value[]) {
+    BEGIN_CALL(HAMR_STATES_GET);
     for (size_t k = 0; k < nvr; ++k) {
-        if (!in_range(inst, __func__, "Integer", vr[k], inst->info->n_integer)) return fmi2Error;
+        if (!in_range(inst, function, "Integer", vr[k], inst->info->n_integer)) return HAMR_STATUS_ERROR;
         value[k] = inst->i[vr[k]];
     }
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer value[]) {
-    BEGIN_CALL(STATES_SET);
+HamrStatus hamr_set_integer(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr, const int value[]) {
+    BEGIN_CALL(HAMR_STATES_SET);
     for (size_t k = 0; k < nvr; ++k)
-        if (!settable(inst, __func__, "Integer", vr[k], inst->info->n_integer, inst->info->integer_kind)) return fmi2Error;
+        if (!settable(inst, function, "Integer", vr[k], inst->info->n_integer, inst->info->integer_kind)) return HAMR_STATUS_ERROR;
     for (size_t k = 0; k < nvr; ++k) inst->i[vr[k]] = value[k];
     if (nvr) inst->inputs_changed = 1;
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Boolean value[]) {
-    (void)value;
-    BEGIN_CALL(STATES_GET);
-    return no_booleans(inst, __func__, vr, nvr);
-}
-
-fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Boolean value[]) {
-    (void)value;
-    BEGIN_CALL(STATES_SET);
-    return no_booleans(inst, __func__, vr, nvr);
-}
-
-fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2String value[]) {
-    BEGIN_CALL(STATES_GET);
+HamrStatus hamr_get_string(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr, const char *value[]) {
+    BEGIN_CALL(HAMR_STATES_GET);
     for (size_t k = 0; k < nvr; ++k) {
-        if (!in_range(inst, __func__, "String", vr[k], inst->info->n_string)) return fmi2Error;
+        if (!in_range(inst, function, "String", vr[k], inst->info->n_string)) return HAMR_STATUS_ERROR;
         value[k] = inst->s[vr[k]];
     }
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2String value[]) {
-    BEGIN_CALL(STATES_SET);
+HamrStatus hamr_set_string(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr, const char *const value[]) {
+    BEGIN_CALL(HAMR_STATES_SET);
     for (size_t k = 0; k < nvr; ++k)
-        if (!settable(inst, __func__, "String", vr[k], inst->info->n_string, inst->info->string_kind)) return fmi2Error;
+        if (!settable(inst, function, "String", vr[k], inst->info->n_string, inst->info->string_kind)) return HAMR_STATUS_ERROR;
     for (size_t k = 0; k < nvr; ++k) {
         char *copy = dup_string(value[k]);
-        if (!copy) return fail(inst, "%s: out of memory", __func__);
+        if (!copy) return hamr_fail(inst, "%s: out of memory", function);
         free(inst->s[vr[k]]);
         inst->s[vr[k]] = copy;
     }
     if (nvr) inst->inputs_changed = 1;
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-/* ------------------------------------------------------------------ unsupported optional parts */
-/* canGetAndSetFMUstate, canSerializeFMUstate and providesDirectionalDerivative are false */
-#define UNSUPPORTED(what)                 \
-    BEGIN_CALL(STATES_FMU_STATE);         \
-    return fail(inst, "%s: %s", __func__, what)
-fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; UNSUPPORTED("FMU state is not supported"); }
-fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; UNSUPPORTED("FMU state is not supported"); }
-fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; UNSUPPORTED("FMU state is not supported"); }
-fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { (void)s; (void)n; UNSUPPORTED("FMU state is not supported"); }
-fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { (void)s; (void)b; (void)n; UNSUPPORTED("FMU state is not supported"); }
-fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { (void)b; (void)n; (void)s; UNSUPPORTED("FMU state is not supported"); }
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) {
-    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
-    UNSUPPORTED("directional derivatives are not provided");
-}
-
-/* ------------------------------------------------------------------ Co-Simulation */
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[], const fmi2Real value[]) {
-    BEGIN_CALL(STATES_SET_INPUT_DERIVATIVES);
+/* ------------------------------------------------------------------ stepping */
+HamrStatus hamr_set_input_derivatives(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr,
+                                      const int order[], const double value[]) {
+    BEGIN_CALL(HAMR_STATES_SET_INPUT_DERIVATIVES);
     for (size_t k = 0; k < nvr; ++k) {
         int slot = input_slot(inst, (int)vr[k]);
         if (slot < 0 || order[k] != 1)
-            return fail(inst, "%s: input derivative of order %d for value reference %u is not supported (only first "
-                        "derivatives of Real inputs)", __func__, (int)order[k], (unsigned)vr[k]);
+            return hamr_fail(inst, "%s: input derivative of order %d for value reference %u is not supported (only first "
+                             "derivatives of Real inputs)", function, order[k], vr[k]);
     }
     for (size_t k = 0; k < nvr; ++k) {
         int slot = input_slot(inst, (int)vr[k]);
         inst->r_input_der[slot] = value[k];
         inst->r_input_der_set[slot] = 1;
     }
-    return fmi2OK;
+    return HAMR_STATUS_OK;
 }
 
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, const fmi2Integer order[], fmi2Real value[]) {
-    (void)vr; (void)order; (void)value;
-    BEGIN_CALL(STATES_GET_OUTPUT_DERIVATIVES);
-    return nvr ? fail(inst, "%s: output derivatives are not provided (maxOutputDerivativeOrder is 0)", __func__) : fmi2OK;
-}
-
-fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
-    (void)noSetFMUStatePriorToCurrentPoint;
-    BEGIN_CALL(STATES_DO_STEP);
+HamrStatus hamr_do_step(HamrInstance *inst, const char *function, double t, double dt) {
+    BEGIN_CALL(HAMR_STATES_DO_STEP);
     const HamrModelInfo *m = inst->info;
-    if (!(dt > 0)) return fail(inst, "communication step size must be positive, got %g s", dt);
+    if (!(dt > 0)) return hamr_fail(inst, "communication step size must be positive, got %g s", dt);
     inst->time = t;
     int first_order = m->input_hold_vr >= 0 && inst->i[m->input_hold_vr] == 1;
     for (int k = 0; k < m->n_real_inputs; ++k) {
@@ -644,7 +538,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSe
         inst->r_input_prev[k] = now;
     }
     if (m->n_states > 0 && integrator_advance(inst, t + dt))
-        return fail(inst, "integration failed in the step from t = %g s", t);
+        return hamr_fail(inst, "integration failed in the step from t = %g s", t);
     if (m->step && m->step(inst, t, dt)) return failed(inst);
     /* outputs at the end of the step (inst->time still marks its start, for hamr_input) */
     if (m->outputs && m->outputs(inst, t + dt, inst->x)) return failed(inst);
@@ -654,41 +548,6 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real t, fmi2Real dt, fmi2Boolean noSe
     memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
     memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)m->n_real_inputs);
     for (int k = 0; k < m->n_real; ++k)
-        if (isnan(inst->r[k])) return fail(inst, "value reference %d became NaN at t = %g s", k, inst->time);
-    return fmi2OK;
-}
-
-/* legal only while an asynchronous step is pending, and fmi2DoStep never returns fmi2Pending */
-fmi2Status fmi2CancelStep(fmi2Component c) {
-    HamrInstance *inst = (HamrInstance *)c;
-    if (!inst) return fmi2Error;
-    return fail(inst, "%s is only allowed after fmi2DoStep returned fmi2Pending, which this FMU never does", __func__);
-}
-
-/* Status queries: fmi2DoStep never returns fmi2Pending or fmi2Discard, so only the time of the
- * last completed step has an answer. */
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    (void)s; (void)value;
-    BEGIN_CALL(STATES_GET_STATUS);
-    return fmi2Discard;
-}
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
-    BEGIN_CALL(STATES_GET_STATUS);
-    if (s == fmi2LastSuccessfulTime) { *value = inst->time; return fmi2OK; }
-    return fmi2Discard;
-}
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    (void)s; (void)value;
-    BEGIN_CALL(STATES_GET_STATUS);
-    return fmi2Discard;
-}
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    (void)s; (void)value;
-    BEGIN_CALL(STATES_GET_STATUS);
-    return fmi2Discard;
-}
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    (void)s; (void)value;
-    BEGIN_CALL(STATES_GET_STATUS);
-    return fmi2Discard;
+        if (isnan(inst->r[k])) return hamr_fail(inst, "value reference %d became NaN at t = %g s", k, inst->time);
+    return HAMR_STATUS_OK;
 }

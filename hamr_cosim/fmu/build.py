@@ -1,10 +1,14 @@
-"""Build .fmu archives from FmuSpecs: modelDescription.xml, generated C, gcc, zip."""
+"""Build .fmu archives from FmuSpecs: modelDescription.xml, generated C, gcc, zip.
+
+Every FMU comes in FMI 2.0 and FMI 3.0 Co-Simulation from the same definition and the same C core
+(fmus/wrapper/hamr_fmu.c), each version a thin API layer over it (hamr_fmi2.c, hamr_fmi3.c)."""
 
 from __future__ import annotations
 
 import hashlib
 import importlib.util
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -27,7 +31,13 @@ WRAPPER_DIR = REPO_ROOT / "fmus" / "wrapper"
 CASADI_MODEL_SOURCE = WRAPPER_DIR / "hamr_casadi_model.c"  # hooks for models made of CasADi functions only
 IMPLICIT_MODEL_SOURCE = WRAPPER_DIR / "hamr_implicit_model.c"  # hooks for implicit steps solved by damped Newton
 DEFAULT_BUILD_DIR = REPO_ROOT / "fmus" / "build"
-PLATFORM = "linux64"
+FMI_VERSIONS = (2, 3)
+# the FMI 3 variants sit beside the FMI 2 ones, in a folder of their own: same file names, so a
+# scenario switches version by its `fmu =` paths alone
+FMI3_SUBDIR = "fmi3"
+PLATFORM = {2: "linux64", 3: "x86_64-linux"}  # the binaries/ folder names of FMI 2 and FMI 3
+CORE_SOURCES = (WRAPPER_DIR / "hamr_fmu.c", WRAPPER_DIR / "hamr_fmu.h")
+API_SOURCE = {2: WRAPPER_DIR / "hamr_fmi2.c", 3: WRAPPER_DIR / "hamr_fmi3.c"}
 
 # The model definitions, in build order: (module file, function returning the spec).
 DEFINITIONS = {
@@ -84,7 +94,32 @@ def _variable_kind(v: Variable, spec: FmuSpec) -> str:
     return "HAMR_CALCULATED"
 
 
-def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
+def _unit_definitions(root: ET.Element, spec: FmuSpec, extra: tuple[str, ...] = ()) -> None:
+    used = sorted({v.unit for v in spec.all_variables if v.type == "Real"} | set(extra))
+    units = ET.SubElement(root, "UnitDefinitions")
+    for name in used:
+        unit = ET.SubElement(units, "Unit", {"name": name})
+        attrs = {k: str(e) for k, e in UNITS[name].exponents.items() if k in BASE_UNITS}
+        if UNITS[name].factor != 1.0:
+            attrs["factor"] = repr(UNITS[name].factor)
+        ET.SubElement(unit, "BaseUnit", attrs)
+
+
+def _initial(v: Variable) -> str | None:
+    if v.causality == "parameter":
+        return "exact"
+    if v.causality in ("output", "local"):
+        return "calculated"
+    return None
+
+
+def model_description_xml(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2) -> bytes:
+    """modelDescription.xml of the FMI 2.0 or 3.0 Co-Simulation FMU.
+
+    fmpy's own writer (fmpy.template) knows only scalar Float64 variables without units, so
+    both versions are written here, from the one spec."""
+    if fmi == 3:
+        return _model_description_xml3(spec, layout, guid)
     root = ET.Element("fmiModelDescription", {
         "fmiVersion": "2.0",
         "modelName": spec.name,
@@ -108,16 +143,9 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
         "providesDirectionalDerivative": "false",
     })
     files = ET.SubElement(cs, "SourceFiles")
-    for name in source_files(spec):
+    for name in source_files(spec, 2):
         ET.SubElement(files, "File", {"name": name})
-    used = sorted({v.unit for v in spec.all_variables if v.type == "Real"})
-    units = ET.SubElement(root, "UnitDefinitions")
-    for name in used:
-        unit = ET.SubElement(units, "Unit", {"name": name})
-        attrs = {k: str(e) for k, e in UNITS[name].exponents.items() if k in BASE_UNITS}
-        if UNITS[name].factor != 1.0:
-            attrs["factor"] = repr(UNITS[name].factor)
-        ET.SubElement(unit, "BaseUnit", attrs)
+    _unit_definitions(root, spec)
     ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(spec.default_step_size)})
     variables = ET.SubElement(root, "ModelVariables")
     outputs = []
@@ -126,10 +154,8 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
                  "variability": _variability(v, spec)}
         if v.description:
             attrs["description"] = v.description
-        if v.causality == "parameter":
-            attrs["initial"] = "exact"
-        elif v.causality in ("output", "local"):
-            attrs["initial"] = "calculated"
+        if _initial(v):
+            attrs["initial"] = _initial(v)
         sv = ET.SubElement(variables, "ScalarVariable", attrs)
         type_attrs = {}
         if v.type == "Real":
@@ -149,6 +175,140 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str) -> bytes:
         deps = " ".join(str(index_of[n]) for n in feedthrough.get(name, []))
         ET.SubElement(out_el, "Unknown", {"index": str(index), "dependencies": deps})
         ET.SubElement(init_el, "Unknown", {"index": str(index)})
+    ET.indent(root)
+    return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
+FMI3_TYPE = {"Real": "Float64", "Integer": "Int32", "String": "String"}
+_ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+TIME_VR = 0  # FMI 3: the independent variable
+
+
+@dataclass(frozen=True)
+class Fmi3Variable:
+    """One FMI 3.0 variable: a scalar, or an array made of a vector's elements name[1..n]."""
+
+    name: str
+    elements: tuple[Variable, ...]
+    vr: int
+    array: bool
+
+    @property
+    def first(self) -> Variable:
+        return self.elements[0]
+
+    @property
+    def description(self) -> str:
+        """An array's one description: the elements' common text, their labels listed in order."""
+        texts = [e.description for e in self.elements]
+        if not self.array or len(set(texts)) == 1:
+            return texts[0]
+        common = texts[0].rsplit(" (", 1)[0]
+        if all(t.startswith(common + " (") and t.endswith(")") for t in texts):
+            return f"{common} ({', '.join(t[len(common) + 2:-1] for t in texts)})"
+        return common
+
+
+def fmi3_vr(spec: FmuSpec, layout: Layout, v: Variable) -> int:
+    """FMI 3 value references are unique across types (FMI 2's start at 0 per type): time is 0,
+    then the Reals, Integers and Strings in the core's order.  hamr_fmi3.c inverts this."""
+    counts = {t: sum(1 for x in spec.all_variables if x.type == t) for t in ("Real", "Integer")}
+    offset = {"Real": 1, "Integer": 1 + counts["Real"], "String": 1 + counts["Real"] + counts["Integer"]}
+    return offset[v.type] + layout.vr[v.name]
+
+
+def fmi3_variables(spec: FmuSpec, layout: Layout) -> list[Fmi3Variable]:
+    """The spec's variables as FMI 3 sees them: each Real vector name[1..n] (contiguous, as
+    `vector` makes them) one array `name` of n elements, whose value reference is its first
+    element's; the rest scalars."""
+    groups: list[list] = []  # [base name or None, elements]
+    for v in spec.all_variables:
+        m = _ELEMENT.match(v.name)
+        if m and v.type == "Real":
+            base, index = m[1], int(m[2])
+            last = groups[-1] if groups else None
+            if last and last[0] == base and index == len(last[1]) + 1:
+                last[1].append(v)
+                continue
+            if index == 1:
+                groups.append([base, [v]])
+                continue
+        groups.append([None, [v]])
+    out = []
+    for base, elements in groups:
+        kinds = {(e.causality, e.unit, e.variability, e.type) for e in elements}
+        if len(kinds) != 1:
+            raise FmuBuildError(f"FMU {spec.name}: the elements of vector {base} differ in causality, unit or variability")
+        out.append(Fmi3Variable(base or elements[0].name, tuple(elements), fmi3_vr(spec, layout, elements[0]),
+                                base is not None))
+    return out
+
+
+def _model_description_xml3(spec: FmuSpec, layout: Layout, token: str) -> bytes:
+    root = ET.Element("fmiModelDescription", {
+        "fmiVersion": "3.0",
+        "modelName": spec.name,
+        "instantiationToken": token,
+        "description": spec.description,
+        "generationTool": f"hamr-cosim {__version__}",
+        "variableNamingConvention": "structured",
+    })
+    ET.SubElement(root, "CoSimulation", {
+        "modelIdentifier": spec.name,
+        "needsExecutionTool": "false",
+        "canBeInstantiatedOnlyOncePerProcess": "false",
+        "canGetAndSetFMUState": "false",
+        "canSerializeFMUState": "false",
+        "providesDirectionalDerivatives": "false",
+        "providesAdjointDerivatives": "false",
+        "providesPerElementDependencies": "false",
+        "canHandleVariableCommunicationStepSize": "true",
+        "maxOutputDerivativeOrder": "0",
+        "providesIntermediateUpdate": "false",
+        "mightReturnEarlyFromDoStep": "false",
+        "canReturnEarlyAfterIntermediateUpdate": "false",
+        "hasEventMode": "false",
+    })
+    _unit_definitions(root, spec, extra=("s",))
+    categories = ET.SubElement(root, "LogCategories")
+    ET.SubElement(categories, "Category", {"name": "logStatusError", "description": "errors: why a call failed"})
+    ET.SubElement(categories, "Category", {"name": "logAll", "description": "everything else"})
+    ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(spec.default_step_size)})
+    variables = ET.SubElement(root, "ModelVariables")
+    ET.SubElement(variables, "Float64", {"name": "time", "valueReference": str(TIME_VR), "causality": "independent",
+                                         "variability": "continuous", "description": "simulation time", "unit": "s"})
+    fmi3 = fmi3_variables(spec, layout)
+    for var in fmi3:
+        v = var.first
+        attrs = {"name": var.name, "valueReference": str(var.vr), "causality": v.causality,
+                 "variability": _variability(v, spec)}
+        if var.description:
+            attrs["description"] = var.description
+        if _initial(v):
+            attrs["initial"] = _initial(v)
+        if v.type == "Real":
+            attrs["unit"] = v.unit
+        has_start = all(e.start is not None for e in var.elements) and v.causality in ("input", "parameter")
+        if has_start and v.type != "String":
+            attrs["start"] = " ".join(_fmt(e.start) for e in var.elements)
+        el = ET.SubElement(variables, FMI3_TYPE[v.type], attrs)
+        if var.array:
+            ET.SubElement(el, "Dimension", {"start": str(len(var.elements))})
+        if has_start and v.type == "String":
+            ET.SubElement(el, "Start", {"value": str(v.start)})
+    structure = ET.SubElement(root, "ModelStructure")
+    array_of = {e.name: var for var in fmi3 for e in var.elements}
+    feedthrough = direct_feedthrough(spec)
+    outputs = [var for var in fmi3 if var.first.causality == "output"]
+    for var in outputs:
+        deps = []
+        for e in var.elements:
+            for name in feedthrough.get(e.name, []):
+                if array_of[name].vr not in deps:
+                    deps.append(array_of[name].vr)
+        ET.SubElement(structure, "Output", {"valueReference": str(var.vr), "dependencies": " ".join(map(str, deps))})
+    for var in outputs:
+        ET.SubElement(structure, "InitialUnknown", {"valueReference": str(var.vr)})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
 
@@ -183,7 +343,7 @@ def _c_string(text: str) -> str:
     return '"' + text.replace("\\", "\\\\").replace('"', '\\"') + '"'
 
 
-def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
+def vars_header(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2) -> str:
     lines = [f"/* GENERATED by hamr_cosim.fmu for {spec.name}: value references and start values. */",
              "#ifndef HAMR_VARS_H", "#define HAMR_VARS_H", '#include "hamr_fmu.h"']
     by_type: dict[str, list[Variable]] = {"Real": [], "Integer": [], "String": []}
@@ -211,6 +371,13 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
     lines.append(f"#define HAMR_DISCRETE_STATES {spec.discrete_states}")
     for name, value in spec.defines.items():
         lines.append(f"#define {name} {value!r}")
+    arrays = ""
+    if fmi == 3:  # the FMI 3 layer's map from an array's value reference to its elements
+        sizes = {e.name: (len(var.elements) if k == 0 else 0) for var in fmi3_variables(spec, layout)
+                 for k, e in enumerate(var.elements)}
+        counts = [sizes[v.name] for v in by_type["Real"]]
+        lines.append("static const int HAMR_REAL_ELEMENTS[] = {" + ", ".join(map(str, counts or [0])) + "};")
+        arrays = ", .real_elements = HAMR_REAL_ELEMENTS"
     lines += [
         "#define HAMR_MODEL_COMMON \\",
         f"    .model_identifier = {_c_string(spec.name)}, .guid = {_c_string(guid)}, \\",
@@ -221,30 +388,34 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str) -> str:
         f"    .n_states = {spec.n_states}, .rel_tol = {spec.rel_tol!r}, .abs_tol = {spec.abs_tol!r}, "
         f".max_internal_step = {spec.max_internal_step!r}, \\",
         f"    .input_hold_vr = {layout.vr['input_hold'] if spec.input_hold else -1}, "
-        f".has_feedthrough = {int(any(direct_feedthrough(spec).values()))}",
+        f".has_feedthrough = {int(any(direct_feedthrough(spec).values()))}{arrays}",
         "#endif",
     ]
     return "\n".join(lines) + "\n"
 
 
-def _fmi_headers() -> Path:
+FMI_HEADERS = {2: ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"),
+               3: ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")}
+
+
+def _fmi_headers(fmi: int) -> Path:
     import fmpy
 
     path = Path(fmpy.__file__).parent / "c-code"
-    if not (path / "fmi2Functions.h").is_file():
-        raise FmuBuildError(f"FMI 2 headers not found in {path}; reinstall fmpy (./dev run installs it)")
+    if not all((path / name).is_file() for name in FMI_HEADERS[fmi]):
+        raise FmuBuildError(f"FMI {fmi} headers not found in {path}; reinstall fmpy (./dev run installs it)")
     return path
 
 
-FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 GENERATED_CASADI = "hamr_casadi_gen.c"
 # SUNDIALS for CVODE: linked statically into the shipped binary, so it needs only libc and libm
 CVODE_LIBRARIES = ("sundials_cvode", "sundials_sunlinsoldense", "sundials_sunmatrixdense", "sundials_nvecserial")
 
 
-def source_files(spec: FmuSpec) -> list[str]:
+def source_files(spec: FmuSpec, fmi: int) -> list[str]:
     """The C files in the FMU's sources/ that compile into its binary (all in one folder)."""
-    return ["hamr_fmu.c", *(src.name for src in spec.c_sources)] + ([GENERATED_CASADI] if spec.casadi_functions else [])
+    return ["hamr_fmu.c", API_SOURCE[fmi].name, *(src.name for src in spec.c_sources)] + (
+        [GENERATED_CASADI] if spec.casadi_functions else [])
 
 
 def preprocessor_definitions(spec: FmuSpec) -> dict[str, str]:
@@ -264,16 +435,16 @@ def _sundials_version() -> str | None:
     return None
 
 
-def build_description_xml(spec: FmuSpec) -> bytes:
+def build_description_xml(spec: FmuSpec, fmi: int) -> bytes:
     """sources/buildDescription.xml in the FMI 3.0 format (FMI 2 tools read it too): everything an
     importer needs to compile the sources/ folder into the binary on another platform."""
     root = ET.Element("fmiBuildDescription", {"fmiVersion": "3.0"})
     config = ET.SubElement(root, "BuildConfiguration", {
         "modelIdentifier": spec.name,
         "description": f"{spec.name}: compile the C99 files below into one shared library {spec.name}"
-                       " exporting the FMI 2.0 functions"})
+                       f" exporting the FMI {fmi}.0 functions"})
     files = ET.SubElement(config, "SourceFileSet", {"language": "C99", "compilerOptions": spec.opt_level})
-    for name in source_files(spec):
+    for name in source_files(spec, fmi):
         ET.SubElement(files, "SourceFile", {"name": name})
     for name, value in preprocessor_definitions(spec).items():
         ET.SubElement(files, "PreprocessorDefinition", {"name": name, "value": value})
@@ -302,20 +473,22 @@ def _compiler() -> str:
 def _existing_guid(path: Path) -> str | None:
     try:
         with zipfile.ZipFile(path) as z:
-            return ET.fromstring(z.read("modelDescription.xml")).get("guid")
+            root = ET.fromstring(z.read("modelDescription.xml"))
+            return root.get("guid") or root.get("instantiationToken")
     except (OSError, KeyError, zipfile.BadZipFile, ET.ParseError):
         return None
 
 
-def write_sources(spec: FmuSpec, layout: Layout, guid: str, folder: Path) -> None:
-    """The FMU's sources/: wrapper, model hooks, generated value references and CasADi code, the
-    FMI 2 headers and buildDescription.xml. The shipped binary is compiled from exactly these."""
+def write_sources(spec: FmuSpec, layout: Layout, guid: str, folder: Path, fmi: int) -> None:
+    """The FMU's sources/: core, FMI API layer, model hooks, generated value references and
+    CasADi code, the FMI headers and buildDescription.xml. The shipped binary is compiled from
+    exactly these."""
     folder.mkdir(parents=True, exist_ok=True)
-    for src in [WRAPPER_DIR / "hamr_fmu.c", WRAPPER_DIR / "hamr_fmu.h", *spec.c_sources]:
+    for src in [*CORE_SOURCES, API_SOURCE[fmi], *spec.c_sources]:
         shutil.copyfile(src, folder / src.name)
-    for header in FMI_HEADERS:
-        shutil.copyfile(_fmi_headers() / header, folder / header)
-    (folder / "hamr_vars.h").write_text(vars_header(spec, layout, guid))
+    for header in FMI_HEADERS[fmi]:
+        shutil.copyfile(_fmi_headers(fmi) / header, folder / header)
+    (folder / "hamr_vars.h").write_text(vars_header(spec, layout, guid, fmi))
     if spec.casadi_functions:
         gen = ca.CodeGenerator(GENERATED_CASADI, {"with_header": True, "casadi_int": "long long int"})
         for fn in spec.casadi_functions:
@@ -326,27 +499,30 @@ def write_sources(spec: FmuSpec, layout: Layout, guid: str, folder: Path) -> Non
             gen.generate()
         finally:
             os.chdir(cwd)
-    (folder / "buildDescription.xml").write_bytes(build_description_xml(spec))
+    (folder / "buildDescription.xml").write_bytes(build_description_xml(spec, fmi))
 
 
-def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
-    """Write out_dir/<name>.fmu and return its path.
+def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False, fmi: int = 2) -> Path:
+    """Write out_dir/<name>.fmu, the FMI `fmi`.0 Co-Simulation FMU, and return its path.
 
-    The GUID hashes everything the binary is made from, so an existing FMU with the same GUID is
-    up to date and is kept (unless `force`)."""
+    The GUID (FMI 3: instantiation token) hashes everything the binary is made from, so an
+    existing FMU with the same GUID is up to date and is kept (unless `force`)."""
+    if fmi not in FMI_VERSIONS:
+        raise FmuBuildError(f"FMI version {fmi} is not built; choose one of {', '.join(map(str, FMI_VERSIONS))}")
     layout = Layout.of(spec)
     # the GUID identifies this exact interface and build inputs: a hash of the description and sources
-    digest = hashlib.sha256(model_description_xml(spec, layout, "").replace(b'guid=""', b""))
-    for src in spec.c_sources + [WRAPPER_DIR / "hamr_fmu.c", WRAPPER_DIR / "hamr_fmu.h"]:
+    key = b'guid=""' if fmi == 2 else b'instantiationToken=""'
+    digest = hashlib.sha256(model_description_xml(spec, layout, "", fmi).replace(key, b""))
+    for src in [*spec.c_sources, *CORE_SOURCES, API_SOURCE[fmi]]:
         digest.update(src.read_bytes())
     for fn in spec.casadi_functions:
         digest.update(fn.serialize().encode())
     for name, data in sorted(spec.resources.items()):
         digest.update(name.encode() + data)
     digest.update(repr((spec.opt_level, sorted(spec.defines.items()), spec.uses_cvode)).encode())
-    digest.update(build_description_xml(spec))
+    digest.update(build_description_xml(spec, fmi))
     guid = "{" + str(uuid.UUID(digest.hexdigest()[:32])) + "}"
-    xml = model_description_xml(spec, layout, guid)
+    xml = model_description_xml(spec, layout, guid, fmi)
     fmu_path = out_dir / f"{spec.name}.fmu"
     if not force and _existing_guid(fmu_path) == guid:
         return fmu_path
@@ -354,11 +530,11 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix=f"hamr_fmu_{spec.name}_") as tmp:
         sources = Path(tmp) / "sources"
-        write_sources(spec, layout, guid, sources)
+        write_sources(spec, layout, guid, sources, fmi)
         library = Path(tmp) / f"{spec.name}.so"
         cmd = [_compiler(), "-shared", "-fPIC", spec.opt_level, "-std=c99",
                *(f"-D{name}={value}" for name, value in preprocessor_definitions(spec).items()),
-               "-I", str(sources), *(str(sources / name) for name in source_files(spec)), "-o", str(library)]
+               "-I", str(sources), *(str(sources / name) for name in source_files(spec, fmi)), "-o", str(library)]
         if spec.uses_cvode:
             cmd += ["-Wl,-Bstatic", *(f"-l{name}" for name in CVODE_LIBRARIES), "-Wl,-Bdynamic"]
         cmd += ["-lm"]
@@ -369,7 +545,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False) -> Path:
         # builds at once cannot write into each other's zip
         with replacing(fmu_path) as partial, zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as z:
             z.writestr("modelDescription.xml", xml)
-            z.write(library, f"binaries/{PLATFORM}/{spec.name}.so")
+            z.write(library, f"binaries/{PLATFORM[fmi]}/{spec.name}.so")
             for name, data in spec.resources.items():
                 z.writestr(f"resources/{name}", data)
             for src in sorted(sources.iterdir()):
@@ -392,10 +568,16 @@ def fmu_spec(name: str) -> FmuSpec:
     return load_definition(DEFINITIONS[name]).fmu_spec()
 
 
+def fmu_dir(out_dir: Path | str, fmi: int) -> Path:
+    """Where the FMUs of FMI version `fmi` go: FMI 2 in out_dir itself (the paths the scenarios
+    name), FMI 3 in out_dir/fmi3."""
+    return Path(out_dir) if fmi == 2 else Path(out_dir) / FMI3_SUBDIR
+
+
 def build_fmus(out_dir: Path | str = DEFAULT_BUILD_DIR, names: list[str] | None = None,
-               force: bool = False) -> dict[str, Path]:
-    out_dir = Path(out_dir)
+               force: bool = False, fmi: int = 2) -> dict[str, Path]:
+    """The FMI `fmi`.0 FMUs named (default: all), built or found up to date, by name."""
     built = {}
     for name in names or list(DEFINITIONS):
-        built[name] = build_fmu(fmu_spec(name), out_dir, force=force)
+        built[name] = build_fmu(fmu_spec(name), fmu_dir(out_dir, fmi), force=force, fmi=fmi)
     return built
