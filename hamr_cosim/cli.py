@@ -79,17 +79,20 @@ def model_info_command(
 def build_fmus_command(
     out: Path = typer.Option(None, "--out", help="Output folder (default: fmus/build, ignored by git)."),
     only: list[str] = typer.Option(None, "--only", help="Build only these FMUs (repeatable)."),
+    fmi: str = typer.Option("2", "--fmi", help="FMI version: 2 (into the output folder), 3 (into its fmi3/ subfolder) or both."),
 ) -> None:
-    """Generate and compile the FMI 2.0 Co-Simulation FMUs from the model definitions."""
-    from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR, FmuBuildError, build_fmus
+    """Generate and compile the Co-Simulation FMUs (FMI 2.0, 3.0 or both) from the model definitions."""
+    from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR, FmuBuildError, build_fmus, fmi_versions
 
     try:
-        built = build_fmus(out or DEFAULT_BUILD_DIR, names=only or None)
+        built = [(version, build_fmus(out or DEFAULT_BUILD_DIR, names=only or None, fmi=version))
+                 for version in fmi_versions(fmi)]
     except FmuBuildError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
-    for name, path in built.items():
-        typer.echo(f"{name:18s} {path}")
+    for version, paths in built:
+        for name, path in paths.items():
+            typer.echo(f"{name:18s} FMI {version}.0  {path}")
 
 
 def run_app() -> int:

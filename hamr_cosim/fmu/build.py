@@ -568,6 +568,14 @@ def fmu_spec(name: str) -> FmuSpec:
     return load_definition(DEFINITIONS[name]).fmu_spec()
 
 
+def fmi_versions(choice: str) -> tuple[int, ...]:
+    """The FMI versions of the command line's `--fmi` choice: "2", "3" or "both"."""
+    versions = {"2": (2,), "3": (3,), "both": FMI_VERSIONS}
+    if str(choice) not in versions:
+        raise FmuBuildError(f"--fmi {choice}: choose 2, 3 or both")
+    return versions[str(choice)]
+
+
 def fmu_dir(out_dir: Path | str, fmi: int) -> Path:
     """Where the FMUs of FMI version `fmi` go: FMI 2 in out_dir itself (the paths the scenarios
     name), FMI 3 in out_dir/fmi3."""
