@@ -312,9 +312,14 @@ def _expand_values(file: Path, role: Role, name: str, value, key: str, want: str
     return list(zip(names, values))
 
 
+def _is_single(role: Role, name: str) -> bool:
+    """`name` is one value: a scalar variable or an FMI 3 array's element (not an array's base name)."""
+    return name in role.elements or (name in role.variables and not role.variables[name].dimensions)
+
+
 def _expand(file: Path, role: Role, name: str, key: str, want: str) -> list[str]:
     """A scalar variable, or a vector (FMI 2 scalars name[1..n], an FMI 3 array) by its base name -> name[1..n]."""
-    if name in role.elements or (name in role.variables and not role.variables[name].dimensions):
+    if _is_single(role, name):
         return [name]
     elements = []
     i = 1
@@ -624,7 +629,8 @@ def _recorded(sc: LoadedScenario, roles: dict[str, Role], links: list[Link]) -> 
                                     "write role.variable of a Real output (a vector by its base name), or remove the key.")
             continue
         role = roles[m.group(1)]
-        names = [m.group(2)] if m.group(2) in role.variables else [
+        # an FMI 3 array by its base name is its elements, as for FMI 2 vectors of scalars
+        names = [m.group(2)] if _is_single(role, m.group(2)) else [
             f"{m.group(2)}[{i}]" for i in range(1, 100) if f"{m.group(2)}[{i}]" in role.variables]
         usable = [n for n in names if role.variables[n].causality == "output" and is_float(role.fmi_major, role.variables[n].type)]
         if explicit and (not names or len(usable) < len(names)):
