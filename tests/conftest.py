@@ -20,3 +20,11 @@ def built_fmus():
     from hamr_cosim.fmu.build import build_fmus
 
     return build_fmus()  # into fmus/build; FMUs whose GUID (a hash of their inputs) matches are reused
+
+
+@pytest.fixture(scope="session")
+def built_fmus3():
+    """The FMI 3.0 variants of our FMUs (fmus/build/fmi3), built or found up to date once per session."""
+    from hamr_cosim.fmu.build import build_fmus
+
+    return build_fmus(fmi=3)
