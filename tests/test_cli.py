@@ -61,3 +61,24 @@ def test_version_and_help_texts_that_name_toml_tables():
     assert r.returncode == 0 and r.stdout.strip() == f"hamr-cosim {__version__}"
     r = subprocess.run([*CLI, "plan", "--help"], capture_output=True, text=True)
     assert r.returncode == 0 and "[surface] and [plan]" in " ".join(r.stdout.split())
+
+
+def test_build_fmus_takes_the_fmi_version(tmp_path, built_fmus, built_fmus3):
+    """`build-fmus --fmi both` puts FMI 2 in --out and FMI 3 in --out/fmi3 (here found up to date
+    in a copy of the built ones: the GUIDs match); a version it does not build is one line, exit 2."""
+    import shutil
+    import zipfile
+
+    (tmp_path / "fmi3").mkdir()
+    shutil.copy(built_fmus["mocap"], tmp_path / "mocap.fmu")
+    shutil.copy(built_fmus3["mocap"], tmp_path / "fmi3" / "mocap.fmu")
+    result = subprocess.run([*CLI, "build-fmus", "--fmi", "both", "--only", "mocap", "--out", str(tmp_path)],
+                            capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert "FMI 2.0" in result.stdout and "FMI 3.0" in result.stdout
+    for path, version in ((tmp_path / "mocap.fmu", "2.0"), (tmp_path / "fmi3" / "mocap.fmu", "3.0")):
+        with zipfile.ZipFile(path) as z:
+            assert f'fmiVersion="{version}"' in z.read("modelDescription.xml").decode()
+    bad = subprocess.run([*CLI, "build-fmus", "--fmi", "4", "--out", str(tmp_path)], capture_output=True, text=True)
+    assert bad.returncode == 2
+    assert "--fmi 4: choose 2, 3 or both" in bad.stderr and "Traceback" not in bad.stderr
