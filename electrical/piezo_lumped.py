@@ -18,6 +18,9 @@ from the previous sample, or given slopes), so f is too.  The step is then solve
 
 exact to rounding for any step and costing a few exponentials (CVODE needed ~150 us a step).
 Equations in SI (s, V, A, F, Ohm).
+
+The Model Exchange variant (`fmu_spec_me`) hands the same ODE, du/dt = a u + f, to the importer's
+integrator: the states are the 8 actuator voltages u_act.
 """
 
 from __future__ import annotations
@@ -41,28 +44,48 @@ def phi_functions(z):
     return phi1, phi2
 
 
-def equations():
+def _circuit():
+    """The symbols and terms of du/dt = a u + f(inputs): states, inputs, parameters, a, f, the
+    outputs and the state at rest."""
     x = ca.SX.sym("u_act", 8)
-    u = ca.SX.sym("u", 16)  # u_sig[8] (V), tip_velocity[8] (m/s), at the step's start
-    u_end = ca.SX.sym("u_end", 16)  # the same at the step's end
+    u = ca.SX.sym("u", 16)  # u_sig[8] (V), tip_velocity[8] (m/s)
     p = ca.SX.sym("p", 6)  # C (nF), R (MOhm), zeta, Rs (Ohm), X_swing, X_lift ((m/s)/A)
-    dt = ca.SX.sym("dt")
     cap, res, zeta, rs = p[0] * 1e-9, p[1] * 1e6, p[2], p[3]
     rate = -(1 / rs + 1 / res) / (zeta * cap)  # a (1/s)
 
     def forcing(inputs):  # f = (u_sig/Rs - i_m) / (zeta C)  (V/s)
         return (inputs[:8] / rs - ports.mechanical_current(inputs[8:], p[4], p[5])) / (zeta * cap)
 
+    i_shunt = (u[:8] - x) / rs
+    y = ca.vertcat(x, i_shunt * 1e6, u[:8])
+    x0 = -forcing(u) / rate  # at rest at t0: the steady state of the held inputs
+    return x, u, p, rate, forcing, y, x0
+
+
+def equations():
+    """The exact step of a communication step (Co-Simulation)."""
+    x, u, p, rate, forcing, y, x0 = _circuit()
+    u_end = ca.SX.sym("u_end", 16)  # the inputs at the step's end (u: at its start)
+    dt = ca.SX.sym("dt")
     f0, f1 = forcing(u), forcing(u_end)
     phi1, phi2 = phi_functions(rate * dt)
     x_next = ca.exp(rate * dt) * x + dt * phi1 * f0 + dt * phi2 * (f1 - f0)
-    x0 = -forcing(u) / rate  # at rest at t0: the steady state of the held inputs
-    i_shunt = (u[:8] - x) / rs
-    y = ca.vertcat(x, i_shunt * 1e6, u[:8])
     return [
         ca.Function("disc_x0", [u, p], [x0]),
         ca.Function("disc_step", [x, u, u_end, p, dt], [x_next]),
         ca.Function("disc_out", [x, u, p], [y]),
+    ]
+
+
+def ode_equations():
+    """The ODE itself, for an importer's integrator (Model Exchange)."""
+    x, u, p, rate, forcing, y, x0 = _circuit()
+    dx = rate * x + forcing(u)
+    return [
+        ca.Function("ode_x0", [u, p], [x0]),
+        ca.Function("ode_rhs", [x, u, p], [dx]),
+        ca.Function("ode_jac", [x, u, p], [ca.densify(ca.jacobian(dx, x))]),
+        ca.Function("ode_out", [x, u, p], [y]),
     ]
 
 
@@ -76,4 +99,19 @@ def fmu_spec() -> FmuSpec:
         casadi_functions=equations(),
         discrete_states=8,
         defines={"HAMR_DISC_STEP_SEES_STEP_END": 1},
+    )
+
+
+def fmu_spec_me() -> FmuSpec:
+    """The Model Exchange variant: the 8 actuator voltages are the continuous states."""
+    return FmuSpec(
+        name="piezo_lumped",
+        description="HAMR-VI piezo actuator circuits (Model Exchange): drive through shunt Rs into zeta*C || R || i_m "
+                    "(paper eq. 18)",
+        variables=[*ports.drive_ports(), *ports.circuit_parameters()],
+        c_sources=[CASADI_MODEL_SOURCE],
+        casadi_functions=ode_equations(),
+        n_states=8,
+        model_exchange=True,
+        state_outputs=[f"u_act[{k}]" for k in range(1, 9)],
     )

@@ -40,7 +40,7 @@ def equations(neutral_voltage: float):
     ]
 
 
-def fmu_spec() -> FmuSpec:
+def fmu_spec(model_exchange: bool = False) -> FmuSpec:
     description = load_description()
     circuit = description.sidecar.circuit
     extra = [
@@ -51,15 +51,24 @@ def fmu_spec() -> FmuSpec:
         Variable("C_voltage_coefficient", "parameter", "1", circuit["capacitance_voltage_coefficient"].value,
                  "relative rise of C at the drive's extremes"),
     ]
+    kind = " (Model Exchange)" if model_exchange else ""
     return FmuSpec(
         name="piezo_nonlinear",
-        description="HAMR-VI piezo drive: bandwidth- and slew-limited amplifier, shunt Rs, voltage-dependent C",
+        description=f"HAMR-VI piezo drive{kind}: bandwidth- and slew-limited amplifier, shunt Rs, voltage-dependent C",
         variables=[*ports.drive_ports(), *ports.circuit_parameters(), *extra],
         c_sources=[CASADI_MODEL_SOURCE],
-        input_hold=True,
+        input_hold=not model_exchange,  # an importer's integrator is fed continuous inputs
         casadi_functions=equations(description.neutral_voltage),
         n_states=16,
-        uses_cvode=True,
+        uses_cvode=not model_exchange,  # in Model Exchange the importer integrates
         rel_tol=1e-9,
         abs_tol=1e-8,
+        model_exchange=model_exchange,
+        # x = (v_amp, u_act): the amplifier's output is the voltage before the shunt, u_drive
+        state_outputs=[f"{name}[{k}]" for name in ("u_drive", "u_act") for k in range(1, 9)] if model_exchange else [],
     )
+
+
+def fmu_spec_me() -> FmuSpec:
+    """The Model Exchange variant: the amplifier outputs and actuator voltages are the states."""
+    return fmu_spec(model_exchange=True)

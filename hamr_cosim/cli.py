@@ -80,19 +80,21 @@ def build_fmus_command(
     out: Path = typer.Option(None, "--out", help="Output folder (default: fmus/build, ignored by git)."),
     only: list[str] = typer.Option(None, "--only", help="Build only these FMUs (repeatable)."),
     fmi: str = typer.Option("2", "--fmi", help="FMI version: 2 (into the output folder), 3 (into its fmi3/ subfolder) or both."),
+    interface: str = typer.Option("cs", "--interface", help="cs (Co-Simulation), me (Model Exchange, the circuits: "
+                                                            "into a me/ subfolder) or both."),
 ) -> None:
-    """Generate and compile the Co-Simulation FMUs (FMI 2.0, 3.0 or both) from the model definitions."""
-    from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR, FmuBuildError, build_fmus, fmi_versions
+    """Generate and compile the FMUs (FMI 2.0, 3.0 or both; Co-Simulation, Model Exchange or both) from the model definitions."""
+    from hamr_cosim.fmu.build import DEFAULT_BUILD_DIR, FmuBuildError, build_fmus, fmi_versions, interfaces
 
     try:
-        built = [(version, build_fmus(out or DEFAULT_BUILD_DIR, names=only or None, fmi=version))
-                 for version in fmi_versions(fmi)]
+        built = [(version, kind, build_fmus(out or DEFAULT_BUILD_DIR, names=only or None, fmi=version, interface=kind))
+                 for kind in interfaces(interface) for version in fmi_versions(fmi)]
     except FmuBuildError as err:
         typer.echo(f"error: {err}", err=True)
         raise typer.Exit(2) from None
-    for version, paths in built:
+    for version, kind, paths in built:
         for name, path in paths.items():
-            typer.echo(f"{name:18s} FMI {version}.0  {path}")
+            typer.echo(f"{name:18s} FMI {version}.0 {kind.upper()}  {path}")
 
 
 def run_app() -> int:

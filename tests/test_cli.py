@@ -75,7 +75,7 @@ def test_build_fmus_takes_the_fmi_version(tmp_path, built_fmus, built_fmus3):
     result = subprocess.run([*CLI, "build-fmus", "--fmi", "both", "--only", "mocap", "--out", str(tmp_path)],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
-    assert "FMI 2.0" in result.stdout and "FMI 3.0" in result.stdout
+    assert "FMI 2.0 CS" in result.stdout and "FMI 3.0 CS" in result.stdout
     for path, version in ((tmp_path / "mocap.fmu", "2.0"), (tmp_path / "fmi3" / "mocap.fmu", "3.0")):
         with zipfile.ZipFile(path) as z:
             assert f'fmiVersion="{version}"' in z.read("modelDescription.xml").decode()

@@ -1,5 +1,7 @@
-/* hamr_fmi2.c - the FMI 2.0 Co-Simulation API over the core (hamr_fmu.c): the standard's calls,
- * types and logger; value references are the core's own (per type, from 0).  The FMI headers
+/* hamr_fmi2.c - the FMI 2.0 API over the core (hamr_fmu.c): the standard's calls, types and
+ * logger; value references are the core's own (per type, from 0).  Co-Simulation and Model
+ * Exchange: a binary is built for one of them (HamrModelInfo.model_exchange), which
+ * fmi2Instantiate accepts; the other's calls are then refused by the state machine.  The FMI headers
  * come from the fmpy package at build time and ship in each FMU's sources/. */
 #include <stdarg.h>
 #include <stdio.h>
@@ -80,8 +82,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                               fmi2Boolean visible, fmi2Boolean loggingOn) {
     (void)visible;
     const HamrModelInfo *m = &HAMR_MODEL;
-    if (fmuType != fmi2CoSimulation) {
-        log_instantiation_error(functions, instanceName, "%s supports Co-Simulation only", m->model_identifier);
+    if (fmuType != (m->model_exchange ? fmi2ModelExchange : fmi2CoSimulation)) {
+        log_instantiation_error(functions, instanceName, "%s is built for %s only", m->model_identifier,
+                                m->model_exchange ? "Model Exchange" : "Co-Simulation");
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, m->guid) != 0) {
@@ -207,4 +210,48 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     (void)s; (void)value;
     BEGIN_STATUS;
     return fmi2Discard;
+}
+
+/* ------------------------------------------------------------------ Model Exchange */
+fmi2Status fmi2EnterEventMode(fmi2Component c) { return STATUS(hamr_enter_event_mode(INST, __func__)); }
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *info) {
+    fmi2Status status = STATUS(hamr_update_discrete_states(INST, __func__));
+    if (status == fmi2OK && info) { /* no discrete states, no time events */
+        info->newDiscreteStatesNeeded = fmi2False;
+        info->terminateSimulation = fmi2False;
+        info->nominalsOfContinuousStatesChanged = fmi2False;
+        info->valuesOfContinuousStatesChanged = fmi2False;
+        info->nextEventTimeDefined = fmi2False;
+        info->nextEventTime = 0.0;
+    }
+    return status;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c) { return STATUS(hamr_enter_continuous_time_mode(INST, __func__)); }
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation) {
+    (void)noSetFMUStatePriorToCurrentPoint;
+    fmi2Status status = STATUS(hamr_completed_integrator_step(INST, __func__));
+    if (enterEventMode) *enterEventMode = fmi2False;
+    if (terminateSimulation) *terminateSimulation = fmi2False;
+    return status;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time) { return STATUS(hamr_set_time(INST, __func__, time)); }
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx) {
+    return STATUS(hamr_set_continuous_states(INST, __func__, x, nx));
+}
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx) {
+    return STATUS(hamr_get_derivatives(INST, __func__, derivatives, nx));
+}
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni) {
+    return STATUS(hamr_get_event_indicators(INST, __func__, eventIndicators, ni));
+}
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx) {
+    return STATUS(hamr_get_continuous_states(INST, __func__, x, nx));
+}
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx) {
+    return STATUS(hamr_get_nominals(INST, __func__, x_nominal, nx));
 }

@@ -1,4 +1,5 @@
-/* hamr_fmi3.c - the FMI 3.0 Co-Simulation API over the core (hamr_fmu.c), without event mode.
+/* hamr_fmi3.c - the FMI 3.0 API over the core (hamr_fmu.c): Co-Simulation without event mode,
+ * or Model Exchange for a binary built for it (HamrModelInfo.model_exchange).
  *
  * What differs from FMI 2 is mapped here and nowhere else:
  *   - value references are unique across types: 0 is `time` (the independent variable), then
@@ -92,12 +93,35 @@ static void log_refusal(fmi3InstanceEnvironment env, fmi3LogMessageCallback log,
     if (log) log(env, fmi3Error, "logStatusError", message);
 }
 
+/* A new instance if this binary is built for the interface asked for and the token is its own. */
+static HamrInstance *instantiate(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
+                                 fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
+                                 fmi3LogMessageCallback logMessage, int model_exchange) {
+    const HamrModelInfo *m = &HAMR_MODEL;
+    if (model_exchange != m->model_exchange) {
+        log_refusal(instanceEnvironment, logMessage, m->model_exchange ? "this FMU is built for Model Exchange only"
+                                                                       : "this FMU is built for Co-Simulation only");
+        return NULL;
+    }
+    if (!instantiationToken || strcmp(instantiationToken, m->guid) != 0) {
+        log_refusal(instanceEnvironment, logMessage, "the instantiation token does not match this binary's: rebuild the FMU");
+        return NULL;
+    }
+    HamrInstance *inst = hamr_instantiate(instanceName, resourcePath, loggingOn, logger);
+    if (!inst) {
+        log_refusal(instanceEnvironment, logMessage, "out of memory");
+        return NULL;
+    }
+    inst->log_env = instanceEnvironment;
+    inst->log_function = (void (*)(void))logMessage;
+    return inst;
+}
+
 fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
                                           fmi3Boolean visible, fmi3Boolean loggingOn, fmi3InstanceEnvironment instanceEnvironment,
                                           fmi3LogMessageCallback logMessage) {
-    (void)instanceName; (void)instantiationToken; (void)resourcePath; (void)visible; (void)loggingOn;
-    log_refusal(instanceEnvironment, logMessage, "this FMU supports Co-Simulation only");
-    return NULL;
+    (void)visible;
+    return instantiate(instanceName, instantiationToken, resourcePath, loggingOn, instanceEnvironment, logMessage, 1);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken, fmi3String resourcePath,
@@ -116,11 +140,6 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          size_t nRequiredIntermediateVariables, fmi3InstanceEnvironment instanceEnvironment,
                                          fmi3LogMessageCallback logMessage, fmi3IntermediateUpdateCallback intermediateUpdate) {
     (void)visible; (void)earlyReturnAllowed; (void)requiredIntermediateVariables; (void)intermediateUpdate;
-    const HamrModelInfo *m = &HAMR_MODEL;
-    if (!instantiationToken || strcmp(instantiationToken, m->guid) != 0) {
-        log_refusal(instanceEnvironment, logMessage, "the instantiation token does not match this binary's: rebuild the FMU");
-        return NULL;
-    }
     if (eventModeUsed) {
         log_refusal(instanceEnvironment, logMessage, "this FMU has no event mode (hasEventMode is false): instantiate it with eventModeUsed = false");
         return NULL;
@@ -129,14 +148,7 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
         log_refusal(instanceEnvironment, logMessage, "this FMU provides no intermediate update (providesIntermediateUpdate is false)");
         return NULL;
     }
-    HamrInstance *inst = hamr_instantiate(instanceName, resourcePath, loggingOn, logger);
-    if (!inst) {
-        log_refusal(instanceEnvironment, logMessage, "out of memory");
-        return NULL;
-    }
-    inst->log_env = instanceEnvironment;
-    inst->log_function = (void (*)(void))logMessage;
-    return inst;
+    return instantiate(instanceName, instantiationToken, resourcePath, loggingOn, instanceEnvironment, logMessage, 0);
 }
 
 void fmi3FreeInstance(fmi3Instance instance) { hamr_free_instance(INST); }
@@ -153,17 +165,31 @@ fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) { return STATUS(ham
 fmi3Status fmi3Terminate(fmi3Instance instance) { return STATUS(hamr_terminate(INST, __func__)); }
 fmi3Status fmi3Reset(fmi3Instance instance) { return STATUS(hamr_reset(INST, __func__)); }
 
+/* Co-Simulation has no event mode (hasEventMode is false); Model Exchange has one, with nothing to
+ * do in it (no event indicators, no time events, no discrete states). */
+#define IS_ME (instance && INST->info->model_exchange)
 #define NO_EVENT_MODE return STATUS(hamr_unsupported(INST, __func__, "this FMU has no event mode (hasEventMode is false)"))
-fmi3Status fmi3EnterEventMode(fmi3Instance instance) { NO_EVENT_MODE; }
+fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
+    if (!IS_ME) NO_EVENT_MODE;
+    return STATUS(hamr_enter_event_mode(INST, __func__));
+}
 fmi3Status fmi3EnterStepMode(fmi3Instance instance) { NO_EVENT_MODE; }
 fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate, fmi3Boolean *terminateSimulation,
                                     fmi3Boolean *nominalsOfContinuousStatesChanged, fmi3Boolean *valuesOfContinuousStatesChanged,
                                     fmi3Boolean *nextEventTimeDefined, fmi3Float64 *nextEventTime) {
-    (void)discreteStatesNeedUpdate; (void)terminateSimulation; (void)nominalsOfContinuousStatesChanged;
-    (void)valuesOfContinuousStatesChanged; (void)nextEventTimeDefined; (void)nextEventTime;
-    NO_EVENT_MODE;
+    if (!IS_ME) NO_EVENT_MODE;
+    fmi3Status status = STATUS(hamr_update_discrete_states(INST, __func__));
+    if (discreteStatesNeedUpdate) *discreteStatesNeedUpdate = fmi3False;
+    if (terminateSimulation) *terminateSimulation = fmi3False;
+    if (nominalsOfContinuousStatesChanged) *nominalsOfContinuousStatesChanged = fmi3False;
+    if (valuesOfContinuousStatesChanged) *valuesOfContinuousStatesChanged = fmi3False;
+    if (nextEventTimeDefined) *nextEventTimeDefined = fmi3False;
+    if (nextEventTime) *nextEventTime = 0.0;
+    return status;
 }
-fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) { NO_EVENT_MODE; }
+fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
+    return STATUS(hamr_unsupported(INST, __func__, "there are no discrete states (providesEvaluateDiscreteStates is false)"));
+}
 
 /* ------------------------------------------------------------------ get / set */
 fmi3Status fmi3GetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Float64 values[], size_t nValues) {
@@ -380,20 +406,53 @@ fmi3Status fmi3ActivateModelPartition(fmi3Instance instance, fmi3ValueReference 
 }
 
 /* ------------------------------------------------------------------ Model Exchange */
-/* Instantiated as Co-Simulation only (fmi3InstantiateModelExchange refuses), so these are never
- * legal; they are here because the standard has every FMU export every function. */
-#define NO_ME UNSUPPORTED("this FMU is instantiated for Co-Simulation: Model Exchange calls are not allowed")
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) { NO_ME; }
+/* Refused in a Co-Simulation instance (fmi3InstantiateCoSimulation made it). */
+#define ME_ONLY \
+    if (!IS_ME) return STATUS(hamr_unsupported(INST, __func__, "this FMU is instantiated for Co-Simulation: Model Exchange calls are not allowed"))
+fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
+    ME_ONLY;
+    return STATUS(hamr_enter_continuous_time_mode(INST, __func__));
+}
 fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
                                        fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
-    (void)noSetFMUStatePriorToCurrentPoint; (void)enterEventMode; (void)terminateSimulation;
-    NO_ME;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    ME_ONLY;
+    fmi3Status status = STATUS(hamr_completed_integrator_step(INST, __func__));
+    if (enterEventMode) *enterEventMode = fmi3False;
+    if (terminateSimulation) *terminateSimulation = fmi3False;
+    return status;
 }
-fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) { (void)time; NO_ME; }
-fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 x[], size_t nx) { (void)x; (void)nx; NO_ME; }
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 dx[], size_t nx) { (void)dx; (void)nx; NO_ME; }
-fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 z[], size_t nz) { (void)z; (void)nz; NO_ME; }
-fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 x[], size_t nx) { (void)x; (void)nx; NO_ME; }
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nx) { (void)nominals; (void)nx; NO_ME; }
-fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *n) { (void)n; NO_ME; }
-fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *n) { (void)n; NO_ME; }
+fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
+    ME_ONLY;
+    return STATUS(hamr_set_time(INST, __func__, time));
+}
+fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 x[], size_t nx) {
+    ME_ONLY;
+    return STATUS(hamr_set_continuous_states(INST, __func__, x, nx));
+}
+fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 dx[], size_t nx) {
+    ME_ONLY;
+    return STATUS(hamr_get_derivatives(INST, __func__, dx, nx));
+}
+fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 z[], size_t nz) {
+    ME_ONLY;
+    return STATUS(hamr_get_event_indicators(INST, __func__, z, nz));
+}
+fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 x[], size_t nx) {
+    ME_ONLY;
+    return STATUS(hamr_get_continuous_states(INST, __func__, x, nx));
+}
+fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[], size_t nx) {
+    ME_ONLY;
+    return STATUS(hamr_get_nominals(INST, __func__, nominals, nx));
+}
+fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *n) {
+    ME_ONLY;
+    *n = 0;
+    return fmi3OK;
+}
+fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *n) {
+    ME_ONLY;
+    *n = (size_t)INST->info->n_states;
+    return fmi3OK;
+}

@@ -210,6 +210,8 @@ static const char *state_name(HamrState state) {
     case HAMR_TERMINATED: return "terminated";
     case HAMR_ERROR: return "error";
     case HAMR_FATAL: return "fatal";
+    case HAMR_EVENT_MODE: return "event mode";
+    case HAMR_CONTINUOUS_TIME_MODE: return "continuous-time mode";
     }
     return "unknown";
 }
@@ -232,7 +234,7 @@ HamrStatus hamr_fail(HamrInstance *inst, const char *fmt, ...) {
 int hamr_begin(HamrInstance *inst, const char *function, unsigned states) {
     if (inst->state & states) return 1;
     char legal[160] = "";
-    for (unsigned bit = HAMR_INSTANTIATED; bit <= HAMR_FATAL; bit <<= 1) {
+    for (unsigned bit = HAMR_INSTANTIATED; bit <= HAMR_CONTINUOUS_TIME_MODE; bit <<= 1) {
         if (!(states & bit)) continue;
         if (*legal) strncat(legal, ", ", sizeof legal - strlen(legal) - 1);
         strncat(legal, state_name((HamrState)bit), sizeof legal - strlen(legal) - 1);
@@ -260,7 +262,7 @@ static int settable(HamrInstance *inst, const char *function, const char *type, 
     if (!in_range(inst, function, type, vr, n)) return 0;
     HamrVariableKind kind = (HamrVariableKind)kinds[vr];
     int ok = kind == HAMR_INPUT || kind == HAMR_TUNABLE_PARAMETER ||
-             (kind == HAMR_FIXED_PARAMETER && inst->state != HAMR_STEP_COMPLETE);
+             (kind == HAMR_FIXED_PARAMETER && (inst->state & (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE)));
     if (!ok) {
         hamr_fail(inst, "%s: %s variable %u is %s, which cannot be set in state %s", function, type, vr,
                   KIND_NAME[kind], state_name(inst->state));
@@ -393,17 +395,32 @@ static HamrStatus start_model(HamrInstance *inst) {
     if (m->input_hold_vr >= 0 && (inst->i[m->input_hold_vr] < 0 || inst->i[m->input_hold_vr] > 1))
         return hamr_fail(inst, "input_hold must be 0 (zero-order) or 1 (first-order), got %d", inst->i[m->input_hold_vr]);
     if (m->initialize && m->initialize(inst)) return failed(inst);
-    if (m->n_states > 0 && integrator_create(inst)) return hamr_fail(inst, "cannot create the CVODE integrator");
+    /* in Model Exchange the importer integrates the states */
+    if (m->n_states > 0 && !m->model_exchange && integrator_create(inst)) return hamr_fail(inst, "cannot create the CVODE integrator");
     if (m->outputs && m->outputs(inst, inst->time, inst->x)) return failed(inst);
     inst->inputs_changed = 0;
     inst->model_started = 1;
+    inst->me_stale = m->model_exchange; /* the derivatives are computed when first asked for */
+    return HAMR_STATUS_OK;
+}
+
+/* Model Exchange: the derivatives (into the der() variables) and the outputs at the instance's
+ * time, states and inputs, if any of them was set since they were last computed. */
+static HamrStatus me_update(HamrInstance *inst) {
+    const HamrModelInfo *m = inst->info;
+    if (!inst->me_stale || !inst->model_started) return HAMR_STATUS_OK;
+    if (m->derivatives(inst, inst->time, inst->x, inst->r + m->der_vr))
+        return hamr_fail(inst, "the derivatives could not be computed at t = %g s", inst->time);
+    if (m->outputs && m->outputs(inst, inst->time, inst->x)) return failed(inst);
+    inst->me_stale = 0;
+    inst->inputs_changed = 0;
     return HAMR_STATUS_OK;
 }
 
 HamrStatus hamr_exit_initialization(HamrInstance *inst, const char *function) {
     BEGIN_CALL(HAMR_STATES_EXIT_INITIALIZATION);
     HamrStatus status = start_model(inst);
-    if (status == HAMR_STATUS_OK) inst->state = HAMR_STEP_COMPLETE;
+    if (status == HAMR_STATUS_OK) inst->state = inst->info->model_exchange ? HAMR_EVENT_MODE : HAMR_STEP_COMPLETE;
     return status;
 }
 
@@ -436,6 +453,7 @@ HamrStatus hamr_get_real(HamrInstance *inst, const char *function, const unsigne
         if (inst->info->outputs(inst, inst->time, inst->x)) return failed(inst);
         inst->inputs_changed = 0;
     }
+    if (inst->info->model_exchange && me_update(inst) != HAMR_STATUS_OK) return HAMR_STATUS_ERROR;
     for (size_t k = 0; k < nvr; ++k) {
         if (!in_range(inst, function, "Real", vr[k], inst->info->n_real)) return HAMR_STATUS_ERROR;
         value[k] = inst->r[vr[k]];
@@ -457,7 +475,7 @@ HamrStatus hamr_set_real(HamrInstance *inst, const char *function, const unsigne
             inst->r_input_der_set[slot] = 0;
         }
     }
-    if (nvr) inst->inputs_changed = 1;
+    if (nvr) inst->inputs_changed = inst->me_stale = 1;
     return HAMR_STATUS_OK;
 }
 
@@ -506,6 +524,8 @@ HamrStatus hamr_set_string(HamrInstance *inst, const char *function, const unsig
 HamrStatus hamr_set_input_derivatives(HamrInstance *inst, const char *function, const unsigned int vr[], size_t nvr,
                                       const int order[], const double value[]) {
     BEGIN_CALL(HAMR_STATES_SET_INPUT_DERIVATIVES);
+    if (inst->info->model_exchange)
+        return hamr_fail(inst, "%s: input derivatives are a Co-Simulation call; this FMU is built for Model Exchange", function);
     for (size_t k = 0; k < nvr; ++k) {
         int slot = input_slot(inst, (int)vr[k]);
         if (slot < 0 || order[k] != 1)
@@ -549,5 +569,84 @@ HamrStatus hamr_do_step(HamrInstance *inst, const char *function, double t, doub
     memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)m->n_real_inputs);
     for (int k = 0; k < m->n_real; ++k)
         if (isnan(inst->r[k])) return hamr_fail(inst, "value reference %d became NaN at t = %g s", k, inst->time);
+    return HAMR_STATUS_OK;
+}
+
+/* ------------------------------------------------------------------ Model Exchange */
+/* No event indicators, no time events and no discrete states: event mode has nothing to do. */
+HamrStatus hamr_enter_event_mode(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_ENTER_EVENT_MODE);
+    inst->state = HAMR_EVENT_MODE;
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_update_discrete_states(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_UPDATE_DISCRETE_STATES);
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_enter_continuous_time_mode(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_ENTER_CONTINUOUS_TIME_MODE);
+    inst->state = HAMR_CONTINUOUS_TIME_MODE;
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_completed_integrator_step(HamrInstance *inst, const char *function) {
+    BEGIN_CALL(HAMR_STATES_COMPLETED_INTEGRATOR_STEP);
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_set_time(HamrInstance *inst, const char *function, double time) {
+    BEGIN_CALL(HAMR_STATES_SET_TIME);
+    inst->time = time;
+    inst->me_stale = 1;
+    return HAMR_STATUS_OK;
+}
+
+static int state_count(HamrInstance *inst, const char *function, size_t nx) {
+    if (nx == (size_t)inst->info->n_states) return 1;
+    hamr_fail(inst, "%s: %zu continuous states given, this FMU has %d", function, nx, inst->info->n_states);
+    return 0;
+}
+
+HamrStatus hamr_set_continuous_states(HamrInstance *inst, const char *function, const double x[], size_t nx) {
+    BEGIN_CALL(HAMR_STATES_SET_CONTINUOUS_STATES);
+    if (!state_count(inst, function, nx)) return HAMR_STATUS_ERROR;
+    memcpy(inst->x, x, nx * sizeof(double));
+    inst->me_stale = 1;
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_get_continuous_states(HamrInstance *inst, const char *function, double x[], size_t nx) {
+    BEGIN_CALL(HAMR_STATES_GET_DERIVATIVES);
+    if (!state_count(inst, function, nx)) return HAMR_STATUS_ERROR;
+    if (inst->state == HAMR_INITIALIZATION_MODE && (!inst->model_started || inst->inputs_changed) &&
+        start_model(inst) != HAMR_STATUS_OK)
+        return HAMR_STATUS_ERROR; /* the initial states from the values set so far */
+    memcpy(x, inst->x, nx * sizeof(double));
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_get_derivatives(HamrInstance *inst, const char *function, double dx[], size_t nx) {
+    BEGIN_CALL(HAMR_STATES_GET_DERIVATIVES);
+    if (!state_count(inst, function, nx)) return HAMR_STATUS_ERROR;
+    /* the initial derivatives in initialisation mode, like the other initial unknowns */
+    if (hamr_get_real(inst, function, NULL, 0, NULL) != HAMR_STATUS_OK) return HAMR_STATUS_ERROR;
+    memcpy(dx, inst->r + inst->info->der_vr, nx * sizeof(double));
+    return HAMR_STATUS_OK;
+}
+
+/* nominal 1, FMI's default: no scaling of the states asked of the importer */
+HamrStatus hamr_get_nominals(HamrInstance *inst, const char *function, double nominals[], size_t nx) {
+    BEGIN_CALL(HAMR_STATES_GET_NOMINALS);
+    if (!state_count(inst, function, nx)) return HAMR_STATUS_ERROR;
+    for (size_t k = 0; k < nx; ++k) nominals[k] = 1.0;
+    return HAMR_STATUS_OK;
+}
+
+HamrStatus hamr_get_event_indicators(HamrInstance *inst, const char *function, double z[], size_t nz) {
+    (void)z;
+    BEGIN_CALL(HAMR_STATES_GET_DERIVATIVES);
+    if (nz) return hamr_fail(inst, "%s: %zu event indicators asked for, this FMU has none", function, nz);
     return HAMR_STATUS_OK;
 }

@@ -42,35 +42,51 @@ typedef enum {
     HAMR_CALCULATED         /* outputs and locals: never */
 } HamrVariableKind;
 
-/* The Co-Simulation states, one bit each so a call lists where it is legal as a mask.
- * This FMU never returns pending or discard from a step, so FMI 2's stepInProgress, stepFailed
- * and stepCanceled states cannot be reached; it has no event mode and no structural parameters,
- * so FMI 3's event and configuration modes cannot either. */
+/* The states of the FMI state machines, one bit each so a call lists where it is legal as a mask.
+ * Co-Simulation: this FMU never returns pending or discard from a step, so FMI 2's
+ * stepInProgress, stepFailed and stepCanceled states cannot be reached; it has no event mode in
+ * Co-Simulation and no structural parameters, so FMI 3's event and configuration modes cannot
+ * either.  Model Exchange (an FMU built for it, HamrModelInfo.model_exchange): after
+ * initialisation the instance is in event mode and alternates with continuous-time mode. */
 typedef enum {
     HAMR_INSTANTIATED = 1 << 0,
     HAMR_INITIALIZATION_MODE = 1 << 1,
     HAMR_STEP_COMPLETE = 1 << 2,
     HAMR_TERMINATED = 1 << 3,
     HAMR_ERROR = 1 << 4,
-    HAMR_FATAL = 1 << 5
+    HAMR_FATAL = 1 << 5,
+    HAMR_EVENT_MODE = 1 << 6,          /* Model Exchange only */
+    HAMR_CONTINUOUS_TIME_MODE = 1 << 7 /* Model Exchange only */
 } HamrState;
 
-/* Where each call is legal (FMI 2.0 section 4.2.4; FMI 3.0 section 4.2, hasEventMode false). */
-#define HAMR_EVERY_STATE (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR | HAMR_FATAL)
+/* Where each call is legal (Co-Simulation: FMI 2.0 section 4.2.4, FMI 3.0 section 4.2 with
+ * hasEventMode false; Model Exchange: FMI 2.0 section 3.2.3, FMI 3.0 section 3.2). */
+#define HAMR_ME_MODES (HAMR_EVENT_MODE | HAMR_CONTINUOUS_TIME_MODE)
+#define HAMR_EVERY_STATE (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | \
+                          HAMR_ERROR | HAMR_FATAL | HAMR_ME_MODES)
 #define HAMR_STATES_SET_DEBUG_LOGGING (HAMR_EVERY_STATE & ~HAMR_FATAL)
 #define HAMR_STATES_SETUP_EXPERIMENT HAMR_INSTANTIATED
 #define HAMR_STATES_ENTER_INITIALIZATION HAMR_INSTANTIATED
 #define HAMR_STATES_EXIT_INITIALIZATION HAMR_INITIALIZATION_MODE
-#define HAMR_STATES_TERMINATE HAMR_STEP_COMPLETE
+#define HAMR_STATES_TERMINATE (HAMR_STEP_COMPLETE | HAMR_ME_MODES)
 #define HAMR_STATES_RESET (HAMR_EVERY_STATE & ~HAMR_FATAL)
-#define HAMR_STATES_GET (HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR)
+#define HAMR_STATES_GET (HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR | HAMR_ME_MODES)
 /* which variables may be set in which of these states is the variable's kind's business */
-#define HAMR_STATES_SET (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE)
+#define HAMR_STATES_SET (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE | HAMR_ME_MODES)
 #define HAMR_STATES_SET_INPUT_DERIVATIVES (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE | HAMR_STEP_COMPLETE)
 #define HAMR_STATES_GET_OUTPUT_DERIVATIVES (HAMR_STEP_COMPLETE | HAMR_TERMINATED | HAMR_ERROR)
 #define HAMR_STATES_DO_STEP HAMR_STEP_COMPLETE
 #define HAMR_STATES_GET_STATUS (HAMR_STEP_COMPLETE | HAMR_TERMINATED)
 #define HAMR_STATES_UNSUPPORTED (HAMR_EVERY_STATE & ~HAMR_FATAL)
+/* Model Exchange */
+#define HAMR_STATES_ENTER_EVENT_MODE HAMR_CONTINUOUS_TIME_MODE
+#define HAMR_STATES_UPDATE_DISCRETE_STATES HAMR_EVENT_MODE
+#define HAMR_STATES_ENTER_CONTINUOUS_TIME_MODE HAMR_EVENT_MODE
+#define HAMR_STATES_COMPLETED_INTEGRATOR_STEP HAMR_CONTINUOUS_TIME_MODE
+#define HAMR_STATES_SET_TIME HAMR_ME_MODES
+#define HAMR_STATES_SET_CONTINUOUS_STATES HAMR_CONTINUOUS_TIME_MODE
+#define HAMR_STATES_GET_DERIVATIVES (HAMR_INITIALIZATION_MODE | HAMR_ME_MODES | HAMR_TERMINATED | HAMR_ERROR)
+#define HAMR_STATES_GET_NOMINALS (HAMR_INSTANTIATED | HAMR_STATES_GET_DERIVATIVES)
 
 typedef struct {
     const char *model_identifier;
@@ -91,8 +107,11 @@ typedef struct {
     /* FMI 3 arrays, by real value reference: the element count of an array's first element, 1
        for a scalar, 0 inside an array (NULL: scalars only, FMI 2) */
     const int *real_elements;
-    /* continuous states integrated by the wrapper (0: discrete model) */
+    /* continuous states: integrated by the wrapper with CVODE in Co-Simulation, by the importer in
+       Model Exchange (0: discrete model) */
     int n_states;
+    int model_exchange; /* built for Model Exchange: the importer integrates the states */
+    int der_vr;         /* Model Exchange: value reference of der(first state); the rest follow */
     double rel_tol, abs_tol, max_internal_step; /* CVODE settings (max_internal_step in s, 0: none) */
     /* hooks; return 0 on success, non-zero after calling hamr_log_error */
     int (*initialize)(HamrInstance *inst);                           /* after initialization mode */
@@ -126,6 +145,7 @@ struct HamrInstance {
     HamrState state;
     int model_started;  /* the initialize hook has run (user data, integrator and outputs exist) */
     int inputs_changed; /* inputs set since the outputs were last computed */
+    int me_stale;       /* Model Exchange: time, states or inputs set since derivatives and outputs were computed */
 };
 
 /* Logging through the master's logger. */
@@ -162,6 +182,17 @@ HamrStatus hamr_set_input_derivatives(HamrInstance *inst, const char *function, 
 HamrStatus hamr_do_step(HamrInstance *inst, const char *function, double t, double dt);
 /* an optional part of the standard this FMU does not provide (its capability flag is false) */
 HamrStatus hamr_unsupported(HamrInstance *inst, const char *function, const char *what);
+/* Model Exchange: no events (no event indicators, no time events, no discrete states) */
+HamrStatus hamr_enter_event_mode(HamrInstance *inst, const char *function);
+HamrStatus hamr_update_discrete_states(HamrInstance *inst, const char *function);
+HamrStatus hamr_enter_continuous_time_mode(HamrInstance *inst, const char *function);
+HamrStatus hamr_completed_integrator_step(HamrInstance *inst, const char *function);
+HamrStatus hamr_set_time(HamrInstance *inst, const char *function, double time);
+HamrStatus hamr_set_continuous_states(HamrInstance *inst, const char *function, const double x[], size_t nx);
+HamrStatus hamr_get_continuous_states(HamrInstance *inst, const char *function, double x[], size_t nx);
+HamrStatus hamr_get_derivatives(HamrInstance *inst, const char *function, double dx[], size_t nx);
+HamrStatus hamr_get_nominals(HamrInstance *inst, const char *function, double nominals[], size_t nx);
+HamrStatus hamr_get_event_indicators(HamrInstance *inst, const char *function, double z[], size_t nz);
 
 /* The value of real input `vr` at time t within the current step (linear in the derivative). */
 double hamr_input(const HamrInstance *inst, int vr, double t);

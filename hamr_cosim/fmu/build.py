@@ -23,7 +23,7 @@ import casadi as ca
 
 from hamr_cosim import __version__
 from hamr_cosim.atomic import replacing
-from hamr_cosim.fmu.spec import FmuSpec, Variable, c_macro
+from hamr_cosim.fmu.spec import FmuSpec, Variable, c_macro, derivative_name
 from hamr_cosim.fmu.units import BASE_UNITS, UNITS
 from hamr_cosim.paths import REPO_ROOT
 
@@ -35,6 +35,7 @@ FMI_VERSIONS = (2, 3)
 # the FMI 3 variants sit beside the FMI 2 ones, in a folder of their own: same file names, so a
 # scenario switches version by its `fmu =` paths alone
 FMI3_SUBDIR = "fmi3"
+ME_SUBDIR = "me"  # the Model Exchange variants: fmus/build/me (FMI 2), fmus/build/fmi3/me (FMI 3)
 PLATFORM = {2: "linux64", 3: "x86_64-linux"}  # the binaries/ folder names of FMI 2 and FMI 3
 CORE_SOURCES = (WRAPPER_DIR / "hamr_fmu.c", WRAPPER_DIR / "hamr_fmu.h")
 API_SOURCE = {2: WRAPPER_DIR / "hamr_fmi2.c", 3: WRAPPER_DIR / "hamr_fmi3.c"}
@@ -49,6 +50,13 @@ DEFINITIONS = {
     "mocap": REPO_ROOT / "fmus" / "models" / "mocap.py",
     "controller": REPO_ROOT / "fmus" / "models" / "controller.py",
 }
+# The models that are ODEs, whose definitions also give a Model Exchange variant (fmu_spec_me).
+# The rest are Co-Simulation only: the mechanics is a discrete variational integrator (its state
+# advances by implicit steps, not by an ODE an importer could integrate), the controller,
+# encoder and mocap are sampled systems, and piezo_ideal has no dynamics of its own (its current
+# is the drive's slope over the last communication step).
+MODEL_EXCHANGE = ("piezo_lumped", "piezo_nonlinear")
+INTERFACES = ("cs", "me")
 
 
 class FmuBuildError(RuntimeError):
@@ -113,8 +121,32 @@ def _initial(v: Variable) -> str | None:
     return None
 
 
+def _interface_attributes(spec: FmuSpec, fmi: int) -> tuple[str, dict[str, str]]:
+    """The interface element of the modelDescription and its capability flags."""
+    common = {"modelIdentifier": spec.name, "needsExecutionTool": "false", "canBeInstantiatedOnlyOncePerProcess": "false"}
+    if fmi == 2:
+        flags = {"canNotUseMemoryManagementFunctions": "true", "canGetAndSetFMUstate": "false",
+                 "canSerializeFMUstate": "false", "providesDirectionalDerivative": "false"}
+        if spec.model_exchange:
+            return "ModelExchange", {**common, "completedIntegratorStepNotNeeded": "true", **flags}
+        return "CoSimulation", {"modelIdentifier": spec.name, "needsExecutionTool": "false",
+                                "canHandleVariableCommunicationStepSize": "true", "canInterpolateInputs": "true",
+                                "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
+                                "canBeInstantiatedOnlyOncePerProcess": "false", **flags}
+    flags = {"canGetAndSetFMUState": "false", "canSerializeFMUState": "false", "providesDirectionalDerivatives": "false",
+             "providesAdjointDerivatives": "false", "providesPerElementDependencies": "false"}
+    if spec.model_exchange:
+        return "ModelExchange", {**common, **flags, "needsCompletedIntegratorStep": "false",
+                                 "providesEvaluateDiscreteStates": "false"}
+    return "CoSimulation", {**common, **flags, "canHandleVariableCommunicationStepSize": "true",
+                            "maxOutputDerivativeOrder": "0", "providesIntermediateUpdate": "false",
+                            "mightReturnEarlyFromDoStep": "false", "canReturnEarlyAfterIntermediateUpdate": "false",
+                            "hasEventMode": "false"}
+
+
 def model_description_xml(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2) -> bytes:
-    """modelDescription.xml of the FMI 2.0 or 3.0 Co-Simulation FMU.
+    """modelDescription.xml of the FMI 2.0 or 3.0 FMU (Co-Simulation, or Model Exchange for a
+    spec built for it).
 
     fmpy's own writer (fmpy.template) knows only scalar Float64 variables without units, so
     both versions are written here, from the one spec."""
@@ -129,26 +161,16 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2
         "variableNamingConvention": "structured",
         "numberOfEventIndicators": "0",
     })
-    cs = ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": spec.name,
-        "needsExecutionTool": "false",
-        "canHandleVariableCommunicationStepSize": "true",
-        "canInterpolateInputs": "true",
-        "maxOutputDerivativeOrder": "0",
-        "canRunAsynchronuously": "false",
-        "canBeInstantiatedOnlyOncePerProcess": "false",
-        "canNotUseMemoryManagementFunctions": "true",
-        "canGetAndSetFMUstate": "false",
-        "canSerializeFMUstate": "false",
-        "providesDirectionalDerivative": "false",
-    })
-    files = ET.SubElement(cs, "SourceFiles")
+    interface = ET.SubElement(root, *_interface_attributes(spec, 2))
+    files = ET.SubElement(interface, "SourceFiles")
     for name in source_files(spec, 2):
         ET.SubElement(files, "File", {"name": name})
     _unit_definitions(root, spec)
     ET.SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stepSize": repr(spec.default_step_size)})
     variables = ET.SubElement(root, "ModelVariables")
     outputs = []
+    index_of = {v.name: i for i, v in enumerate(spec.all_variables, start=1)}
+    derivative_of = {derivative_name(name): name for name in spec.state_outputs}
     for index, v in enumerate(spec.all_variables, start=1):
         attrs = {"name": v.name, "valueReference": str(layout.vr[v.name]), "causality": v.causality,
                  "variability": _variability(v, spec)}
@@ -162,18 +184,22 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2
             type_attrs["unit"] = v.unit
         if v.start is not None and v.causality in ("input", "parameter"):
             type_attrs["start"] = _fmt(v.start)
+        if v.name in derivative_of:
+            type_attrs["derivative"] = str(index_of[derivative_of[v.name]])
         ET.SubElement(sv, v.type, type_attrs)
         if v.causality == "output":
             outputs.append(index)
     structure = ET.SubElement(root, "ModelStructure")
     out_el = ET.SubElement(structure, "Outputs")
+    der_el = ET.SubElement(structure, "Derivatives") if spec.model_exchange else None
     init_el = ET.SubElement(structure, "InitialUnknowns")
-    feedthrough = direct_feedthrough(spec)
-    index_of = {v.name: i for i, v in enumerate(spec.all_variables, start=1)}
-    for index in outputs:
+    deps_of = dependencies(spec)
+    derivatives = [index_of[name] for name in derivative_of]
+    for index in outputs + derivatives:
         name = spec.all_variables[index - 1].name
-        deps = " ".join(str(index_of[n]) for n in feedthrough.get(name, []))
-        ET.SubElement(out_el, "Unknown", {"index": str(index), "dependencies": deps})
+        deps = " ".join(str(index_of[n]) for n in deps_of.get(name, []))
+        ET.SubElement(out_el if index in outputs else der_el, "Unknown", {"index": str(index), "dependencies": deps})
+    for index in sorted(outputs + derivatives):  # FMI 2: in the order of the variables
         ET.SubElement(init_el, "Unknown", {"index": str(index)})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
@@ -181,6 +207,16 @@ def model_description_xml(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2
 
 FMI3_TYPE = {"Real": "Float64", "Integer": "Int32", "String": "String"}
 _ELEMENT = re.compile(r"^(.*)\[(\d+)\]$")
+_DERIVATIVE_ELEMENT = re.compile(r"^der\((.*)\[(\d+)\]\)$")  # der(u_act[3]): element 3 of der(u_act)
+
+
+def _array_element(name: str) -> tuple[str, int] | None:
+    """(array, index) of a vector element's name: u_act[3] -> (u_act, 3), der(u_act[3]) -> (der(u_act), 3)."""
+    m = _DERIVATIVE_ELEMENT.match(name)
+    if m:
+        return f"der({m[1]})", int(m[2])
+    m = _ELEMENT.match(name)
+    return (m[1], int(m[2])) if m else None
 TIME_VR = 0  # FMI 3: the independent variable
 
 
@@ -223,9 +259,9 @@ def fmi3_variables(spec: FmuSpec, layout: Layout) -> list[Fmi3Variable]:
     element's; the rest scalars."""
     groups: list[list] = []  # [base name or None, elements]
     for v in spec.all_variables:
-        m = _ELEMENT.match(v.name)
+        m = _array_element(v.name)
         if m and v.type == "Real":
-            base, index = m[1], int(m[2])
+            base, index = m
             last = groups[-1] if groups else None
             if last and last[0] == base and index == len(last[1]) + 1:
                 last[1].append(v)
@@ -253,22 +289,7 @@ def _model_description_xml3(spec: FmuSpec, layout: Layout, token: str) -> bytes:
         "generationTool": f"hamr-cosim {__version__}",
         "variableNamingConvention": "structured",
     })
-    ET.SubElement(root, "CoSimulation", {
-        "modelIdentifier": spec.name,
-        "needsExecutionTool": "false",
-        "canBeInstantiatedOnlyOncePerProcess": "false",
-        "canGetAndSetFMUState": "false",
-        "canSerializeFMUState": "false",
-        "providesDirectionalDerivatives": "false",
-        "providesAdjointDerivatives": "false",
-        "providesPerElementDependencies": "false",
-        "canHandleVariableCommunicationStepSize": "true",
-        "maxOutputDerivativeOrder": "0",
-        "providesIntermediateUpdate": "false",
-        "mightReturnEarlyFromDoStep": "false",
-        "canReturnEarlyAfterIntermediateUpdate": "false",
-        "hasEventMode": "false",
-    })
+    ET.SubElement(root, *_interface_attributes(spec, 3))
     _unit_definitions(root, spec, extra=("s",))
     categories = ET.SubElement(root, "LogCategories")
     ET.SubElement(categories, "Category", {"name": "logStatusError", "description": "errors: why a call failed"})
@@ -278,6 +299,8 @@ def _model_description_xml3(spec: FmuSpec, layout: Layout, token: str) -> bytes:
     ET.SubElement(variables, "Float64", {"name": "time", "valueReference": str(TIME_VR), "causality": "independent",
                                          "variability": "continuous", "description": "simulation time", "unit": "s"})
     fmi3 = fmi3_variables(spec, layout)
+    array_of = {e.name: var for var in fmi3 for e in var.elements}
+    derivative_of = {derivative_name(name): name for name in spec.state_outputs}
     for var in fmi3:
         v = var.first
         attrs = {"name": var.name, "valueReference": str(var.vr), "causality": v.causality,
@@ -291,26 +314,72 @@ def _model_description_xml3(spec: FmuSpec, layout: Layout, token: str) -> bytes:
         has_start = all(e.start is not None for e in var.elements) and v.causality in ("input", "parameter")
         if has_start and v.type != "String":
             attrs["start"] = " ".join(_fmt(e.start) for e in var.elements)
+        if v.name in derivative_of:
+            state = array_of[derivative_of[v.name]]
+            if len(state.elements) != len(var.elements):
+                raise FmuBuildError(f"FMU {spec.name}: {var.name} and {state.name} differ in size")
+            attrs["derivative"] = str(state.vr)
         el = ET.SubElement(variables, FMI3_TYPE[v.type], attrs)
         if var.array:
             ET.SubElement(el, "Dimension", {"start": str(len(var.elements))})
         if has_start and v.type == "String":
             ET.SubElement(el, "Start", {"value": str(v.start)})
     structure = ET.SubElement(root, "ModelStructure")
-    array_of = {e.name: var for var in fmi3 for e in var.elements}
-    feedthrough = direct_feedthrough(spec)
+    deps_of = dependencies(spec)
     outputs = [var for var in fmi3 if var.first.causality == "output"]
-    for var in outputs:
-        deps = []
-        for e in var.elements:
-            for name in feedthrough.get(e.name, []):
-                if array_of[name].vr not in deps:
-                    deps.append(array_of[name].vr)
-        ET.SubElement(structure, "Output", {"valueReference": str(var.vr), "dependencies": " ".join(map(str, deps))})
-    for var in outputs:
+    derivatives = [var for var in fmi3 if var.first.name in derivative_of]
+    for tag, unknowns in (("Output", outputs), ("ContinuousStateDerivative", derivatives)):
+        for var in unknowns:
+            deps = []
+            for e in var.elements:
+                for name in deps_of.get(e.name, []):
+                    if array_of[name].vr not in deps:
+                        deps.append(array_of[name].vr)
+            ET.SubElement(structure, tag, {"valueReference": str(var.vr), "dependencies": " ".join(map(str, deps))})
+    for var in outputs + derivatives:
         ET.SubElement(structure, "InitialUnknown", {"valueReference": str(var.vr)})
     ET.indent(root)
     return b'<?xml version="1.0" encoding="UTF-8"?>\n' + ET.tostring(root, encoding="utf-8")
+
+
+def dependencies(spec: FmuSpec) -> dict[str, list[str]]:
+    """The ModelStructure's dependencies: of each output (and in Model Exchange each state
+    derivative) on the inputs and (Model Exchange) the states, each state named by the output
+    that holds it. Co-Simulation: the direct feedthrough."""
+    if not spec.model_exchange:
+        return direct_feedthrough(spec)
+    fns = {f.name(): f for f in spec.casadi_functions}
+    inputs = [v.name for v in spec.all_variables if v.causality == "input" and v.type == "Real"]
+    outputs = [v.name for v in spec.all_variables if v.causality == "output" and v.type == "Real"]
+    known = spec.state_outputs + inputs  # the columns of d/d(x, u)
+    deps = {}
+    for fn, unknowns in ((fns["ode_out"], outputs), (fns["ode_rhs"], [derivative_name(n) for n in spec.state_outputs])):
+        pattern = {name: set() for name in unknowns}
+        for arg, offset in ((0, 0), (1, len(spec.state_outputs))):  # (x, u, p): states, then inputs
+            rows, cols = fn.sparsity_jac(arg, 0).get_triplet()
+            for r, c in zip(rows, cols):
+                pattern[unknowns[r]].add(offset + c)
+        deps |= {name: [known[c] for c in sorted(cols)] for name, cols in pattern.items()}
+    return deps
+
+
+def check_state_outputs(spec: FmuSpec) -> None:
+    """Each of `state_outputs` must be the state it names, as ode_out computes it: checked at
+    random states, inputs and parameters (an exact copy gives the same bits)."""
+    import numpy as np
+
+    fns = {f.name(): f for f in spec.casadi_functions}
+    if not spec.model_exchange or "ode_out" not in fns:
+        raise FmuBuildError(f"FMU {spec.name}: Model Exchange needs the ode_* functions of hamr_casadi_model.c")
+    rng = np.random.default_rng(1)
+    fn = fns["ode_out"]
+    args = [rng.uniform(1, 2, fn.size1_in(k)) for k in range(fn.n_in())]
+    y = np.asarray(fn(*args)).ravel()
+    outputs = [v.name for v in spec.all_variables if v.causality == "output" and v.type == "Real"]
+    for k, name in enumerate(spec.state_outputs):
+        if y[outputs.index(name)] != args[0][k]:
+            raise FmuBuildError(f"FMU {spec.name}: state {k + 1} is declared to be output {name}, which ode_out "
+                                "computes otherwise")
 
 
 def direct_feedthrough(spec: FmuSpec) -> dict[str, list[str]]:
@@ -378,6 +447,8 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2) -> str:
         counts = [sizes[v.name] for v in by_type["Real"]]
         lines.append("static const int HAMR_REAL_ELEMENTS[] = {" + ", ".join(map(str, counts or [0])) + "};")
         arrays = ", .real_elements = HAMR_REAL_ELEMENTS"
+    if spec.model_exchange:
+        arrays += f", .model_exchange = 1, .der_vr = {layout.vr[derivative_name(spec.state_outputs[0])]}"
     lines += [
         "#define HAMR_MODEL_COMMON \\",
         f"    .model_identifier = {_c_string(spec.name)}, .guid = {_c_string(guid)}, \\",
@@ -510,6 +581,8 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False, fmi: int = 2) -
     if fmi not in FMI_VERSIONS:
         raise FmuBuildError(f"FMI version {fmi} is not built; choose one of {', '.join(map(str, FMI_VERSIONS))}")
     layout = Layout.of(spec)
+    if spec.model_exchange:
+        check_state_outputs(spec)
     # the GUID identifies this exact interface and build inputs: a hash of the description and sources
     key = b'guid=""' if fmi == 2 else b'instantiationToken=""'
     digest = hashlib.sha256(model_description_xml(spec, layout, "", fmi).replace(key, b""))
@@ -562,9 +635,14 @@ def load_definition(path: Path):
     return module
 
 
-def fmu_spec(name: str) -> FmuSpec:
+def fmu_spec(name: str, interface: str = "cs") -> FmuSpec:
     if name not in DEFINITIONS:
         raise FmuBuildError(f"unknown FMU {name!r}; known: {', '.join(DEFINITIONS)}")
+    if interface == "me":
+        if name not in MODEL_EXCHANGE:
+            raise FmuBuildError(f"FMU {name} is Co-Simulation only (Model Exchange: {', '.join(MODEL_EXCHANGE)}, the "
+                                "models that are ODEs)")
+        return load_definition(DEFINITIONS[name]).fmu_spec_me()
     return load_definition(DEFINITIONS[name]).fmu_spec()
 
 
@@ -576,16 +654,26 @@ def fmi_versions(choice: str) -> tuple[int, ...]:
     return versions[str(choice)]
 
 
-def fmu_dir(out_dir: Path | str, fmi: int) -> Path:
-    """Where the FMUs of FMI version `fmi` go: FMI 2 in out_dir itself (the paths the scenarios
-    name), FMI 3 in out_dir/fmi3."""
-    return Path(out_dir) if fmi == 2 else Path(out_dir) / FMI3_SUBDIR
+def interfaces(choice: str) -> tuple[str, ...]:
+    """The interfaces of the command line's `--interface` choice: "cs", "me" or "both"."""
+    choices = {"cs": ("cs",), "me": ("me",), "both": INTERFACES}
+    if str(choice) not in choices:
+        raise FmuBuildError(f"--interface {choice}: choose cs, me or both")
+    return choices[str(choice)]
+
+
+def fmu_dir(out_dir: Path | str, fmi: int, interface: str = "cs") -> Path:
+    """Where the FMUs of FMI version `fmi` and `interface` go: FMI 2 Co-Simulation in out_dir
+    itself (the paths the scenarios name), FMI 3 in out_dir/fmi3, Model Exchange in a further me/."""
+    folder = Path(out_dir) if fmi == 2 else Path(out_dir) / FMI3_SUBDIR
+    return folder / ME_SUBDIR if interface == "me" else folder
 
 
 def build_fmus(out_dir: Path | str = DEFAULT_BUILD_DIR, names: list[str] | None = None,
-               force: bool = False, fmi: int = 2) -> dict[str, Path]:
-    """The FMI `fmi`.0 FMUs named (default: all), built or found up to date, by name."""
+               force: bool = False, fmi: int = 2, interface: str = "cs") -> dict[str, Path]:
+    """The FMI `fmi`.0 FMUs of `interface` named (default: all that have it), built or found up
+    to date, by name."""
     built = {}
-    for name in names or list(DEFINITIONS):
-        built[name] = build_fmu(fmu_spec(name), fmu_dir(out_dir, fmi), force=force, fmi=fmi)
+    for name in names or list(DEFINITIONS if interface == "cs" else MODEL_EXCHANGE):
+        built[name] = build_fmu(fmu_spec(name, interface), fmu_dir(out_dir, fmi, interface), force=force, fmi=fmi)
     return built

@@ -87,6 +87,12 @@ class FmuSpec:
     # DefaultExperiment stepSize (s): the FMU's own rate. None: the control rate, at which the loop
     # runs the circuits, the mechanics, the encoder and the controller.
     step_size: float | None = None
+    # Model Exchange instead of Co-Simulation: the importer integrates the n_states continuous
+    # states (ode_x0, ode_rhs, ode_jac, ode_out of hamr_casadi_model.c). Each state is the value
+    # of one output (`state_outputs`, in state order; checked against ode_out), and its time
+    # derivative the local variable der(<output>).
+    model_exchange: bool = False
+    state_outputs: list[str] = field(default_factory=list)
 
     @property
     def default_step_size(self) -> float:
@@ -99,6 +105,9 @@ class FmuSpec:
             extra.append(Variable("input_hold", "parameter", start=1, type="Integer",
                                   description="0: inputs held over a step; 1: ramped from the previous "
                                               "sample (a continuous drive, one step late); set derivatives override both"))
+        units = {v.name: v.unit for v in self.variables}
+        extra += [Variable(derivative_name(name), "local", f"{units[name]}/s", description=f"time derivative of {name}")
+                  for name in self.state_outputs]
         return self.variables + extra
 
     def __post_init__(self):
@@ -106,3 +115,15 @@ class FmuSpec:
         dupes = {n for n in names if names.count(n) > 1}
         if dupes:
             raise ValueError(f"FMU {self.name}: duplicate variables {sorted(dupes)}")
+        if self.model_exchange:
+            outputs = {v.name for v in self.variables if v.causality == "output"}
+            if self.input_hold or not self.n_states or len(self.state_outputs) != self.n_states:
+                raise ValueError(f"FMU {self.name}: a Model Exchange FMU has continuous states, one output per state "
+                                 "and no input_hold (the importer feeds its inputs continuously)")
+            if not set(self.state_outputs) <= outputs:
+                raise ValueError(f"FMU {self.name}: state_outputs {sorted(set(self.state_outputs) - outputs)} are not outputs")
+
+
+def derivative_name(name: str) -> str:
+    """FMI's structured name of a variable's time derivative."""
+    return f"der({name})"
