@@ -28,3 +28,11 @@ def built_fmus3():
     from hamr_cosim.fmu.build import build_fmus
 
     return build_fmus(fmi=3)
+
+
+@pytest.fixture(scope="session")
+def built_me():
+    """The Model Exchange variants of the circuits that are ODEs, FMI 2.0 and 3.0: {fmi version: {name: path}}."""
+    from hamr_cosim.fmu.build import build_fmus
+
+    return {fmi: build_fmus(fmi=fmi, interface="me") for fmi in (2, 3)}
