@@ -70,7 +70,7 @@ def test_lumped_step_response_is_the_closed_form(built_me, fmi):
     before, after = t <= t1, t > t1
     np.testing.assert_allclose(u[before], u0, rtol=1e-12)
     expected = _linear_response(p, t[after] - t1, u0, (200.0, 0, 0, 0), (0.0, 0, 0, 0))
-    assert np.abs(u[after] - expected).max() / (200.0 - u0) < 1e-8  # achieved 2.3e-9 (rtol 1e-10)
+    assert np.abs(u[after] - expected).max() / (200.0 - u0) < 1e-8  # achieved 1.1e-9 (rtol 1e-10)
     # 190 us after the step, 13.3 tau: within 87.5 V e^-13 = 2e-4 V of where it settles
     assert u[-1] == pytest.approx(200.0 * p["R"] * 1e6 / (p["R"] * 1e6 + p["Rs"]), abs=87.5 * np.exp(-13))
 
