@@ -239,3 +239,90 @@ def test_the_trot_with_the_model_exchange_circuit_follows_the_co_simulation_one(
     for name in ("mechanics.com_x", "mechanics.chassis_z"):
         assert np.abs(me[name] - cs[name]).max() < 1e-6  # mm; achieved 9e-9
     assert np.abs(me["encoder.i_m[1]"] - cs["encoder.i_m[1]"]).max() < 1e-3  # uA of a 130 uA swing; achieved 2e-5
+
+
+def _in_continuous_time(path, fmi, tmp_path):
+    """An initialised Model Exchange instance in continuous-time mode, at its start values."""
+    from fmpy import extract
+
+    md = read_model_description(str(path))
+    unzipped = extract(str(path), unzipdir=str(tmp_path / f"dd{fmi}"))
+    if fmi == 2:
+        from fmpy.fmi2 import FMU2Model
+
+        fmu = FMU2Model(guid=md.guid, unzipDirectory=unzipped, modelIdentifier=md.modelExchange.modelIdentifier,
+                        instanceName="dd")
+        fmu.instantiate()
+        fmu.setupExperiment(startTime=0.0)
+        fmu.enterInitializationMode()
+        fmu.exitInitializationMode()
+        fmu.newDiscreteStates()
+    else:
+        from fmpy.fmi3 import FMU3Model
+
+        fmu = FMU3Model(guid=md.instantiationToken, unzipDirectory=unzipped,
+                        modelIdentifier=md.modelExchange.modelIdentifier, instanceName="dd")
+        fmu.instantiate()
+        fmu.enterInitializationMode(startTime=0.0)
+        fmu.exitInitializationMode()
+        fmu.updateDiscreteStates()
+    fmu.enterContinuousTimeMode()
+    return md, fmu
+
+
+def _partial(md, fmu, fmi, unknown: str, known: str) -> float:
+    """d unknown / d known, both named FMI 2's way (name[k]), from fmi2/fmi3GetDirectionalDerivative
+    (FMI 3: the whole arrays, seeded at the known element)."""
+    if fmi == 2:
+        vr = {v.name: v.valueReference for v in md.modelVariables}
+        return fmu.getDirectionalDerivative([vr[unknown]], [vr[known]], [1.0])[0]
+    variables = {v.name: v for v in md.modelVariables}
+
+    def split(name):
+        base, index = name.rsplit("[", 1)
+        if base.startswith("der("):
+            base, index = base + ")", index[:-1]
+        return variables[base], int(index.rstrip("])")) - 1
+
+    (u, i), (k, j) = split(unknown), split(known)
+    seed = [0.0] * k.shape[0]
+    seed[j] = 1.0
+    return fmu.getDirectionalDerivative([u.valueReference], [k.valueReference], seed, u.shape[0])[i]
+
+
+@pytest.mark.parametrize("fmi", VERSIONS)
+def test_lumped_directional_derivatives_are_the_circuit_s_by_hand(built_me, fmi, tmp_path):
+    """The Jacobian of zeta C du/dt = (u_sig - u)/Rs - u/R - v/X and i_shunt = (u_sig - u)/Rs
+    (in uA), by hand: the state's own rate a = -(1/Rs + 1/R)/(zeta C) (-7.0e4 1/s), the drive's
+    1/(Rs zeta C), the tip velocity's -1/(X zeta C); nothing across actuators."""
+    md, fmu = _in_continuous_time(built_me[fmi]["piezo_lumped"], fmi, tmp_path)
+    p = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter" and v.type in ("Real", "Float64")}
+    zc, rs, r = p["zeta"] * p["C"] * 1e-9, p["Rs"], p["R"] * 1e6
+    rate = -(1 / rs + 1 / r) / zc
+    assert rate == pytest.approx(-7.018e4, rel=1e-3)  # 1 / (14.25 us)
+    by_hand = {
+        ("der(u_act[1])", "u_act[1]"): rate,
+        ("der(u_act[1])", "u_sig[1]"): 1 / (rs * zc),
+        ("der(u_act[2])", "tip_velocity[2]"): -1 / (p["X_lift"] * zc),  # actuator 2 is a lift actuator
+        ("der(u_act[1])", "u_sig[2]"): 0.0,
+        ("i_shunt[3]", "u_act[3]"): -1e6 / rs,
+        ("i_shunt[3]", "u_sig[3]"): 1e6 / rs,
+        ("i_shunt[3]", "tip_velocity[3]"): 0.0,
+    }
+    for (unknown, known), expected in by_hand.items():
+        assert _partial(md, fmu, fmi, unknown, known) == pytest.approx(expected, rel=1e-12, abs=1e-300), (unknown, known)
+    fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmi", VERSIONS)
+def test_nonlinear_directional_derivatives_at_rest_are_the_amplifier_s_pole(built_me, fmi, tmp_path):
+    """At rest (v_amp = u_sig) S tanh(2 pi f_b (u_sig - v_amp) / S) has slope 2 pi f_b in u_sig and
+    -2 pi f_b in v_amp (the amplifier's small-signal pole); the actuator sees v_amp through Rs."""
+    md, fmu = _in_continuous_time(built_me[fmi]["piezo_nonlinear"], fmi, tmp_path)
+    p = {v.name: float(v.start) for v in md.modelVariables if v.causality == "parameter" and v.type in ("Real", "Float64")}
+    pole = 2 * np.pi * p["bandwidth"]
+    assert _partial(md, fmu, fmi, "der(u_drive[1])", "u_drive[1]") == pytest.approx(-pole, rel=1e-12)
+    assert _partial(md, fmu, fmi, "der(u_drive[1])", "u_sig[1]") == pytest.approx(pole, rel=1e-12)
+    assert _partial(md, fmu, fmi, "der(u_drive[1])", "u_act[1]") == 0.0
+    assert _partial(md, fmu, fmi, "i_shunt[1]", "u_drive[1]") == pytest.approx(1e6 / p["Rs"], rel=1e-12)
+    fmu.freeInstance()

@@ -28,6 +28,9 @@ typedef struct {
 #if HAMR_N_STATES > 0
     HamrCasadiCall rhs_call, jac_call;
 #endif
+#ifdef HAMR_ME_JACOBIAN
+    HamrCasadiCall me_jac_call; /* Model Exchange: d(dx/dt, y)/d(x, u), for directional derivatives */
+#endif
 } CasadiModel;
 
 static void gather(HamrInstance *inst, CasadiModel *m, double t) {
@@ -51,6 +54,9 @@ static int model_initialize(HamrInstance *inst) {
     fail |= hamr_casadi_init(&m->rhs_call, ode_rhs, ode_rhs_work);
     fail |= hamr_casadi_init(&m->jac_call, ode_jac, ode_jac_work);
     fail |= hamr_casadi_init(&m->out_call, ode_out, ode_out_work);
+#ifdef HAMR_ME_JACOBIAN
+    fail |= hamr_casadi_init(&m->me_jac_call, me_jac, me_jac_work);
+#endif
 #else
     fail |= hamr_casadi_init(&m->x0_call, disc_x0, disc_x0_work);
     fail |= hamr_casadi_init(&m->step_call, disc_step, disc_step_work);
@@ -99,6 +105,16 @@ static int model_outputs(HamrInstance *inst, double t, const double *x) {
     if (hamr_casadi_eval(&m->out_call, arg, res)) return -1;
     return scatter_outputs(inst, m, t);
 }
+
+#ifdef HAMR_ME_JACOBIAN
+static int model_me_jacobian(HamrInstance *inst, const double *x, double *jac) {
+    CasadiModel *m = (CasadiModel *)inst->user;
+    gather(inst, m, inst->time);
+    const double *arg[] = {x, m->u, m->p};
+    double *res[] = {jac};
+    return hamr_casadi_eval(&m->me_jac_call, arg, res);
+}
+#endif
 #else
 static int model_step(HamrInstance *inst, double t, double dt) {
     CasadiModel *m = (CasadiModel *)inst->user;
@@ -138,6 +154,9 @@ static void model_free(HamrInstance *inst) {
 #if HAMR_N_STATES > 0
     hamr_casadi_free(&m->rhs_call);
     hamr_casadi_free(&m->jac_call);
+#ifdef HAMR_ME_JACOBIAN
+    hamr_casadi_free(&m->me_jac_call);
+#endif
 #else
     hamr_casadi_free(&m->step_call);
 #endif
@@ -151,6 +170,9 @@ const HamrModelInfo HAMR_MODEL = {
 #if HAMR_N_STATES > 0
     .derivatives = model_derivatives,
     .jacobian = model_jacobian,
+#ifdef HAMR_ME_JACOBIAN
+    .me_jacobian = model_me_jacobian,
+#endif
 #else
     .step = model_step,
 #endif

@@ -145,7 +145,8 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 }
 
 /* ------------------------------------------------------------------ unsupported optional parts */
-/* canGetAndSetFMUstate, canSerializeFMUstate and providesDirectionalDerivative are false */
+/* canGetAndSetFMUstate and canSerializeFMUstate are false; providesDirectionalDerivative is true
+ * for Model Exchange (the CasADi Jacobian), false for Co-Simulation */
 #define NO_FMU_STATE return STATUS(hamr_unsupported(INST, __func__, "FMU state is not supported"))
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; NO_FMU_STATE; }
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate s) { (void)s; NO_FMU_STATE; }
@@ -153,9 +154,11 @@ fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *s) { (void)s; NO_FMU_
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate s, size_t *n) { (void)s; (void)n; NO_FMU_STATE; }
 fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate s, fmi2Byte b[], size_t n) { (void)s; (void)b; (void)n; NO_FMU_STATE; }
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte b[], size_t n, fmi2FMUstate *s) { (void)b; (void)n; (void)s; NO_FMU_STATE; }
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference u[], size_t nu, const fmi2ValueReference z[], size_t nz, const fmi2Real dv[], fmi2Real dz[]) {
-    (void)u; (void)nu; (void)z; (void)nz; (void)dv; (void)dz;
-    return STATUS(hamr_unsupported(INST, __func__, "directional derivatives are not provided"));
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
+                                        const fmi2ValueReference vKnown_ref[], size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[]) {
+    return STATUS(hamr_get_directional_derivative(INST, __func__, vUnknown_ref, nUnknown, vKnown_ref, nKnown, dvKnown,
+                                                  dvUnknown));
 }
 
 /* ------------------------------------------------------------------ Co-Simulation */

@@ -334,11 +334,25 @@ fmi3Status fmi3FreeFMUState(fmi3Instance instance, fmi3FMUState *s) { (void)s; N
 fmi3Status fmi3SerializedFMUStateSize(fmi3Instance instance, fmi3FMUState s, size_t *size) { (void)s; (void)size; NO_FMU_STATE; }
 fmi3Status fmi3SerializeFMUState(fmi3Instance instance, fmi3FMUState s, fmi3Byte b[], size_t size) { (void)s; (void)b; (void)size; NO_FMU_STATE; }
 fmi3Status fmi3DeserializeFMUState(fmi3Instance instance, const fmi3Byte b[], size_t size, fmi3FMUState *s) { (void)b; (void)size; (void)s; NO_FMU_STATE; }
+/* Model Exchange (providesDirectionalDerivatives): unknowns and knowns are arrays or scalars, the
+ * seed and the sensitivity their elements in order. */
 fmi3Status fmi3GetDirectionalDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
                                         const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed,
                                         fmi3Float64 sensitivity[], size_t nSensitivity) {
-    (void)unknowns; (void)nUnknowns; (void)knowns; (void)nKnowns; (void)seed; (void)nSeed; (void)sensitivity; (void)nSensitivity;
-    UNSUPPORTED("directional derivatives are not provided");
+    HamrInstance *inst = INST;
+    if (!inst || !hamr_begin(inst, __func__, HAMR_STATES_GET_DERIVATIVES)) return fmi3Error;
+    if (!inst->info->model_exchange) UNSUPPORTED("directional derivatives are not provided");
+    Refs ru, rk;
+    unsigned int *u = refs(&ru, nSensitivity), *k = refs(&rk, nSeed);
+    fmi3Status status = fmi3Error;
+    if (!u || !k)
+        hamr_fail(inst, "%s: out of memory", __func__);
+    else if (expand(inst, __func__, unknowns, nUnknowns, nSensitivity, u, "Float64", FIRST_REAL, inst->info->n_real, 0) == 0 &&
+             expand(inst, __func__, knowns, nKnowns, nSeed, k, "Float64", FIRST_REAL, inst->info->n_real, 0) == 0)
+        status = STATUS(hamr_get_directional_derivative(inst, __func__, u, nSensitivity, k, nSeed, seed, sensitivity));
+    refs_free(&ru);
+    refs_free(&rk);
+    return status;
 }
 fmi3Status fmi3GetAdjointDerivative(fmi3Instance instance, const fmi3ValueReference unknowns[], size_t nUnknowns,
                                     const fmi3ValueReference knowns[], size_t nKnowns, const fmi3Float64 seed[], size_t nSeed,

@@ -650,3 +650,52 @@ HamrStatus hamr_get_event_indicators(HamrInstance *inst, const char *function, d
     if (nz) return hamr_fail(inst, "%s: %zu event indicators asked for, this FMU has none", function, nz);
     return HAMR_STATUS_OK;
 }
+
+/* The row (an unknown: a derivative, then an output) or column (a known: a state, then an input)
+ * of me_jacobian that value reference vr stands for; -1 if none. */
+static int jacobian_row(const HamrModelInfo *m, unsigned int vr) {
+    int n = m->n_states;
+    if ((int)vr >= m->der_vr && (int)vr < m->der_vr + n) return (int)vr - m->der_vr;
+    for (int k = 0; k < m->n_real_outputs; ++k)
+        if (m->real_output_vr[k] == (int)vr) return n + k;
+    return -1;
+}
+
+static int jacobian_column(const HamrModelInfo *m, unsigned int vr) {
+    for (int k = 0; k < m->n_states; ++k)
+        if (m->state_vr[k] == (int)vr) return k;
+    for (int k = 0; k < m->n_real_inputs; ++k)
+        if (m->real_input_vr[k] == (int)vr) return m->n_states + k;
+    return -1;
+}
+
+HamrStatus hamr_get_directional_derivative(HamrInstance *inst, const char *function, const unsigned int unknowns[],
+                                           size_t n_unknowns, const unsigned int knowns[], size_t n_knowns,
+                                           const double seed[], double sensitivity[]) {
+    BEGIN_CALL(HAMR_STATES_GET_DERIVATIVES);
+    const HamrModelInfo *m = inst->info;
+    if (!m->model_exchange || !m->me_jacobian)
+        return hamr_fail(inst, "%s: directional derivatives are not provided", function);
+    if (!inst->model_started && hamr_get_real(inst, function, NULL, 0, NULL) != HAMR_STATUS_OK) return HAMR_STATUS_ERROR;
+    for (size_t k = 0; k < n_unknowns; ++k)
+        if (jacobian_row(m, unknowns[k]) < 0)
+            return hamr_fail(inst, "%s: value reference %u is neither a state derivative nor an output", function, unknowns[k]);
+    for (size_t k = 0; k < n_knowns; ++k)
+        if (jacobian_column(m, knowns[k]) < 0)
+            return hamr_fail(inst, "%s: value reference %u is neither a state nor an input", function, knowns[k]);
+    size_t rows = (size_t)(m->n_states + m->n_real_outputs), cols = (size_t)(m->n_states + m->n_real_inputs);
+    double *jac = (double *)malloc(rows * cols * sizeof(double));
+    if (!jac) return hamr_fail(inst, "%s: out of memory", function);
+    if (m->me_jacobian(inst, inst->x, jac)) {
+        free(jac);
+        return hamr_fail(inst, "%s: the Jacobian could not be computed at t = %g s", function, inst->time);
+    }
+    for (size_t i = 0; i < n_unknowns; ++i) {
+        size_t r = (size_t)jacobian_row(m, unknowns[i]);
+        double sum = 0.0;
+        for (size_t j = 0; j < n_knowns; ++j) sum += jac[(size_t)jacobian_column(m, knowns[j]) * rows + r] * seed[j];
+        sensitivity[i] = sum;
+    }
+    free(jac);
+    return HAMR_STATUS_OK;
+}

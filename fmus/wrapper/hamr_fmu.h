@@ -112,6 +112,9 @@ typedef struct {
     int n_states;
     int model_exchange; /* built for Model Exchange: the importer integrates the states */
     int der_vr;         /* Model Exchange: value reference of der(first state); the rest follow */
+    const int *state_vr; /* Model Exchange: the output holding each state, by value reference */
+    int n_real_outputs;
+    const int *real_output_vr;
     double rel_tol, abs_tol, max_internal_step; /* CVODE settings (max_internal_step in s, 0: none) */
     /* hooks; return 0 on success, non-zero after calling hamr_log_error */
     int (*initialize)(HamrInstance *inst);                           /* after initialization mode */
@@ -119,6 +122,9 @@ typedef struct {
     int (*jacobian)(HamrInstance *inst, double t, const double *x, double *jac_colmajor);
     int (*outputs)(HamrInstance *inst, double t, const double *x);   /* write outputs into r[] */
     int (*step)(HamrInstance *inst, double t, double dt);            /* discrete models */
+    /* Model Exchange: d(dx/dt, real outputs)/d(x, real inputs) at the instance's time, dense and
+       column-major, (n_states + n_real_outputs) x (n_states + n_real_inputs) */
+    int (*me_jacobian)(HamrInstance *inst, const double *x, double *jac_colmajor);
     void (*free_model)(HamrInstance *inst);
 } HamrModelInfo;
 
@@ -193,6 +199,11 @@ HamrStatus hamr_get_continuous_states(HamrInstance *inst, const char *function, 
 HamrStatus hamr_get_derivatives(HamrInstance *inst, const char *function, double dx[], size_t nx);
 HamrStatus hamr_get_nominals(HamrInstance *inst, const char *function, double nominals[], size_t nx);
 HamrStatus hamr_get_event_indicators(HamrInstance *inst, const char *function, double z[], size_t nz);
+/* sensitivity = d(unknowns)/d(knowns) seed: unknowns derivatives or outputs, knowns states (by the
+   outputs that hold them) or inputs, all by the core's Real value references */
+HamrStatus hamr_get_directional_derivative(HamrInstance *inst, const char *function, const unsigned int unknowns[],
+                                           size_t n_unknowns, const unsigned int knowns[], size_t n_knowns,
+                                           const double seed[], double sensitivity[]);
 
 /* The value of real input `vr` at time t within the current step (linear in the derivative). */
 double hamr_input(const HamrInstance *inst, int vr, double t);

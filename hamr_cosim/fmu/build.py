@@ -127,8 +127,9 @@ def _interface_attributes(spec: FmuSpec, fmi: int) -> tuple[str, dict[str, str]]
     if fmi == 2:
         flags = {"canNotUseMemoryManagementFunctions": "true", "canGetAndSetFMUstate": "false",
                  "canSerializeFMUstate": "false", "providesDirectionalDerivative": "false"}
-        if spec.model_exchange:
-            return "ModelExchange", {**common, "completedIntegratorStepNotNeeded": "true", **flags}
+        if spec.model_exchange:  # directional derivatives from the CasADi Jacobian (me_jac)
+            return "ModelExchange", {**common, "completedIntegratorStepNotNeeded": "true",
+                                     **flags, "providesDirectionalDerivative": "true"}
         return "CoSimulation", {"modelIdentifier": spec.name, "needsExecutionTool": "false",
                                 "canHandleVariableCommunicationStepSize": "true", "canInterpolateInputs": "true",
                                 "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
@@ -136,8 +137,8 @@ def _interface_attributes(spec: FmuSpec, fmi: int) -> tuple[str, dict[str, str]]
     flags = {"canGetAndSetFMUState": "false", "canSerializeFMUState": "false", "providesDirectionalDerivatives": "false",
              "providesAdjointDerivatives": "false", "providesPerElementDependencies": "false"}
     if spec.model_exchange:
-        return "ModelExchange", {**common, **flags, "needsCompletedIntegratorStep": "false",
-                                 "providesEvaluateDiscreteStates": "false"}
+        return "ModelExchange", {**common, **flags, "providesDirectionalDerivatives": "true",
+                                 "needsCompletedIntegratorStep": "false", "providesEvaluateDiscreteStates": "false"}
     return "CoSimulation", {**common, **flags, "canHandleVariableCommunicationStepSize": "true",
                             "maxOutputDerivativeOrder": "0", "providesIntermediateUpdate": "false",
                             "mightReturnEarlyFromDoStep": "false", "canReturnEarlyAfterIntermediateUpdate": "false",
@@ -382,6 +383,18 @@ def check_state_outputs(spec: FmuSpec) -> None:
                                 "computes otherwise")
 
 
+def generated_functions(spec: FmuSpec) -> list[ca.Function]:
+    """The CasADi functions generated into the FMU: the model's, and for Model Exchange
+    me_jac(x, u, p), the dense Jacobian d(dx/dt, y)/d(x, u) behind its directional derivatives."""
+    if not spec.model_exchange:
+        return list(spec.casadi_functions)
+    fns = {f.name(): f for f in spec.casadi_functions}
+    rhs, out = fns["ode_rhs"], fns["ode_out"]
+    x, u, p = (ca.SX.sym(name, rhs.size1_in(k)) for k, name in enumerate(("x", "u", "p")))
+    jac = ca.densify(ca.jacobian(ca.vertcat(rhs(x, u, p), out(x, u, p)), ca.vertcat(x, u)))
+    return [*spec.casadi_functions, ca.Function("me_jac", [x, u, p], [jac])]
+
+
 def direct_feedthrough(spec: FmuSpec) -> dict[str, list[str]]:
     """Inputs each output depends on directly (within a communication point).
 
@@ -448,7 +461,11 @@ def vars_header(spec: FmuSpec, layout: Layout, guid: str, fmi: int = 2) -> str:
         lines.append("static const int HAMR_REAL_ELEMENTS[] = {" + ", ".join(map(str, counts or [0])) + "};")
         arrays = ", .real_elements = HAMR_REAL_ELEMENTS"
     if spec.model_exchange:
-        arrays += f", .model_exchange = 1, .der_vr = {layout.vr[derivative_name(spec.state_outputs[0])]}"
+        states = [layout.vr[name] for name in spec.state_outputs]
+        lines.append("static const int HAMR_STATE_VR[] = {" + ", ".join(map(str, states)) + "};")
+        lines.append("#define HAMR_ME_JACOBIAN 1")
+        arrays += (f", .model_exchange = 1, .der_vr = {layout.vr[derivative_name(spec.state_outputs[0])]}, "
+                   ".state_vr = HAMR_STATE_VR, .n_real_outputs = HAMR_N_OUTPUTS, .real_output_vr = HAMR_OUTPUT_VR")
     lines += [
         "#define HAMR_MODEL_COMMON \\",
         f"    .model_identifier = {_c_string(spec.name)}, .guid = {_c_string(guid)}, \\",
@@ -562,7 +579,7 @@ def write_sources(spec: FmuSpec, layout: Layout, guid: str, folder: Path, fmi: i
     (folder / "hamr_vars.h").write_text(vars_header(spec, layout, guid, fmi))
     if spec.casadi_functions:
         gen = ca.CodeGenerator(GENERATED_CASADI, {"with_header": True, "casadi_int": "long long int"})
-        for fn in spec.casadi_functions:
+        for fn in generated_functions(spec):
             gen.add(fn)
         cwd = os.getcwd()
         os.chdir(folder)
@@ -588,7 +605,7 @@ def build_fmu(spec: FmuSpec, out_dir: Path, force: bool = False, fmi: int = 2) -
     digest = hashlib.sha256(model_description_xml(spec, layout, "", fmi).replace(key, b""))
     for src in [*spec.c_sources, *CORE_SOURCES, API_SOURCE[fmi]]:
         digest.update(src.read_bytes())
-    for fn in spec.casadi_functions:
+    for fn in generated_functions(spec):
         digest.update(fn.serialize().encode())
     for name, data in sorted(spec.resources.items()):
         digest.update(name.encode() + data)
