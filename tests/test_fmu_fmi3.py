@@ -198,3 +198,14 @@ def test_the_trot_gives_the_same_results_with_fmi3_and_fmi2(built_fmus, built_fm
     m2, m3 = (json.loads((o / "metrics.json").read_text()) for o in (out2, out3))
     assert m3["fmus"]["piezo_drive"]["fmi"] == 3 and m2["fmus"]["piezo_drive"]["fmi"] == 2
     assert m3["metrics"] == m2["metrics"]
+
+
+@pytest.mark.parametrize("name", list(DEFINITIONS))
+def test_fmi3_sources_rebuild_into_an_fmu_that_computes_the_same(built_fmus, built_fmus3, name, tmp_path):
+    """The FMI 3 source FMU: its sources/ compiled as its buildDescription.xml says (nothing
+    from this repository) computes the shipped binary's bits."""
+    from test_fmu_sources import _rebuild
+
+    rebuilt = _rebuild(built_fmus3[name], tmp_path)
+    drive = _drive(read_model_description(str(built_fmus[name])))
+    np.testing.assert_array_equal(_stepped(rebuilt, drive), _stepped(built_fmus3[name], drive))

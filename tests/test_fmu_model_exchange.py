@@ -326,3 +326,19 @@ def test_nonlinear_directional_derivatives_at_rest_are_the_amplifier_s_pole(buil
     assert _partial(md, fmu, fmi, "der(u_drive[1])", "u_act[1]") == 0.0
     assert _partial(md, fmu, fmi, "i_shunt[1]", "u_drive[1]") == pytest.approx(1e6 / p["Rs"], rel=1e-12)
     fmu.freeInstance()
+
+
+@pytest.mark.parametrize("fmi", VERSIONS)
+@pytest.mark.parametrize("name", MODEL_EXCHANGE)
+def test_model_exchange_sources_rebuild_into_an_fmu_that_computes_the_same(built_me, fmi, name, tmp_path):
+    """The Model Exchange source FMU rebuilt from its own sources/ and buildDescription.xml gives
+    the shipped binary's results in fmpy's Model Exchange simulation (a drive step)."""
+    from test_fmu_sources import _rebuild
+
+    path = built_me[fmi][name]
+    rebuilt = _rebuild(path, tmp_path)
+    md = read_model_description(str(path))
+    table = _table(md, [0.0, 1e-5, 1e-5, 1.0], [NEUTRAL, NEUTRAL, 150.0, 150.0])
+    shipped = _simulate(path, table, 2e-4, 4e-6)[1]
+    assert np.ptp(shipped) > 1.0
+    np.testing.assert_array_equal(_simulate(rebuilt, table, 2e-4, 4e-6)[1], shipped)

@@ -39,8 +39,7 @@ def _rebuild(fmu: Path, work: Path) -> Path:
            *(f"-I{sources / d}" for d in file_set.includeDirectories),
            *(str(sources / f) for f in file_set.sourceFiles), "-o", str(library), *(f"-l{n}" for n in libraries)]
     subprocess.run(cmd, check=True, capture_output=True, text=True, cwd=work)
-    shipped = unzipped / "binaries" / "linux64" / f"{config.modelIdentifier}.so"
-    assert shipped.is_file()
+    (shipped,) = (unzipped / "binaries").glob(f"*/{config.modelIdentifier}.so")  # linux64 or x86_64-linux
     shutil.copyfile(library, shipped)
     rebuilt = work / fmu.name
     with zipfile.ZipFile(rebuilt, "w", zipfile.ZIP_DEFLATED) as z:
