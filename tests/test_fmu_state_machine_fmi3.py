@@ -167,7 +167,8 @@ def test_instantiation_with_event_mode_or_a_wrong_token_is_refused(built_fmus3, 
 def test_outputs_and_time_are_never_settable(open_fmu, reach):
     fmu = reach(open_fmu("piezo_lumped"))
     assert fmu.call("setFloat64", [fmu.vr("u_act")], [1.0] * 8) == ERROR
-    assert "Real variable" in fmu.error_log() and "calculated (an output or local)" in fmu.error_log()
+    # the message names the FMI 3 value reference (unique across types, 0 is time), not the core's
+    assert f"Real variable {fmu.vr('u_act')} is calculated (an output or local)" in fmu.error_log()
     fmu = reach(open_fmu("piezo_lumped"))
     assert fmu.call("setFloat64", [fmu.vr("time")], [1.0]) == ERROR
     assert "time is the independent variable" in fmu.error_log()

@@ -114,6 +114,9 @@ static HamrInstance *instantiate(fmi3String instanceName, fmi3String instantiati
     }
     inst->log_env = instanceEnvironment;
     inst->log_function = (void (*)(void))logMessage;
+    inst->vr_offset[0] = FIRST_REAL;
+    inst->vr_offset[1] = FIRST_INTEGER;
+    inst->vr_offset[2] = FIRST_STRING;
     return inst;
 }
 

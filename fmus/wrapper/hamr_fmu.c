@@ -250,9 +250,15 @@ int hamr_begin(HamrInstance *inst, const char *function, unsigned states) {
 
 static const char *const KIND_NAME[] = {"an input", "a fixed parameter", "a tunable parameter", "calculated (an output or local)"};
 
+/* The master's value reference of the core's `vr` of `type` ("Real", "Integer", "String"). */
+static unsigned int shown(const HamrInstance *inst, const char *type, unsigned int vr) {
+    return vr + inst->vr_offset[type[0] == 'R' ? 0 : type[0] == 'I' ? 1 : 2];
+}
+
 static int in_range(HamrInstance *inst, const char *function, const char *type, unsigned int vr, int n) {
     if ((int)vr >= 0 && (int)vr < n) return 1;
-    hamr_fail(inst, "%s: value reference %u is out of range (this FMU has %d %s variables)", function, vr, n, type);
+    hamr_fail(inst, "%s: value reference %u is out of range (this FMU has %d %s variables)", function,
+              shown(inst, type, vr), n, type);
     return 0;
 }
 
@@ -264,8 +270,8 @@ static int settable(HamrInstance *inst, const char *function, const char *type, 
     int ok = kind == HAMR_INPUT || kind == HAMR_TUNABLE_PARAMETER ||
              (kind == HAMR_FIXED_PARAMETER && (inst->state & (HAMR_INSTANTIATED | HAMR_INITIALIZATION_MODE)));
     if (!ok) {
-        hamr_fail(inst, "%s: %s variable %u is %s, which cannot be set in state %s", function, type, vr,
-                  KIND_NAME[kind], state_name(inst->state));
+        hamr_fail(inst, "%s: %s variable %u is %s, which cannot be set in state %s", function, type,
+                  shown(inst, type, vr), KIND_NAME[kind], state_name(inst->state));
         return 0;
     }
     return 1;
@@ -530,7 +536,7 @@ HamrStatus hamr_set_input_derivatives(HamrInstance *inst, const char *function, 
         int slot = input_slot(inst, (int)vr[k]);
         if (slot < 0 || order[k] != 1)
             return hamr_fail(inst, "%s: input derivative of order %d for value reference %u is not supported (only first "
-                             "derivatives of Real inputs)", function, order[k], vr[k]);
+                             "derivatives of Real inputs)", function, order[k], shown(inst, "Real", vr[k]));
     }
     for (size_t k = 0; k < nvr; ++k) {
         int slot = input_slot(inst, (int)vr[k]);
@@ -568,7 +574,8 @@ HamrStatus hamr_do_step(HamrInstance *inst, const char *function, double t, doub
     memset(inst->r_input_der, 0, sizeof(double) * (size_t)m->n_real_inputs);
     memset(inst->r_input_der_set, 0, sizeof(int) * (size_t)m->n_real_inputs);
     for (int k = 0; k < m->n_real; ++k)
-        if (isnan(inst->r[k])) return hamr_fail(inst, "value reference %d became NaN at t = %g s", k, inst->time);
+        if (isnan(inst->r[k]))
+            return hamr_fail(inst, "value reference %u became NaN at t = %g s", shown(inst, "Real", (unsigned int)k), inst->time);
     return HAMR_STATUS_OK;
 }
 
@@ -679,10 +686,12 @@ HamrStatus hamr_get_directional_derivative(HamrInstance *inst, const char *funct
     if (!inst->model_started && hamr_get_real(inst, function, NULL, 0, NULL) != HAMR_STATUS_OK) return HAMR_STATUS_ERROR;
     for (size_t k = 0; k < n_unknowns; ++k)
         if (jacobian_row(m, unknowns[k]) < 0)
-            return hamr_fail(inst, "%s: value reference %u is neither a state derivative nor an output", function, unknowns[k]);
+            return hamr_fail(inst, "%s: value reference %u is neither a state derivative nor an output", function,
+                             shown(inst, "Real", unknowns[k]));
     for (size_t k = 0; k < n_knowns; ++k)
         if (jacobian_column(m, knowns[k]) < 0)
-            return hamr_fail(inst, "%s: value reference %u is neither a state nor an input", function, knowns[k]);
+            return hamr_fail(inst, "%s: value reference %u is neither a state nor an input", function,
+                             shown(inst, "Real", knowns[k]));
     size_t rows = (size_t)(m->n_states + m->n_real_outputs), cols = (size_t)(m->n_states + m->n_real_inputs);
     double *jac = (double *)malloc(rows * cols * sizeof(double));
     if (!jac) return hamr_fail(inst, "%s: out of memory", function);

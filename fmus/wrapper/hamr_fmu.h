@@ -148,6 +148,9 @@ struct HamrInstance {
     void *log_env;               /* FMI 3: the instance environment ... */
     void (*log_function)(void);  /* ... and the logMessage callback */
     int logging_on;
+    /* what the API layer adds to the core's Real, Integer and String value references (FMI 3:
+       unique across types), so that messages name the master's value references */
+    unsigned int vr_offset[3];
     HamrState state;
     int model_started;  /* the initialize hook has run (user data, integrator and outputs exist) */
     int inputs_changed; /* inputs set since the outputs were last computed */
