@@ -149,3 +149,26 @@ def test_slip_and_tracking_fed_in_blocks():
         tracking.add(planned[a:b], true[a:b], None)
     assert slip.result() == pytest.approx(s / (2 * v), rel=2e-3)
     assert tracking.result()["planned_vs_true"]["rms_mm"] == pytest.approx(5.0)
+
+
+def test_slip_averages_four_distinct_feet():
+    """Eq. 23 sums over the four legs and divides by 4: feet that slide backwards at different
+    speeds (a trot, diagonal pairs half a cycle apart) give the mean of their own slips. By hand:
+    foot i slides back at s_i for half of each cycle, s̄_i = s_i / (2 v) = (2, 6, 10, 22) / 80,
+    so s̄ = 10 / 80 = 0.125 (foot 1 alone: 0.025, the worst foot: 0.275)."""
+    v, T = 40.0, 0.1
+    slides = np.array([2.0, 6.0, 10.0, 22.0])
+    t = np.linspace(0, 1.0, 10001)
+    dt = np.diff(t, prepend=0)
+    feet = []
+    for s, shift in zip(slides, (0.0, 0.5, 0.5, 0.0)):  # FL, RL, FR, RR: FL+RR against RL+FR
+        stance = ((t / T + shift) % 1.0) < 0.5
+        feet.append(np.cumsum(np.where(stance, -s, 2 * v + s) * dt) + 3.0 * len(feet))
+    feet = np.stack(feet, axis=1)
+    # achieved 4e-5 (the sampled stance edges)
+    assert m.normalised_slip(t, feet, v * t) == pytest.approx(0.125, rel=2e-4)
+    # and in blocks, as the trials feed it
+    slip = m.Slip()
+    for a, b in _blocks(len(t)):
+        slip.add(t[a:b], feet[a:b], v * t[a:b])
+    assert slip.result() == pytest.approx(0.125, rel=2e-4)
