@@ -33,15 +33,18 @@ def test_committed_plans_replay_open_loop_in_the_mechanics_fmu(built_fmus, name,
 
 def test_the_first_cycles_of_the_10hz_gait_advance_as_planned(built_fmus, tmp_path):
     """Five cycles of the shipped 10 Hz card-stock gait in closed loop: after the two ramp cycles
-    each cycle advances at least 80 % of the plan's 12 mm (measured ~11), and the robot stays
-    straight and upright."""
+    each cycle advances 80-105 % of the plan's 12 mm (measured 10.7-11.1: the compliant contact
+    slips a little more than the plan's rigid one, and nothing makes the robot outwalk its plan), and
+    the robot stays straight and upright."""
     result = run_scenario(_shortened(tmp_path, "gait-10hz-cardstock", 5), tmp_path / "gait")
     assert result.status == "ok", result.failure
     m = result.metrics
     plan = Plan.read(SCENARIO_DIR / "plans" / "gait-10hz-cardstock.plan.json")
     advance = plan.metrics["advance_mm_per_cycle"]
+    print(f"per cycle {m['per_cycle_mm']} mm, plan {advance:.2f} mm")
     assert m["skip_cycles"] == 2 and len(m["per_cycle_mm"]) == 5
     assert min(m["per_cycle_mm"][2:]) >= 0.8 * advance
+    assert max(m["per_cycle_mm"][2:]) <= 1.05 * advance  # a doubled mm conversion or force is not "as planned"
     assert abs(m["yaw_drift_deg"]) < 5.0 and m["upright"]
 
 
