@@ -9,6 +9,8 @@ import pytest
 
 from fmu_harness import FmuHarness
 
+from hamr_cosim.model import load_description
+
 DT = 4e-4
 SWING, LIFT = 0.12, 0.08  # mm tip amplitudes
 
@@ -32,7 +34,10 @@ def _run(built_fmus, f, cycles, legs_of=None):
     circuit = FmuHarness(built_fmus["piezo_lumped"])
     encoder = FmuHarness(built_fmus["encoder"])
     mocap = FmuHarness(built_fmus["mocap"]) if legs_of else None
-    X = np.array([circuit.get("X_swing"), circuit.get("X_lift")] * 4)
+    # the true mechanical current with the paper's gains (the sidecar's), not the FMUs' own
+    gains = load_description().sidecar.encoder
+    X = np.array([gains["swing_gain"].value, gains["lift_gain"].value] * 4)
+    assert gains["swing_gain"].unit == "m/s/A" and gains["lift_gain"].unit == "m/s/A"
     rows = []
     try:
         for k in range(int(round(cycles / f / DT))):
@@ -71,14 +76,17 @@ def _run(built_fmus, f, cycles, legs_of=None):
     return np.array(rows)
 
 
-@pytest.mark.parametrize("frequency", [2.0, 10.0, 30.0])
-def test_mechanical_current_is_recovered(built_fmus, frequency):
+# Achieved: 0.023 %, 0.11 %, 0.34 % of the i_m amplitude (the error grows with the frequency:
+# the sampled charging term). The u/R loss term is 1-3.5 uA (52-172 V over 50 MOhm), up to 2.4 %
+# of the 30 Hz amplitude (161 uA) where it is missing: a tolerance above that would not see it.
+@pytest.mark.parametrize("frequency, tolerance", [(2.0, 1e-3), (10.0, 4e-3), (30.0, 1e-2)])
+def test_mechanical_current_is_recovered(built_fmus, frequency, tolerance):
     rows = _run(built_fmus, frequency, cycles=2)
     steady = rows[len(rows) // 4:]
     true, estimate = steady[:, 1:9], steady[:, 9:17]
     amplitude = np.abs(true).max(axis=0)
     error = np.abs(estimate - true).max(axis=0) / amplitude
-    assert error.max() < 0.03, f"relative i_m error {error.max():.3%} at {frequency} Hz"
+    assert error.max() < tolerance, f"relative i_m error {error.max():.3%} at {frequency} Hz"
 
 
 def test_estimator_removes_the_mocap_latency(model, built_fmus):
