@@ -88,3 +88,57 @@ def test_del_residual_is_eq9_written_out(model, rng):
                 + 0.5 * force(q0, q1, u0) + 0.5 * force(q1, q2, u1))
     r = np.asarray(v.del_residual(q0, q1, q2, u0, u1, lam, gamma, b, h)).ravel()
     np.testing.assert_allclose(r, expected, rtol=1e-12, atol=1e-12 * np.abs(expected).max())
+
+
+def test_del_residual_is_eq9_from_the_lagrangian_and_the_sidecar_s_forces(model, rng):
+    """Eq. 9 built without the integrator's building blocks: D1Ld, D2Ld by differentiating the
+    scalar midpoint Ld(qa, qb) = h L((qa + qb)/2, (qb - qa)/h) of the continuous Lagrangian, and
+    F_d = h F_ext at the midpoint with F_ext written out from the sidecar (flexure and actuator
+    dampers -c qd; the piezo source orientation C0 (Vb - 2u) on each actuator's tip coordinate,
+    C0 = 0.75 / l f31 w (t_pzt + t_core) GF). A factor in the discrete force or in the
+    Lagrangian's slots would be on one side only."""
+    import casadi as ca
+
+    kin, s = model.kinematics, model.description.sidecar
+    names = list(model.description.index)
+    q0, q1, q2 = (rng.normal(size=38) * 0.1 for _ in range(3))
+    q1 = q0 + 0.01 * rng.normal(size=38)
+    q2 = q1 + 0.01 * rng.normal(size=38)
+    u0, u1 = rng.uniform(0, 225, 8), rng.uniform(0, 225, 8)
+    lam, gamma, b, h = rng.normal(size=24) * 1e-3, rng.uniform(0, 5e-3, 4), rng.normal(size=8) * 1e-3, 0.37
+
+    qa, qb = ca.SX.sym("qa", 38), ca.SX.sym("qb", 38)
+    ld = h * model.dynamics.functions["L"](0.5 * (qa + qb), (qb - qa) / h)
+    slots = ca.Function("slots", [qa, qb], [ca.gradient(ld, qa), ca.gradient(ld, qb)])
+    d2 = np.asarray(slots(q0, q1)[1]).ravel()
+    d1 = np.asarray(slots(q1, q2)[0]).ravel()
+
+    a = s.actuator
+    damping = np.zeros(38)
+    for k, name in enumerate(names[6:], start=6):
+        joint = name.split("_", 1)[1]
+        damping[k] = a.damping.value if joint in ("qsact", "qlact") else s.flexure[joint].damping.value
+    vb = a.bias_voltage.value
+
+    def piezo(u):
+        f = np.zeros(38)
+        for k, actuator in enumerate(a.order):
+            leg, dof = actuator.split("_")
+            core = getattr(a, dof).core_thickness.value
+            c0 = (0.75 / a.active_length.value * a.f31_blocked.value * a.width.value
+                  * (a.pzt_thickness.value + core) * a.geometry_factor.value)
+            f[names.index(f"{leg}_q{'s' if dof == 'swing' else 'l'}act")] = a.orientation.value[k] * c0 * (vb - 2 * u[k])
+        return f
+
+    def force(qa_, qb_, u):  # h F_ext at the midpoint: the dampers see the interval's mean velocity
+        return h * (-damping * (qb_ - qa_) / h + piezo(u))
+
+    C = ca.Function("C", [kin.q], [ca.jacobian(kin.constraints, kin.q)])
+    n_t = np.asarray(ca.Function("N", [kin.q], [ca.jacobian(kin.contact_distance, kin.q)])(q2)).T
+    d_t = np.asarray(ca.Function("D", [kin.q], [kin.tangential_jacobian])(q2)).T
+    expected = (d2 + d1 + 0.5 * force(q0, q1, u0) + 0.5 * force(q1, q2, u1)
+                + 0.5 * h * (np.asarray(C(0.5 * (q0 + q1))) + np.asarray(C(0.5 * (q1 + q2)))).T @ lam
+                + h * n_t @ gamma + h * d_t @ b)
+    r = np.asarray(model.variational.del_residual(q0, q1, q2, u0, u1, lam, gamma, b, h)).ravel()
+    # the same sums in another order: rounding (achieved 2e-16 of the largest row)
+    np.testing.assert_allclose(r, expected, rtol=0, atol=2e-15 * np.abs(expected).max())
