@@ -96,6 +96,35 @@ def test_a_held_chassis_stays_put_while_its_legs_move(model, built_fmus):
     np.testing.assert_allclose(legs_step[1:], legs_neutral[1:], atol=1e-6)  # the other legs are on the mount
 
 
+def test_quasi_static_tip_deflection_is_the_sidecar_s_force_over_stiffness(built_fmus):
+    """The magnitude of the piezo drive, by hand from the sidecar: +20 V on the FL swing and lift
+    actuators (chassis held, legs in the air) moves each tip by dF / K_eff against a neutral run,
+    dF = 2 C0 dV with C0 = 0.75 / l f31_blocked w (t_pzt + t_core) GF, and K_eff the actuator
+    spring plus the flexures the tip turns through the hip's lever arm (0.53 mm swing: qs2 and
+    qfb3 turn by 1 / 0.53 rad per mm; 0.58 mm lift: ql2 and qfb1 by 1 / 0.58), k / arm^2 each.
+    Swing 0.0412 mm, lift 0.0343 mm; the FMU is within 0.4 % of these (the lever-arm estimate
+    neglects the small turn of the coupler links)."""
+    volts = 20.0
+    c0 = {dof: 0.75 / 9.2 * 24.0e-3 * 3.5 * (0.135 + core) * 1.0524 for dof, core in (("swing", 0.065), ("lift", 0.10))}
+    k_eff = {"swing": 1.1556 + (0.034 + 0.034) / 0.53**2, "lift": 1.6946 + (0.034 + 0.060) / 0.58**2}
+    # FL's orientation is -1 (sidecar): a higher voltage pushes the tip the positive way
+    expected = np.array([2 * c0[dof] * volts / k_eff[dof] for dof in ("swing", "lift")])
+
+    def mean_tips(du):
+        with FmuHarness(built_fmus["sfb_mechanics"], {"hold_chassis": 1.0, "initial_height_offset": 5.0}) as h:
+            u = np.full(8, 112.5)
+            u[:2] += du
+            h.set_vector("u_act", u)
+            tips = []
+            for k in range(750):  # 0.3 s; the last 0.1 s averaged (the legs' modes ring down slowly)
+                h.step(DT)
+                if k >= 500:
+                    tips.append(h.get_vector("tip_deflection", 8)[:2])
+            return np.mean(tips, axis=0)
+
+    np.testing.assert_allclose(mean_tips(volts) - mean_tips(0.0), expected, rtol=0.015)
+
+
 def test_a_start_deep_in_the_ground_does_not_break_the_newton_iteration(built_fmus, model):
     """0.8 mm of penetration: exp(delta / width) overflowed in the contact's softplus (0.7 mm at
     the 1 um width) and Newton stopped on NaN; it must push the robot out instead."""
