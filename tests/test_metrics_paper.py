@@ -20,6 +20,20 @@ def test_mm_per_cycle_ignores_the_wiggle_within_a_cycle_and_the_ramp_cycles():
     assert np.isnan(m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=20))
 
 
+def test_mean_velocity_leaves_out_exactly_the_ramp_cycles():
+    """Cycles that all advance differently (1, 3, 4, 6, 8, 10 mm), so leaving out one cycle too
+    many or too few changes the answer: by hand, skipping 2 gives (4 + 6 + 8 + 10) / 4 = 7,
+    skipping 1 gives 31 / 5 = 6.2, skipping none 32 / 6."""
+    f, T = 10.0, 0.1
+    t = np.arange(0, 0.6 + 1e-12, 0.0004)
+    edges = np.cumsum([0.0, 1, 3, 4, 6, 8, 10])
+    x = np.interp(t, np.arange(7) * T, edges) + 0.4 * np.sin(2 * np.pi * t / T)
+    assert m.per_cycle_displacement(t, x, f) == pytest.approx([1, 3, 4, 6, 8, 10], abs=1e-9)
+    assert m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=2) == pytest.approx(7.0, abs=1e-9)
+    assert m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=1) == pytest.approx(6.2, abs=1e-9)
+    assert m.mean_velocity_mm_per_cycle(t, x, f, skip_cycles=0) == pytest.approx(32 / 6, abs=1e-9)
+
+
 def test_slip_of_eq_23_is_backward_foot_travel_over_body_travel():
     # Body at v; each foot slides backwards at s during stance (half the cycle) and swings forward
     # the rest: per cycle it travels s T/2 backwards while the body advances v T -> s̄ = s / (2 v).
