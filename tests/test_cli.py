@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 CLI = [str(Path(sys.executable).parent / "hamr-cosim")]
@@ -98,7 +99,11 @@ def test_legtable_does_not_overwrite_the_committed_table_by_default(tmp_path):
     r = subprocess.run([*CLI, "legtable", "--out", str(out)], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     assert (committed.read_bytes(), committed.stat().st_mtime_ns) == before
-    assert out.read_bytes() == before[0]  # the committed table is this model's
+    from hamr_cosim.model.legtable import read_leg_table
+
+    # the committed table is this model's (to the 1e-8 the FMU build checks it to: the table's solver
+    # changed since it was written, in the last digits only)
+    assert np.allclose(read_leg_table(out), read_leg_table(committed), rtol=0, atol=1e-8)
 
 
 def test_build_fmus_takes_the_fmi_version(tmp_path, built_fmus, built_fmus3):

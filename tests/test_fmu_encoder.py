@@ -9,7 +9,6 @@ import pytest
 
 from fmu_harness import FmuHarness
 
-
 DT = 4e-4
 SWING, LIFT = 0.12, 0.08  # mm tip amplitudes
 

@@ -13,7 +13,8 @@ from fmpy.validation import validate_fmu
 from test_fmu_circuits import NEUTRAL, _linear_response
 from test_fmu_sources import DURATION, STEP, _drive
 
-from hamr_cosim.cosim import read_results, run_scenario
+from hamr_cosim.cosim import read_results
+from hamr_cosim.trial import run_scenario
 from hamr_cosim.fmu.build import DEFINITIONS
 from hamr_cosim.paths import SCENARIO_DIR
 

@@ -213,7 +213,8 @@ def test_the_trot_with_the_model_exchange_circuit_follows_the_co_simulation_one(
     step, so its u_drive is the previous sample: `delay = true` feeds the encoder the same from
     the Model Exchange one, whose u_drive is u_sig now (direct feedthrough). i_shunt differs by
     definition: read right after the new drive is set (ME) or at the end of the step (CS)."""
-    from hamr_cosim.cosim import read_results, run_scenario
+    from hamr_cosim.cosim import read_results
+    from hamr_cosim.trial import run_scenario
     from hamr_cosim.paths import SCENARIO_DIR
 
     text = (SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml").read_text().replace("duration_cycles = 15", "duration_cycles = 2")
