@@ -59,6 +59,19 @@ def test_the_heuristic_gait_is_resolved_at_run_time(test_fmus, tmp_path, monkeyp
     assert not (tmp_path / "b").exists()
 
 
+def test_validate_refuses_a_heuristic_amplitude_past_the_actuators_travel_as_run_does(test_fmus, tmp_path):
+    """The gait generator's own check (the actuators' 0.3 mm travel, the sidecar's) at validate time:
+    a sweep or a batch learns it before anything runs, not from the first trial's failure."""
+    bad = write(tmp_path / "b.toml", with_plan(test_fmus, 'source = "heuristic"\noptions = { swing_amplitude_mm = 0.41 }'))
+    for check in (validate_scenario, lambda path: run_scenario(path, tmp_path / "b")):
+        with pytest.raises(ScenarioError, match=r"\[plan.options\].*swing_amplitude_mm = 0.41 mm is outside the "
+                                                r"actuators' travel of 0..0.3 mm"):
+            check(bad)
+    assert not (tmp_path / "b").exists()
+    good = write(tmp_path / "g.toml", with_plan(test_fmus, 'source = "heuristic"\noptions = { swing_amplitude_mm = 0.29 }'))
+    validate_scenario(good)
+
+
 def test_gains_set_the_controller_parameters_and_unknown_ones_are_refused(test_fmus, tmp_path):
     sc = write(tmp_path / "g.toml", toy_loop_toml(test_fmus) + "[gains]\nKp_swing = 0.0\nKd_lift = 0.0\n")
     system = validate_scenario(sc)

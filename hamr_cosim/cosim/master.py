@@ -67,9 +67,13 @@ class RunResult:
 
 
 def validate_scenario(path: str | Path) -> System:
-    """Every check that needs no simulation: schema, files, FMUs, ports, units, loops."""
+    """Every check that needs no simulation: schema, files, FMUs, ports, units, loops, and a
+    heuristic gait's options (the gait is made, not written: the run makes it again)."""
     sc = load_scenario(path)
-    return build_system(sc, plan_file=None)
+    system = build_system(sc, plan_file=None)
+    if sc.spec.plan.source == "heuristic":
+        heuristic_gait(sc)
+    return system
 
 
 def default_run_folder(sc: LoadedScenario) -> Path:
@@ -122,13 +126,7 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
         return _planned(sc, out)
     if plan.source != "heuristic":
         return None
-    from hamr_cosim.gaits.heuristic import heuristic_trot
-
-    try:
-        gait = heuristic_trot(plan.frequency_hz, **plan.options)
-    except (TypeError, ValueError) as err:
-        raise ScenarioError(sc.file, "plan.options", f"heuristic_trot does not accept these options ({err}).",
-                            "use the keyword arguments of hamr_cosim.gaits.heuristic.heuristic_trot.") from None
+    gait = heuristic_gait(sc)
     target = out / "plan.plan.csv"
     try:
         gait.write_csv(target)
@@ -136,6 +134,19 @@ def resolve_plan(sc: LoadedScenario, out: Path) -> Path | None:
         raise ScenarioError(sc.file, "plan", f"the heuristic gait could not be written as a plan ({err}).",
                             "check [plan] frequency_hz and options against heuristic_trot's arguments.") from None
     return target.resolve()
+
+
+def heuristic_gait(sc: LoadedScenario):
+    """The scenario's heuristic trot (`[plan] source = "heuristic"`), its options checked by the gait
+    generator itself (an amplitude past the actuators' travel is refused there)."""
+    from hamr_cosim.gaits.heuristic import heuristic_trot
+
+    plan = sc.spec.plan
+    try:
+        return heuristic_trot(plan.frequency_hz, **plan.options)
+    except (TypeError, ValueError) as err:
+        raise ScenarioError(sc.file, "plan.options", f"heuristic_trot does not accept these options ({err}).",
+                            "use the keyword arguments of hamr_cosim.gaits.heuristic.heuristic_trot.") from None
 
 
 def _planned(sc: LoadedScenario, out: Path) -> Path:
