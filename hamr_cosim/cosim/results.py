@@ -28,8 +28,9 @@ runs, in the folder `<results>.parts/`:
   a tail that the reader skips by its number).
 
 The same row groups go, as each part closes, into `<results>.tmp` by one open ParquetWriter, which
-`close` completes and renames to `<results>`, then removes the parts folder: a finished trial is
-one file.  A killed one leaves the parts folder (and an unreadable `.tmp`); `read_results` of
+`close` completes (the last tail straight into it, with no part of its own: the tail stays
+readable until the rename) and renames to `<results>`, then removes the parts folder: a finished
+trial is one file.  A killed one leaves the parts folder (and an unreadable `.tmp`); `read_results` of
 `<results>` reads the parts and the tail's complete blocks, and `recover` (run by the next
 `run`/`validate` of the folder) merges them into `<results>`.  Memory stays flat in the trial's
 length: a block, and a segment at rotation (read back from the tail through a memory map).
@@ -148,19 +149,24 @@ class ResultsWriter:
             n, self._n = self._n, 0
             self._write(self._rows[:n, 0].copy(), self._rows[:n, 1:])
 
-    def _rotate(self) -> None:
-        """The tail becomes a closed part (and a row group of the final file); a new tail starts."""
+    def _rotate(self, last: bool = False) -> None:
+        """The tail becomes a row group of the final file and, unless it is the `last`, a closed
+        part, and a new tail starts.  The last one needs no part: the tail stays, complete and
+        readable, until the final file has replaced it (`close`)."""
         self._tail.close()
         self._tail_sink.close()
         tail = self._tail_path(self._segment)
         with pa.memory_map(str(tail)) as source:
             table = pa.ipc.open_stream(source).read_all()
-            part = self.parts / f"part-{self._segment:06d}.parquet"
-            tmp = part.with_name(part.name + ".tmp")
-            pq.write_table(table, str(tmp), row_group_size=max(len(table), 1), **PARQUET_OPTIONS)
-            os.replace(tmp, part)
+            if not last:
+                part = self.parts / f"part-{self._segment:06d}.parquet"
+                tmp = part.with_name(part.name + ".tmp")
+                pq.write_table(table, str(tmp), row_group_size=max(len(table), 1), **PARQUET_OPTIONS)
+                os.replace(tmp, part)
             self._final.write_table(table, row_group_size=max(len(table), 1))
             del table
+        if last:
+            return
         self._segment += 1
         self._tail_rows = 0
         self._open_tail()
@@ -176,10 +182,13 @@ class ResultsWriter:
         self.flush()
         self._closed = True
         if self._tail_rows or self.rows_written == 0:
-            self._rotate()
-        self._tail.close()
-        self._tail_sink.close()
+            self._rotate(last=True)  # closes the tail
+        else:
+            self._tail.close()
+            self._tail_sink.close()
         self._final.close()
+        # until this rename the parts folder holds every row (closed parts and a complete tail):
+        # a kill before it leaves them to read_results and recover, after it the finished file
         os.replace(self._final_tmp, self.path)
         shutil.rmtree(self.parts, ignore_errors=True)
 
