@@ -9,8 +9,12 @@ warning; the FMU's own log messages are kept so a failure can quote them.
 
 from __future__ import annotations
 
+import hashlib
 import math
+import os
 import shutil
+import tempfile
+import time as wallclock
 from ctypes import byref, c_double, c_uint32
 from pathlib import Path
 
@@ -18,6 +22,7 @@ import numpy as np
 from fmpy import extract
 
 from hamr_cosim.fmitypes import EXACT_IN_DOUBLE, FLOAT, STRING, fmi_type
+from hamr_cosim.paths import BUILD_DIR
 
 STATUS = ["OK", "WARNING", "DISCARD", "ERROR", "FATAL", "PENDING"]
 
@@ -49,6 +54,66 @@ def _dispatch_fmi2(env, instance_name: bytes, status: int, category: bytes, mess
         sink.add(status, message)
 
 
+# Unpacked FMUs, shared by the trials: build/fmu-cache/<sha256 of the .fmu>/, so a trial does not
+# unzip its FMUs (~5 ms each) and delete them again.  An entry is unpacked into a temporary
+# folder beside it and renamed into place whole, so any number of processes may fill and use the
+# cache at once: a folder under its final name is always complete, and of two that unpack the same
+# FMU the second's rename fails and it uses the first's.  Entries unused for CACHE_DAYS are removed
+# when a new one is made.  One process never loads one entry twice at the same time (the two
+# instances would share the library's globals, dlopen returning the same handle): a second
+# instance of the same FMU, open at once, gets a private copy in the trial's work folder.
+FMU_CACHE = BUILD_DIR / "fmu-cache"
+CACHE_DAYS = 7
+_LOADED: set[Path] = set()  # cache entries an open instance in this process uses
+
+
+def _cache_root() -> Path | None:
+    for root in (FMU_CACHE, Path(tempfile.gettempdir()) / "hamr_fmu_cache"):  # a read-only install: /tmp
+        try:
+            root.mkdir(parents=True, exist_ok=True)
+            if os.access(root, os.W_OK):
+                return root
+        except OSError:
+            pass
+    return None
+
+
+def _prune(root: Path, keep: Path) -> None:
+    old = wallclock.time() - CACHE_DAYS * 86400
+    for entry in root.iterdir():
+        try:
+            if entry != keep and entry.stat().st_mtime < old:
+                shutil.rmtree(entry, ignore_errors=True)
+        except OSError:
+            pass
+
+
+def unpacked(path: Path) -> Path | None:
+    """The cache's folder of the FMU at `path` (unpacked now if it is new), or None without a
+    writable cache."""
+    root = _cache_root()
+    if root is None:
+        return None
+    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:32]
+    entry = root / digest
+    if not entry.is_dir():
+        tmp = Path(tempfile.mkdtemp(prefix=f".{digest}-", dir=root))
+        try:
+            extract(str(path), unzipdir=str(tmp))
+            os.rename(tmp, entry)  # whole, or not at all (an existing entry: another process's, complete)
+        except OSError:
+            if not entry.is_dir():
+                raise
+        finally:
+            shutil.rmtree(tmp, ignore_errors=True)
+        _prune(root, entry)
+    try:
+        os.utime(entry)  # in use: kept by the pruning
+    except OSError:
+        pass
+    return entry
+
+
 class RunningFMU:
     """Base: extraction and the common calls. Subclasses fill the FMI-version specifics."""
 
@@ -56,7 +121,13 @@ class RunningFMU:
         self.path, self.md, self.name = path, md, instance_name
         self.log = _LogSink()
         self.major = int(str(md.fmiVersion).split(".")[0])
-        self.unzipdir = Path(extract(str(path), unzipdir=str(workdir / instance_name)))
+        entry = unpacked(path)
+        self.shared = entry is not None and entry not in _LOADED
+        if self.shared:
+            _LOADED.add(entry)
+            self.unzipdir = entry
+        else:
+            self.unzipdir = Path(extract(str(path), unzipdir=str(workdir / instance_name)))
         self.fmu = None
 
     # parameters: list of (valueReference, type, value) in the FMU's own units; an FMI 3 array's
@@ -146,7 +217,10 @@ class RunningFMU:
             except Exception:  # noqa: BLE001
                 pass
             self.fmu = None
-        shutil.rmtree(self.unzipdir, ignore_errors=True)
+        if self.shared:
+            _LOADED.discard(self.unzipdir)
+        else:
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
 
 
 class _TypedBuffer:

@@ -1,0 +1,67 @@
+"""The cache of unpacked FMUs (cosim/running_fmu.py): keyed by content, filled atomically by any
+number of processes at once, never one library loaded twice at the same time in one process."""
+
+from __future__ import annotations
+
+import multiprocessing
+import shutil
+
+from cosim_testfmus import test_fmus  # noqa: F401 - fixture
+from fmpy import read_model_description
+
+import hamr_cosim.cosim.running_fmu as running_fmu
+from hamr_cosim.cosim.running_fmu import CoSim2, unpacked
+
+
+def _isolated(tmp_path, monkeypatch):
+    monkeypatch.setattr(running_fmu, "FMU_CACHE", tmp_path / "cache")
+    return tmp_path / "cache"
+
+
+def test_an_fmu_is_unpacked_once_per_content(test_fmus, tmp_path, monkeypatch):
+    cache = _isolated(tmp_path, monkeypatch)
+    fmu = tmp_path / "c.fmu"
+    shutil.copy(test_fmus["circuit"], fmu)
+    first = unpacked(fmu)
+    assert (first / "modelDescription.xml").is_file() and first.parent == cache
+    assert unpacked(fmu) == first
+    shutil.copy(test_fmus["controller"], fmu)  # the same path, another FMU: another entry
+    other = unpacked(fmu)
+    assert other != first and (other / "modelDescription.xml").read_bytes() != (first / "modelDescription.xml").read_bytes()
+    assert sorted(p.name for p in cache.iterdir()) == sorted([first.name, other.name])  # no temporary folders left
+
+
+def _unpack(args):
+    cache, fmu = args
+    running_fmu.FMU_CACHE = cache
+    return str(unpacked(fmu))
+
+
+def test_processes_that_unpack_at_once_share_one_complete_entry(test_fmus, tmp_path, monkeypatch):
+    cache = _isolated(tmp_path, monkeypatch)
+    with multiprocessing.get_context("fork").Pool(4) as pool:
+        got = pool.map(_unpack, [(cache, test_fmus["mechanics"])] * 8)
+    assert len(set(got)) == 1
+    entries = list(cache.iterdir())
+    assert [e.name for e in entries] == [got[0].rsplit("/", 1)[1]]
+    files = sorted(p.relative_to(entries[0]).as_posix() for p in entries[0].rglob("*") if p.is_file())
+    assert "modelDescription.xml" in files and any(f.startswith("binaries/") for f in files)
+
+
+def test_two_open_instances_of_one_fmu_do_not_share_its_library(test_fmus, tmp_path, monkeypatch):
+    _isolated(tmp_path, monkeypatch)
+    path = test_fmus["circuit"]
+    md = read_model_description(str(path))
+    work = tmp_path / "work"
+    a = CoSim2(path, md, "a", work)
+    b = CoSim2(path, md, "b", work)
+    try:
+        assert a.shared and not b.shared
+        assert b.unzipdir == work / "b" and a.unzipdir != b.unzipdir
+    finally:
+        a.close()
+        b.close()
+    assert a.unzipdir.is_dir() and not b.unzipdir.exists()  # the cache's entry stays, the private copy goes
+    c = CoSim2(path, md, "c", work)
+    assert c.shared and c.unzipdir == a.unzipdir
+    c.close()
