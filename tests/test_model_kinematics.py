@@ -149,3 +149,19 @@ def test_inverse_leg_map_inverts_the_leg_map_at_the_sheets_transmission(model):
     np.testing.assert_allclose(forward, q, atol=1e-9)
     with pytest.raises(ConfigurationError, match="workspace"):
         statics.configuration_from_legs(np.full(4, 40.0), np.zeros(4))  # 40 mm: further than a leg reaches
+
+
+def test_inverse_leg_map_of_many_frames_is_the_frame_by_frame_continuation(model, rng):
+    """`configurations_from_legs` (one call, each frame from the one before) gives the q of
+    `configuration_from_legs` frame by frame, and marks the frame no configuration reaches."""
+    statics = model.statics
+    phase = np.linspace(0, 2 * np.pi, 12)[:, None] + np.arange(4) * np.pi / 2
+    leg_x, leg_z = 0.3 * np.sin(phase), 0.2 * np.cos(phase)
+    poses = np.concatenate([rng.uniform(-5, 5, (12, 3)), rng.uniform(-0.3, 0.3, (12, 3))], axis=1)
+    leg_x[11] = 40.0  # further than a leg reaches
+    Q, solved = statics.configurations_from_legs(leg_x, leg_z, poses)
+    assert solved.tolist() == [True] * 11 + [False]
+    guess = None
+    for i in range(11):
+        guess = statics.configuration_from_legs(leg_x[i], leg_z[i], poses[i], guess=guess)
+        np.testing.assert_allclose(Q[i], guess, atol=1e-11)

@@ -128,6 +128,40 @@ class Statics:
                 "workspace, or too far from the guess")
         return q
 
+    @cached_property
+    def _from_legs_chain(self) -> ca.Function:
+        """One frame of a continuation: the inverse leg map's solve started from the last frame's."""
+        solver, idx = self._from_legs_solver
+        x = ca.MX.sym("x", len(idx))
+        p = ca.MX.sym("p", self.n_q + 8)
+        return ca.Function("from_legs_step", [x, p], [solver(x, p)])
+
+    def _chain_of(self, n: int) -> ca.Function:
+        """The continuation over n frames (made once per n: making one costs more than a call)."""
+        chains = self.__dict__.setdefault("_chains", {})
+        if n not in chains:
+            chains[n] = self._from_legs_chain.mapaccum(n)
+        return chains[n]
+
+    def configurations_from_legs(self, leg_x, leg_z, chassis_poses, guess=None) -> tuple[np.ndarray, np.ndarray]:
+        """The inverse leg map of many frames at once (leg_x, leg_z (n, 4), chassis_poses (n, 6)):
+        (Q (n, 38), closed (n,) bool).  One Newton solve per frame in one call (in C), each started
+        from the frame before (the first from `guess`, default q = 0; frame by frame in Python cost
+        3x more); a frame it did not solve (residual > 1e-10) is marked not closed, for the caller
+        to solve again or skip."""
+        _, idx = self._from_legs_solver
+        poses = np.atleast_2d(np.asarray(chassis_poses, float))
+        n = len(poses)
+        P = np.tile(np.zeros(self.n_q) if guess is None else np.asarray(guess, float), (n, 1))
+        P[:, :6] = poses
+        targets = np.concatenate([np.asarray(leg_x, float).reshape(n, -1), np.asarray(leg_z, float).reshape(n, -1)], axis=1)
+        Q = P.copy()
+        Q[:, idx] = np.asarray(self._chain_of(n)(P[0, idx], np.concatenate([P, targets], axis=1).T)).T
+        legs = np.asarray(self.kin.functions["leg_position"].map(n)(Q.T)).reshape(3, n, -1)  # (3, n, legs)
+        residual = np.maximum(np.abs(np.asarray(self._c.map(n)(Q.T))).max(axis=0),
+                              np.abs(np.concatenate([legs[0], legs[2]], axis=1) - targets).max(axis=1))
+        return Q, np.isfinite(residual) & (residual <= 1e-10)
+
     def touchdown_configuration(self) -> np.ndarray:
         """Zero joint configuration with the chassis lowered until the feet touch the ground."""
         q = np.zeros(self.n_q)

@@ -335,7 +335,7 @@ class TrialRecorder:
         defl = self._scaled(block, self.deflection_cols, 1e-3) if self.deflection_cols is not None else None
         if defl is None and self.legs_from_positions:
             lx, lz = self._scaled(block, self.leg_cols[0], 1e-3), self._scaled(block, self.leg_cols[1], 1e-3)
-            Q = np.stack([kin.configuration_from_legs(lx[i], lz[i], pose[i]) for i in range(n)])
+            Q = kin.configurations_from_legs(lx, lz, pose)
         else:
             Q = kin.configurations(defl, pose)
         R, P = kin.poses(Q)
@@ -370,7 +370,6 @@ class TrialRecorder:
     def _send_contacts(self, index, block, feet) -> None:
         if self.fn_cols is None:
             return
-        n = len(block)
         fn = self._scaled(block, self.fn_cols, 1e-3)  # mN
         fx = self._scaled(block, self.fx_cols, 1e-3) if self.fx_cols is not None else np.zeros_like(fn)
         fy = self._scaled(block, self.fy_cols, 1e-3) if self.fy_cols is not None else np.zeros_like(fn)
@@ -388,19 +387,16 @@ class TrialRecorder:
         if mu is None:
             return
         # friction cone hint: the cone mu * fn around the normal, drawn at the normal arrow's tip
+        # (each contact: a ring of 17 points and 4 spokes from the foot to it; built for all the
+        # block's contacts at once, in frame then leg order)
         ang = np.linspace(0, 2 * np.pi, 17)
-        strips, strip_counts = [], []
-        for i in range(n):
-            count = 0
-            for leg in np.flatnonzero(touching[i]):
-                o, h = feet[i, leg], fn[i, leg] * s
-                r = mu * h
-                ring = np.stack([o[0] + r * np.cos(ang), o[1] + r * np.sin(ang), np.full_like(ang, o[2] + h)], -1)
-                strips.append(ring)
-                for a in (0, 4, 8, 12):
-                    strips.append(np.array([o, ring[a]]))
-                count += 5
-            strip_counts.append(count)
+        o, h = origins, fn[touching] * s  # (m, 3), (m,)
+        r = mu * h
+        rings = np.stack([o[:, None, 0] + r[:, None] * np.cos(ang), o[:, None, 1] + r[:, None] * np.sin(ang),
+                          np.broadcast_to((o[:, 2] + h)[:, None], (len(o), len(ang)))], -1)  # (m, 17, 3)
+        spokes = np.stack([np.broadcast_to(o[:, None, :], (len(o), 4, 3)), rings[:, (0, 4, 8, 12)]], axis=2)  # (m, 4, 2, 3)
+        strips = [strip for ring, four in zip(rings, spokes) for strip in (ring, *four)]
+        strip_counts = (5 * lengths).tolist()
         if strips:
             self.rec.send_columns("world/contact/friction_cones", indexes=index, columns=rr.LineStrips3D.columns(
                 strips=strips, colors=np.tile(CONE_COLOUR, (len(strips), 1)), radii=np.full(len(strips), 0.05)).partition(strip_counts))

@@ -148,6 +148,18 @@ class RobotKinematics:
         self._guess = q
         return q
 
+    def configurations_from_legs(self, leg_x: np.ndarray, leg_z: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """`configuration_from_legs` of many frames ((n, 4), (n, 4), (n, 6)) at once: one mapped
+        Newton solve (in C) from the last solved pose (3x cheaper than frame by frame); frames it
+        does not solve are solved one by one."""
+        guess = np.zeros(self.n_q) if self._guess is None else self._guess
+        Q, solved = self.model.statics.configurations_from_legs(leg_x, leg_z, poses, guess=guess)
+        for i in np.flatnonzero(~solved):
+            Q[i] = self.configuration_from_legs(leg_x[i], leg_z[i], poses[i])
+        if len(Q) and solved[-1]:
+            self._guess = Q[-1].copy()
+        return Q
+
     def configuration(self, deflections: np.ndarray | None, pose: np.ndarray) -> np.ndarray:
         """Loop-closed q for one frame (deflections mm in actuator order; pose x,y,z,roll,pitch,yaw)."""
         from hamr_cosim.model.configuration import ConfigurationError
