@@ -299,3 +299,38 @@ def test_a_broken_3d_scene_never_loses_the_trial(trial, tmp_path):
     assert any(n.startswith("3-D scene disabled") for n in notes)
     assert len(rrd["/chassis/height"].scalars()[0]) == N_ROWS
     assert not any(e.startswith("/world/robot") for e in rrd)
+
+
+def test_the_recorders_own_columns_are_those_of_rerun_s_public_api():
+    """The recorder builds the Arrow arrays of its most frequent calls itself (viz/recorder.py
+    `_Columns`): they must be what `rr.Scalars.columns` and `rr.Transform3D.columns` build."""
+    import rerun as rr
+    from rerun._send_columns import build_column_args
+
+    from hamr_cosim.viz.recorder import _Columns
+
+    class Stream:
+        def to_native(self):
+            return None
+
+    sent = []
+    out = _Columns(Stream())
+    assert out._send is not None, "this Rerun lacks the native call: the recorder falls back to the public API"
+    out._send = lambda entity, timelines, components, recording: sent.append((timelines, components))
+    rng = np.random.default_rng(3)
+    t = np.arange(7) * H
+    one, three = rng.normal(size=7), rng.normal(size=(7, 3))
+    translation, quaternion = rng.normal(size=(7, 3)), rng.normal(size=(7, 4))
+    out.at(t)
+    out.scalars("a", one)
+    out.scalars("b", three)
+    out.transforms("c", translation, quaternion)
+    index = [rr.TimeColumn("sim_time", duration=t)]
+    expected = [build_column_args(index, rr.Scalars.columns(scalars=one)),
+                build_column_args(index, rr.Scalars.columns(scalars=three)),
+                build_column_args(index, rr.Transform3D.columns(translation=translation, quaternion=quaternion))]
+    for (timelines, components), (want_timelines, want_components) in zip(sent, expected, strict=True):
+        assert timelines["sim_time"].equals(want_timelines["sim_time"])
+        assert [str(d) for d in components] == [str(d) for d in want_components]
+        for got, want in zip(components.values(), want_components.values()):
+            assert got.type == want.type and got.equals(want), (got.type, want.type)

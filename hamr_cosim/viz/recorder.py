@@ -22,11 +22,68 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 # a sink that stops taking data (a full disk, a viewer gone) must not hang the trial: Rerun's own
 # default is to wait 1e38 s; past this the flush raises and the master stops the recording
 FLUSH_TIMEOUT_S = 30.0
+
+
+class _Columns:
+    """`send_columns` of the recorder's most frequent entities (every signal's scalars and every
+    link's transform: ~110 calls per block) with their Arrow arrays built here, straight for
+    Rerun's native call: the public API's per-call validation and conversion (`rr.Scalars.columns`,
+    `rr.Transform3D.columns`, `send_columns`) were ~60 % of the recording's CPU time.  The arrays
+    are those the public API builds (tests/test_viz_recording.py compares them); where this Rerun
+    has not the calls relied on, the public API is used."""
+
+    def __init__(self, rec):
+        self.rec = rec
+        try:
+            from rerun import _send_columns
+
+            self._send = _send_columns.bindings.send_arrow_chunk
+            self._native = rec.to_native()
+            self._scalars = rr.Scalars.descriptor_scalars()
+            self._translation = rr.Transform3D.descriptor_translation()
+            self._quaternion = rr.Transform3D.descriptor_quaternion()
+        except AttributeError:
+            self._send = None
+        self._times = None
+
+    def at(self, t: np.ndarray) -> None:
+        """The block's times (sim_time, seconds) for the calls that follow."""
+        self._index = [rr.TimeColumn("sim_time", duration=t)]
+        self._times = self._index[0].as_arrow_array()
+        self._unit = pa.array(np.arange(len(t) + 1, dtype=np.int32))  # one value per row
+
+    def scalars(self, entity: str, values: np.ndarray) -> None:
+        """values (n,) or (n, k): one series, or k."""
+        if self._send is None:
+            self.rec.send_columns(entity, indexes=self._index, columns=rr.Scalars.columns(scalars=values))
+            return
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        k = 1 if values.ndim == 1 else values.shape[1]
+        offsets = self._unit if k == 1 else pa.array(np.arange(0, k * len(values) + 1, k, dtype=np.int32))
+        self._send(entity, timelines={"sim_time": self._times},
+                   components={self._scalars: pa.ListArray.from_arrays(offsets, pa.array(values.ravel()))},
+                   recording=self._native)
+
+    def transforms(self, entity: str, translation: np.ndarray, quaternion: np.ndarray) -> None:
+        """translation (n, 3), quaternion (n, 4) xyzw."""
+        if self._send is None:
+            self.rec.send_columns(entity, indexes=self._index,
+                                  columns=rr.Transform3D.columns(translation=translation, quaternion=quaternion))
+            return
+        self._send(entity, timelines={"sim_time": self._times},
+                   components={self._translation: self._fixed(translation, 3), self._quaternion: self._fixed(quaternion, 4)},
+                   recording=self._native)
+
+    def _fixed(self, values: np.ndarray, size: int) -> pa.Array:
+        flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).ravel())
+        return pa.ListArray.from_arrays(self._unit, pa.FixedSizeListArray.from_arrays(
+            flat, type=pa.list_(pa.field("item", pa.float32(), nullable=False), size)))
 
 from hamr_cosim.cosim.observer import TrialEnd, TrialStart
 from hamr_cosim.model.description import DEFAULT_SIDECAR
@@ -209,6 +266,7 @@ class TrialRecorder:
         self.path, self.name, self.columns = Path(path), name, list(columns)
         self.options = opts = options or VizOptions()
         self.rec, self.live_error = open_stream(self.path, name, live)
+        self.out = _Columns(self.rec)
         self.ctx = ctx = context if context is not None else TrialContext.for_scenario(None, sidecar=opts.sidecar)
         self.index = index = ColumnIndex.build(self.columns, ctx.units)
         self.raw = raw_groups(self.columns)
@@ -340,9 +398,9 @@ class TrialRecorder:
             Q = kin.configurations(defl, pose)
         R, P = kin.poses(Q)
         quat = quaternions_xyzw(R)
+        self.out.at(ts)
         for k, link in enumerate(kin.links):
-            rec.send_columns(f"world/robot/{link}", indexes=index,
-                             columns=rr.Transform3D.columns(translation=P[:, k], quaternion=quat[:, k]))
+            self.out.transforms(f"world/robot/{link}", P[:, k], quat[:, k])
         self.pose_frames += n
         # feet: from the model (consistent with the drawing) when the legs are animated, else the FMU's
         have_fmu_feet = all(c is not None for c in self.foot_cols)
@@ -356,8 +414,7 @@ class TrialRecorder:
             Rg, Pg = kin.poses(self.plan.at(ts))
             qg = quaternions_xyzw(Rg)
             for k, link in enumerate(kin.links):
-                rec.send_columns(f"world/plan/{link}", indexes=index,
-                                 columns=rr.Transform3D.columns(translation=Pg[:, k], quaternion=qg[:, k]))
+                self.out.transforms(f"world/plan/{link}", Pg[:, k], qg[:, k])
         elif self.des_cols[0] is not None and self.des_cols[1] is not None:
             dx, dz = self._scaled(block, self.des_cols[0], 1e-3), self._scaled(block, self.des_cols[1], 1e-3)
             local = kin.neutral_feet.T[None, :, :] + np.stack([dx, np.zeros_like(dx), dz], axis=-1)  # (n, 4, 3)
@@ -411,15 +468,15 @@ class TrialRecorder:
         if self.t_first is None:
             self.t_first = float(t[0])
         self.t_last = float(t[-1])
-        index = [rr.TimeColumn("sim_time", duration=t)]
         rec = self.rec
+        self.out.at(t)
         for entity, cols in self.raw.items():
             block = values[:, cols]
             # a 2-D block is one batch of len(cols) scalars per row: one series per element
-            rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=block if len(cols) > 1 else block[:, 0]))
+            self.out.scalars(entity, block if len(cols) > 1 else block[:, 0])
         for g in self.groups:
             v = g.values(values)
-            rec.send_columns(g.entity, indexes=index, columns=rr.Scalars.columns(scalars=v if v.shape[1] > 1 else v[:, 0]))
+            self.out.scalars(g.entity, v if v.shape[1] > 1 else v[:, 0])
         if self.kin is not None:
             try:
                 self._send_scene(t, values)

@@ -194,7 +194,10 @@ class RobotKinematics:
     def poses(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, 38) -> rotations (n, links, 3, 3) and positions (n, links, 3)."""
         n = len(Q)
-        flat = np.asarray(self._fk.map(n)(Q.T)).reshape(12, n, len(self.links))
+        maps = self.__dict__.setdefault("_fk_maps", {})  # made once per n: making one costs more than a call
+        if n not in maps:
+            maps[n] = self._fk.map(n)
+        flat = np.asarray(maps[n](Q.T)).reshape(12, n, len(self.links))
         flat = np.moveaxis(flat, 0, -1)  # (n, links, 12)
         R = flat[..., :9].reshape(n, len(self.links), 3, 3).swapaxes(-1, -2)
         return R, flat[..., 9:]
