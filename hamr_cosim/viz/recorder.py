@@ -452,11 +452,18 @@ class TrialRecorder:
         rings = np.stack([o[:, None, 0] + r[:, None] * np.cos(ang), o[:, None, 1] + r[:, None] * np.sin(ang),
                           np.broadcast_to((o[:, 2] + h)[:, None], (len(o), len(ang)))], -1)  # (m, 17, 3)
         spokes = np.stack([np.broadcast_to(o[:, None, :], (len(o), 4, 3)), rings[:, (0, 4, 8, 12)]], axis=2)  # (m, 4, 2, 3)
-        strips = [strip for ring, four in zip(rings, spokes) for strip in (ring, *four)]
-        strip_counts = (5 * lengths).tolist()
-        if strips:
+        m = len(o)
+        if m:
+            # the strips as the Arrow array Rerun would build from a list of them, built at once
+            # (Rerun converts a list strip by strip: half the recording's time in the cones)
+            points = np.concatenate([rings, spokes.reshape(m, 8, 3)], axis=1).astype(np.float32)  # (m, 25, 3)
+            starts = (25 * np.arange(m, dtype=np.int32)[:, None] + np.array([0, 17, 19, 21, 23], dtype=np.int32)).ravel()
+            strip_type = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+            strips = pa.ListArray.from_arrays(
+                pa.array(np.append(starts, np.int32(25 * m))),
+                pa.FixedSizeListArray.from_arrays(pa.array(points.ravel()), type=strip_type.value_type), type=strip_type)
             self.rec.send_columns("world/contact/friction_cones", indexes=index, columns=rr.LineStrips3D.columns(
-                strips=strips, colors=np.tile(CONE_COLOUR, (len(strips), 1)), radii=np.full(len(strips), 0.05)).partition(strip_counts))
+                strips=strips, colors=np.tile(CONE_COLOUR, (5 * m, 1)), radii=np.full(5 * m, 0.05)).partition((5 * lengths).tolist()))
 
     # -- the master's interface -------------------------------------------------------------
     def send(self, t: np.ndarray, values: np.ndarray) -> None:
