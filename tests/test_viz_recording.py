@@ -175,6 +175,21 @@ def test_contact_arrows_and_friction_cones_per_touching_foot(trial):
         assert all(c == 0xDC2828FF for c in colours[k])  # |ft| > mu fn: drawn as sliding (red)
     _, strips = rrd["/world/contact/friction_cones"].timed("LineStrips3D:strips")
     assert [len(s) for s in strips] == [5 * int((truth["fn"][r] > 0).sum()) for r in rows]
+    # each contact's cone: a ring of 17 points at the normal arrow's tip, radius mu fn, and 4
+    # spokes from the foot to it
+    _, origins = rrd["/world/contact/forces"].timed("Arrows3D:origins")
+    mu = 0.5  # the fixture's TrialContext.mu
+    for k in range(len(rows)):
+        for c, (origin, vector) in enumerate(zip(origins[k], vectors[k])):
+            ring, *spokes = [np.asarray(p, float) for p in strips[k][5 * c:5 * c + 5]]
+            assert ring.shape == (17, 3) and all(s.shape == (2, 3) for s in spokes)
+            np.testing.assert_allclose(ring[:, 2], origin[2] + vector[2], rtol=1e-6)
+            radius = np.hypot(ring[:, 0] - origin[0], ring[:, 1] - origin[1])
+            np.testing.assert_allclose(radius, radius[0], rtol=1e-5)
+            if mu is not None:
+                np.testing.assert_allclose(radius[0], mu * vector[2], rtol=1e-5)
+            for s, a in zip(spokes, (0, 4, 8, 12)):
+                np.testing.assert_allclose(s, [origin, ring[a]], rtol=1e-6, atol=1e-6)
 
 
 def test_planned_feet_ghost_without_a_plan_file(trial):
