@@ -65,3 +65,20 @@ def test_two_open_instances_of_one_fmu_do_not_share_its_library(test_fmus, tmp_p
     c = CoSim2(path, md, "c", work)
     assert c.shared and c.unzipdir == a.unzipdir
     c.close()
+
+
+def test_the_cache_keeps_the_recently_used_entries_only(test_fmus, tmp_path, monkeypatch):
+    import os
+    import time
+
+    cache = _isolated(tmp_path, monkeypatch)
+    monkeypatch.setattr(running_fmu, "CACHE_ENTRIES", 2)
+    now = time.time()
+    for i, age_h in enumerate((0.5, 2, 3, 24 * 8)):  # hours since last use
+        entry = cache / f"old{i}"
+        entry.mkdir(parents=True)
+        os.utime(entry, (now - age_h * 3600, now - age_h * 3600))
+    fresh = unpacked(test_fmus["circuit"])
+    # kept: the new one and the one used half an hour ago (within the hour, whatever the count);
+    # gone: beyond the 2 most recent and unused for over an hour, and the one unused for 8 days
+    assert sorted(p.name for p in cache.iterdir()) == sorted([fresh.name, "old0"])

@@ -58,12 +58,15 @@ def _dispatch_fmi2(env, instance_name: bytes, status: int, category: bytes, mess
 # unzip its FMUs (~5 ms each) and delete them again.  An entry is unpacked into a temporary
 # folder beside it and renamed into place whole, so any number of processes may fill and use the
 # cache at once: a folder under its final name is always complete, and of two that unpack the same
-# FMU the second's rename fails and it uses the first's.  Entries unused for CACHE_DAYS are removed
-# when a new one is made.  One process never loads one entry twice at the same time (the two
+# FMU the second's rename fails and it uses the first's.  When a new entry is made, those unused for
+# CACHE_DAYS are removed, and the least recently used beyond CACHE_ENTRIES (every rebuilt FMU is a
+# new entry: the tests build theirs per session), but none used in the last hour (a process may be
+# about to load it; one loaded keeps its mapping).  One process never loads one entry twice at the same time (the two
 # instances would share the library's globals, dlopen returning the same handle): a second
 # instance of the same FMU, open at once, gets a private copy in the trial's work folder.
 FMU_CACHE = BUILD_DIR / "fmu-cache"
 CACHE_DAYS = 7
+CACHE_ENTRIES = 64
 _LOADED: set[Path] = set()  # cache entries an open instance in this process uses
 
 
@@ -79,13 +82,18 @@ def _cache_root() -> Path | None:
 
 
 def _prune(root: Path, keep: Path) -> None:
-    old = wallclock.time() - CACHE_DAYS * 86400
+    now = wallclock.time()
+    used = []
     for entry in root.iterdir():
         try:
-            if entry != keep and entry.stat().st_mtime < old:
-                shutil.rmtree(entry, ignore_errors=True)
-        except OSError:
+            used.append((entry.stat().st_mtime, entry))
+        except OSError:  # removed meanwhile by another process
             pass
+    used.sort(reverse=True)  # the most recently used first
+    for rank, (mtime, entry) in enumerate(used):
+        stale = mtime < now - CACHE_DAYS * 86400 or (rank >= CACHE_ENTRIES and mtime < now - 3600)
+        if entry != keep and stale:
+            shutil.rmtree(entry, ignore_errors=True)
 
 
 def unpacked(path: Path) -> Path | None:
