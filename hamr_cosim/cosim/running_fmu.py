@@ -58,12 +58,13 @@ def _dispatch_fmi2(env, instance_name: bytes, status: int, category: bytes, mess
 # unzip its FMUs (~5 ms each) and delete them again.  An entry is unpacked into a temporary
 # folder beside it and renamed into place whole, so any number of processes may fill and use the
 # cache at once: a folder under its final name is always complete, and of two that unpack the same
-# FMU the second's rename fails and it uses the first's.  When a new entry is made, those unused for
-# CACHE_DAYS are removed, and the least recently used beyond CACHE_ENTRIES (every rebuilt FMU is a
-# new entry: the tests build theirs per session), but none used in the last hour (a process may be
-# about to load it; one loaded keeps its mapping).  One process never loads one entry twice at the same time (the two
-# instances would share the library's globals, dlopen returning the same handle): a second
-# instance of the same FMU, open at once, gets a private copy in the trial's work folder.
+# FMU the second's rename fails and it uses the first's.  When a new entry is made, those unused
+# for CACHE_DAYS are removed, and the least recently used beyond CACHE_ENTRIES (every rebuilt FMU
+# is a new entry: the tests build theirs per session), but none used in the last hour (a process
+# may be about to load it; one loaded keeps its mapping).  One process never loads one entry twice
+# at the same time (the two instances would share the library's globals, dlopen returning the
+# same handle): a second instance of the same FMU, open at once, gets a private copy in the
+# trial's work folder.
 FMU_CACHE = BUILD_DIR / "fmu-cache"
 CACHE_DAYS = 7
 CACHE_ENTRIES = 64
