@@ -274,7 +274,7 @@ static int solve_step(ImplicitModel *m, double h) {
        from one to the next: one evaluation and factorisation serves ~1.7 steps of the walking
        trot), refreshed when the residual stops falling fast; Anderson-mixed updates; and a
        backtracking line search on |r|_inf where the mixed step does not descend.  (A Jacobian
-       refreshed at every step, as before the mixing, cost 2.5x the Jacobians for 14 % fewer
+       refreshed at every step, as before the mixing, cost 2.4x the Jacobians for 15 % fewer
        iterations.) */
     int fresh = 0;
     aa_forget(m); /* the differences of the last step belong to another residual */
