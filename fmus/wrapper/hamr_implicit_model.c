@@ -276,7 +276,7 @@ static int solve_step(ImplicitModel *m, double h) {
        backtracking line search on |r|_inf where the mixed step does not descend.  (A Jacobian
        refreshed at every step, as before the mixing, cost 2.4x the Jacobians for 15 % fewer
        iterations; kept across steps without the mixing, it tipped the robot over in the 30 Hz
-       sandpaper replay, Newton reaching roots the trajectory could not continue from.) */
+       sandpaper replay: roll 71 degrees after 3 cycles, against 3-4 with the others.) */
     int fresh = 0;
     aa_forget(m); /* the differences of the last step belong to another residual */
     for (int it = 0; it < MAX_ITER && !(norm < HAMR_NEWTON_TOL); ++it) {
