@@ -22,11 +22,68 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 # a sink that stops taking data (a full disk, a viewer gone) must not hang the trial: Rerun's own
 # default is to wait 1e38 s; past this the flush raises and the master stops the recording
 FLUSH_TIMEOUT_S = 30.0
+
+
+class _Columns:
+    """`send_columns` of the recorder's most frequent entities (every signal's scalars and every
+    link's transform: ~110 calls per block) with their Arrow arrays built here, straight for
+    Rerun's native call: the public API's per-call validation and conversion (`rr.Scalars.columns`,
+    `rr.Transform3D.columns`, `send_columns`) were ~60 % of the recording's CPU time.  The arrays
+    are those the public API builds (tests/test_viz_recording.py compares them); where this Rerun
+    has not the calls relied on, the public API is used."""
+
+    def __init__(self, rec):
+        self.rec = rec
+        try:
+            from rerun import _send_columns
+
+            self._send = _send_columns.bindings.send_arrow_chunk
+            self._native = rec.to_native()
+            self._scalars = rr.Scalars.descriptor_scalars()
+            self._translation = rr.Transform3D.descriptor_translation()
+            self._quaternion = rr.Transform3D.descriptor_quaternion()
+        except AttributeError:
+            self._send = None
+        self._times = None
+
+    def at(self, t: np.ndarray) -> None:
+        """The block's times (sim_time, seconds) for the calls that follow."""
+        self._index = [rr.TimeColumn("sim_time", duration=t)]
+        self._times = self._index[0].as_arrow_array()
+        self._unit = pa.array(np.arange(len(t) + 1, dtype=np.int32))  # one value per row
+
+    def scalars(self, entity: str, values: np.ndarray) -> None:
+        """values (n,) or (n, k): one series, or k."""
+        if self._send is None:
+            self.rec.send_columns(entity, indexes=self._index, columns=rr.Scalars.columns(scalars=values))
+            return
+        values = np.ascontiguousarray(values, dtype=np.float64)
+        k = 1 if values.ndim == 1 else values.shape[1]
+        offsets = self._unit if k == 1 else pa.array(np.arange(0, k * len(values) + 1, k, dtype=np.int32))
+        self._send(entity, timelines={"sim_time": self._times},
+                   components={self._scalars: pa.ListArray.from_arrays(offsets, pa.array(values.ravel()))},
+                   recording=self._native)
+
+    def transforms(self, entity: str, translation: np.ndarray, quaternion: np.ndarray) -> None:
+        """translation (n, 3), quaternion (n, 4) xyzw."""
+        if self._send is None:
+            self.rec.send_columns(entity, indexes=self._index,
+                                  columns=rr.Transform3D.columns(translation=translation, quaternion=quaternion))
+            return
+        self._send(entity, timelines={"sim_time": self._times},
+                   components={self._translation: self._fixed(translation, 3), self._quaternion: self._fixed(quaternion, 4)},
+                   recording=self._native)
+
+    def _fixed(self, values: np.ndarray, size: int) -> pa.Array:
+        flat = pa.array(np.ascontiguousarray(values, dtype=np.float32).ravel())
+        return pa.ListArray.from_arrays(self._unit, pa.FixedSizeListArray.from_arrays(
+            flat, type=pa.list_(pa.field("item", pa.float32(), nullable=False), size)))
 
 from hamr_cosim.cosim.observer import TrialEnd, TrialStart
 from hamr_cosim.model.description import DEFAULT_SIDECAR
@@ -207,6 +264,7 @@ class TrialRecorder:
         self.path, self.name, self.columns = Path(path), name, list(columns)
         self.options = opts = options or VizOptions()
         self.rec, self.live_error = open_stream(self.path, name, live)
+        self.out = _Columns(self.rec)
         self.ctx = ctx = context if context is not None else TrialContext.for_scenario(None, sidecar=opts.sidecar)
         self.index = index = ColumnIndex.build(self.columns, ctx.units)
         self.raw = raw_groups(self.columns)
@@ -333,14 +391,14 @@ class TrialRecorder:
         defl = self._scaled(block, self.deflection_cols, 1e-3) if self.deflection_cols is not None else None
         if defl is None and self.legs_from_positions:
             lx, lz = self._scaled(block, self.leg_cols[0], 1e-3), self._scaled(block, self.leg_cols[1], 1e-3)
-            Q = np.stack([kin.configuration_from_legs(lx[i], lz[i], pose[i]) for i in range(n)])
+            Q = kin.configurations_from_legs(lx, lz, pose)
         else:
             Q = kin.configurations(defl, pose)
         R, P = kin.poses(Q)
         quat = quaternions_xyzw(R)
+        self.out.at(ts)
         for k, link in enumerate(kin.links):
-            rec.send_columns(f"world/robot/{link}", indexes=index,
-                             columns=rr.Transform3D.columns(translation=P[:, k], quaternion=quat[:, k]))
+            self.out.transforms(f"world/robot/{link}", P[:, k], quat[:, k])
         self.pose_frames += n
         # feet: from the model (consistent with the drawing) when the legs are animated, else the FMU's
         have_fmu_feet = all(c is not None for c in self.foot_cols)
@@ -354,8 +412,7 @@ class TrialRecorder:
             Rg, Pg = kin.poses(self.plan.at(ts))
             qg = quaternions_xyzw(Rg)
             for k, link in enumerate(kin.links):
-                rec.send_columns(f"world/plan/{link}", indexes=index,
-                                 columns=rr.Transform3D.columns(translation=Pg[:, k], quaternion=qg[:, k]))
+                self.out.transforms(f"world/plan/{link}", Pg[:, k], qg[:, k])
         elif self.des_cols[0] is not None and self.des_cols[1] is not None:
             dx, dz = self._scaled(block, self.des_cols[0], 1e-3), self._scaled(block, self.des_cols[1], 1e-3)
             local = kin.neutral_feet.T[None, :, :] + np.stack([dx, np.zeros_like(dx), dz], axis=-1)  # (n, 4, 3)
@@ -368,7 +425,6 @@ class TrialRecorder:
     def _send_contacts(self, index, block, feet) -> None:
         if self.fn_cols is None:
             return
-        n = len(block)
         fn = self._scaled(block, self.fn_cols, 1e-3)  # mN
         fx = self._scaled(block, self.fx_cols, 1e-3) if self.fx_cols is not None else np.zeros_like(fn)
         fy = self._scaled(block, self.fy_cols, 1e-3) if self.fy_cols is not None else np.zeros_like(fn)
@@ -386,22 +442,26 @@ class TrialRecorder:
         if mu is None:
             return
         # friction cone hint: the cone mu * fn around the normal, drawn at the normal arrow's tip
+        # (each contact: a ring of 17 points and 4 spokes from the foot to it; built for all the
+        # block's contacts at once, in frame then leg order)
         ang = np.linspace(0, 2 * np.pi, 17)
-        strips, strip_counts = [], []
-        for i in range(n):
-            count = 0
-            for leg in np.flatnonzero(touching[i]):
-                o, h = feet[i, leg], fn[i, leg] * s
-                r = mu * h
-                ring = np.stack([o[0] + r * np.cos(ang), o[1] + r * np.sin(ang), np.full_like(ang, o[2] + h)], -1)
-                strips.append(ring)
-                for a in (0, 4, 8, 12):
-                    strips.append(np.array([o, ring[a]]))
-                count += 5
-            strip_counts.append(count)
-        if strips:
+        o, h = origins, fn[touching] * s  # (m, 3), (m,)
+        r = mu * h
+        rings = np.stack([o[:, None, 0] + r[:, None] * np.cos(ang), o[:, None, 1] + r[:, None] * np.sin(ang),
+                          np.broadcast_to((o[:, 2] + h)[:, None], (len(o), len(ang)))], -1)  # (m, 17, 3)
+        spokes = np.stack([np.broadcast_to(o[:, None, :], (len(o), 4, 3)), rings[:, (0, 4, 8, 12)]], axis=2)  # (m, 4, 2, 3)
+        m = len(o)
+        if m:
+            # the strips as the Arrow array Rerun would build from a list of them, built at once
+            # (Rerun converts a list strip by strip: half the recording's time in the cones)
+            points = np.concatenate([rings, spokes.reshape(m, 8, 3)], axis=1).astype(np.float32)  # (m, 25, 3)
+            starts = (25 * np.arange(m, dtype=np.int32)[:, None] + np.array([0, 17, 19, 21, 23], dtype=np.int32)).ravel()
+            strip_type = rr.components.LineStrip3DBatch._ARROW_DATATYPE
+            strips = pa.ListArray.from_arrays(
+                pa.array(np.append(starts, np.int32(25 * m))),
+                pa.FixedSizeListArray.from_arrays(pa.array(points.ravel()), type=strip_type.value_type), type=strip_type)
             self.rec.send_columns("world/contact/friction_cones", indexes=index, columns=rr.LineStrips3D.columns(
-                strips=strips, colors=np.tile(CONE_COLOUR, (len(strips), 1)), radii=np.full(len(strips), 0.05)).partition(strip_counts))
+                strips=strips, colors=np.tile(CONE_COLOUR, (5 * m, 1)), radii=np.full(5 * m, 0.05)).partition((5 * lengths).tolist()))
 
     # -- the master's interface -------------------------------------------------------------
     def send(self, t: np.ndarray, values: np.ndarray) -> None:
@@ -413,15 +473,15 @@ class TrialRecorder:
         if self.t_first is None:
             self.t_first = float(t[0])
         self.t_last = float(t[-1])
-        index = [rr.TimeColumn("sim_time", duration=t)]
         rec = self.rec
+        self.out.at(t)
         for entity, cols in self.raw.items():
             block = values[:, cols]
             # a 2-D block is one batch of len(cols) scalars per row: one series per element
-            rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=block if len(cols) > 1 else block[:, 0]))
+            self.out.scalars(entity, block if len(cols) > 1 else block[:, 0])
         for g in self.groups:
             v = g.values(values)
-            rec.send_columns(g.entity, indexes=index, columns=rr.Scalars.columns(scalars=v if v.shape[1] > 1 else v[:, 0]))
+            self.out.scalars(g.entity, v if v.shape[1] > 1 else v[:, 0])
         if self.kin is not None:
             try:
                 self._send_scene(t, values)

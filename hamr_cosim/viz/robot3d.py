@@ -148,6 +148,18 @@ class RobotKinematics:
         self._guess = q
         return q
 
+    def configurations_from_legs(self, leg_x: np.ndarray, leg_z: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """`configuration_from_legs` of many frames ((n, 4), (n, 4), (n, 6)) at once: one mapped
+        Newton solve (in C) from the last solved pose (3x cheaper than frame by frame); frames it
+        does not solve are solved one by one."""
+        guess = np.zeros(self.n_q) if self._guess is None else self._guess
+        Q, solved = self.model.statics.configurations_from_legs(leg_x, leg_z, poses, guess=guess)
+        for i in np.flatnonzero(~solved):
+            Q[i] = self.configuration_from_legs(leg_x[i], leg_z[i], poses[i])
+        if len(Q) and solved[-1]:
+            self._guess = Q[-1].copy()
+        return Q
+
     def configuration(self, deflections: np.ndarray | None, pose: np.ndarray) -> np.ndarray:
         """Loop-closed q for one frame (deflections mm in actuator order; pose x,y,z,roll,pitch,yaw)."""
         from hamr_cosim.model.configuration import ConfigurationError
@@ -182,7 +194,10 @@ class RobotKinematics:
     def poses(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(n, 38) -> rotations (n, links, 3, 3) and positions (n, links, 3)."""
         n = len(Q)
-        flat = np.asarray(self._fk.map(n)(Q.T)).reshape(12, n, len(self.links))
+        maps = self.__dict__.setdefault("_fk_maps", {})  # made once per n: making one costs more than a call
+        if n not in maps:
+            maps[n] = self._fk.map(n)
+        flat = np.asarray(maps[n](Q.T)).reshape(12, n, len(self.links))
         flat = np.moveaxis(flat, 0, -1)  # (n, links, 12)
         R = flat[..., :9].reshape(n, len(self.links), 3, 3).swapaxes(-1, -2)
         return R, flat[..., 9:]
