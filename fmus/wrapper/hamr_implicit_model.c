@@ -11,10 +11,9 @@
  *   imp_finish(x, z, par) -> x_next
  *   disc_out(x, u, p) -> y
  * Each communication step is split into `substeps` (integer parameter) steps; each is solved by
- * a simplified Newton method (a factored Jacobian kept across iterations and steps while the
- * residual falls fast), accelerated by Anderson mixing of its last updates, with a backtracking
- * line search on |r|_inf (robust where contact friction changes direction: plain Newton cycles
- * there).  A step that still fails is split in two, recursively, before the FMU reports an error. */
+ * Newton's method with a backtracking line search on |r|_inf (robust where contact friction
+ * changes direction: plain Newton cycles there).  A step that still fails is split in two,
+ * recursively, before the FMU reports an error. */
 /* The Newton iteration and its block LU are a small share of the code and most of the time
  * outside the generated functions: they are optimised fully whatever the level the (large)
  * generated code is compiled at. */
@@ -36,7 +35,6 @@
 #define HAMR_SLOW_NEWTON 0.25 /* a residual falling slower than this asks for a fresh Jacobian */
 #endif
 #define MAX_SPLIT 8
-#define ANDERSON_DEPTH 3 /* updates remembered (2: 0.5 % more iterations, 4: no fewer) */
 
 typedef struct {
     double u[HAMR_N_INPUTS + 1], p[HAMR_N_PARAMS + 1], y[HAMR_N_OUTPUTS + 1];
@@ -49,10 +47,6 @@ typedef struct {
     HamrCasadiCall x0_call, setup_call, res_call, jac_call, finish_call, out_call;
     long long newton_iterations, jacobians, steps, splits;
     int stale; /* the factored Jacobian should be refreshed */
-    /* Anderson mixing: the differences of the last iterates and of their updates (a ring) */
-    double aa_dz[ANDERSON_DEPTH][HAMR_N_UNKNOWNS], aa_df[ANDERSON_DEPTH][HAMR_N_UNKNOWNS];
-    double f_prev[HAMR_N_UNKNOWNS], z_prev[HAMR_N_UNKNOWNS], step[HAMR_N_UNKNOWNS];
-    int aa_n, aa_head, aa_have_prev;
 } ImplicitModel;
 
 static double norm_inf(const double *v, int n) {
@@ -180,89 +174,12 @@ static int residual(ImplicitModel *m, const double *z, double *r) {
     return hamr_casadi_eval(&m->res_call, arg, res);
 }
 
-/* The simplified Newton iteration z -> z + f(z), f = -J^-1 r(z) with J factored at an earlier
- * point, converges linearly (a factor 0.01-0.2 per iteration on the walking trot: the Jacobian
- * is old, approximate, and the contact's friction strongly non-linear).  Anderson mixing takes
- * the step that the last ANDERSON_DEPTH differences of iterates and updates say cancels the
- * update best: step = f - (dZ + dF) gamma, gamma = argmin |f - dF gamma|_2, which removes the
- * slow directions of the iteration at the cost of a few dot products.  m->dz holds f at m->z;
- * the step goes to m->step.  The history is forgotten (aa_forget) when the map changes: a new
- * Jacobian. */
-static void aa_forget(ImplicitModel *m) { m->aa_n = m->aa_head = m->aa_have_prev = 0; }
-
-static void anderson(ImplicitModel *m) {
-    const int n = HAMR_N_UNKNOWNS;
-    const double *f = m->dz;
-    if (m->aa_have_prev) {
-        const int slot = m->aa_head;
-        for (int k = 0; k < n; ++k) {
-            m->aa_df[slot][k] = f[k] - m->f_prev[k];
-            m->aa_dz[slot][k] = m->z[k] - m->z_prev[k];
-        }
-        m->aa_head = (slot + 1) % ANDERSON_DEPTH;
-        if (m->aa_n < ANDERSON_DEPTH) m->aa_n++;
-    }
-    memcpy(m->f_prev, f, sizeof m->f_prev);
-    memcpy(m->z_prev, m->z, sizeof m->z_prev);
-    m->aa_have_prev = 1;
-    memcpy(m->step, f, sizeof m->step);
-    int depth = m->aa_n;
-    if (!depth) return;
-    /* the normal equations (dF^T dF) gamma = dF^T f, newest difference first */
-    double a[ANDERSON_DEPTH][ANDERSON_DEPTH], b[ANDERSON_DEPTH], g[ANDERSON_DEPTH], l[ANDERSON_DEPTH][ANDERSON_DEPTH];
-    int idx[ANDERSON_DEPTH];
-    for (int i = 0; i < depth; ++i) idx[i] = (m->aa_head - 1 - i + ANDERSON_DEPTH) % ANDERSON_DEPTH;
-    for (int i = 0; i < depth; ++i) {
-        const double *di = m->aa_df[idx[i]];
-        double s = 0;
-        for (int k = 0; k < n; ++k) s += di[k] * f[k];
-        b[i] = s;
-        for (int j = 0; j <= i; ++j) {
-            const double *dj = m->aa_df[idx[j]];
-            double t = 0;
-            for (int k = 0; k < n; ++k) t += di[k] * dj[k];
-            a[i][j] = a[j][i] = t;
-        }
-    }
-    /* Cholesky; near-dependent differences (the oldest first) are left out */
-    for (; depth > 0; --depth) {
-        int ok = 1;
-        for (int i = 0; i < depth && ok; ++i)
-            for (int j = 0; j <= i; ++j) {
-                double s = a[i][j];
-                for (int k = 0; k < j; ++k) s -= l[i][k] * l[j][k];
-                if (i == j) {
-                    if (!(s > 1e-14 * a[i][i])) {
-                        ok = 0;
-                        break;
-                    }
-                    l[i][i] = sqrt(s);
-                } else {
-                    l[i][j] = s / l[j][j];
-                }
-            }
-        if (ok) break;
-    }
-    for (int i = 0; i < depth; ++i) {
-        double s = b[i];
-        for (int k = 0; k < i; ++k) s -= l[i][k] * g[k];
-        g[i] = s / l[i][i];
-    }
-    for (int i = depth - 1; i >= 0; --i) {
-        double s = g[i];
-        for (int k = i + 1; k < depth; ++k) s -= l[k][i] * g[k];
-        g[i] = s / l[i][i];
-    }
-    for (int i = 0; i < depth; ++i) {
-        const double *df = m->aa_df[idx[i]], *dz = m->aa_dz[idx[i]];
-        for (int k = 0; k < n; ++k) m->step[k] -= g[i] * (dz[k] + df[k]);
-    }
-}
-
 /* One implicit step of size h from m->x into m->x_next; 0 on convergence. */
 static int solve_step(ImplicitModel *m, double h) {
     const int n = HAMR_N_UNKNOWNS;
     double h_arg = h;
+    m->stale = 1; /* a new step: a new Jacobian (one kept across steps cost more iterations and
+                     in a replayed walk led Newton to a root that the next step could not leave) */
     {
         const double *arg[] = {m->x, m->u, m->p, &h_arg, m->z_last, m->x_last};
         double *res[] = {m->z, m->par};
@@ -270,15 +187,10 @@ static int solve_step(ImplicitModel *m, double h) {
     }
     if (residual(m, m->z, m->r)) return -1;
     double norm = norm_inf(m->r, n);
-    /* Newton with a Jacobian kept while it works, across iterations and steps (it changes little
-       from one to the next: one evaluation and factorisation serves ~1.7 steps of the walking
-       trot), refreshed when the residual stops falling fast; Anderson-mixed updates; and a
-       backtracking line search on |r|_inf where the mixed step does not descend.  (A Jacobian
-       refreshed at every step, as before the mixing, cost 2.4x the Jacobians for 15 % fewer
-       iterations; kept across steps without the mixing, it tipped the robot over in the 30 Hz
-       sandpaper replay: roll 71 degrees after 3 cycles, against 3-4 with the others.) */
+    /* Newton with a Jacobian kept while it works (the step's Jacobian changes little between
+       iterations: one evaluation and factorisation usually serves the whole step), refreshed
+       when the residual stops falling fast, and a backtracking line search on |r|_inf. */
     int fresh = 0;
-    aa_forget(m); /* the differences of the last step belong to another residual */
     for (int it = 0; it < MAX_ITER && !(norm < HAMR_NEWTON_TOL); ++it) {
         m->newton_iterations++;
         if (!fresh_enough(m)) {
@@ -288,21 +200,11 @@ static int solve_step(ImplicitModel *m, double h) {
             if (lu_factor(m->jac, m->pivot)) return -1;
             fresh = 1;
             m->jacobians++;
-            aa_forget(m); /* a new map */
         }
         for (int k = 0; k < n; ++k) m->dz[k] = -m->r[k];
         lu_solve(m->jac, m->pivot, m->dz);
-        anderson(m);
         double alpha = 1.0, trial = INFINITY;
-        int mixed = 0;
-        if (m->aa_n) { /* the mixed step, whole, if it descends */
-            for (int k = 0; k < n; ++k) m->z_try[k] = m->z[k] + m->step[k];
-            if (residual(m, m->z_try, m->r_try)) return -1;
-            trial = norm_inf(m->r_try, n);
-            mixed = trial <= (1.0 - 1e-4) * norm;
-            if (!mixed) aa_forget(m); /* the plain update instead, searched along */
-        }
-        for (int ls = 0; ls < 12 && !mixed; ++ls, alpha *= 0.5) {
+        for (int ls = 0; ls < 12; ++ls, alpha *= 0.5) {
             for (int k = 0; k < n; ++k) m->z_try[k] = m->z[k] + alpha * m->dz[k];
             if (residual(m, m->z_try, m->r_try)) return -1;
             trial = norm_inf(m->r_try, n);
@@ -342,7 +244,6 @@ static int advance(ImplicitModel *m, double h, int depth) {
         return 0;
     }
     memcpy(m->x, saved, sizeof saved);
-    m->stale = 1; /* the halves start from a Jacobian of their own */
     if (depth >= MAX_SPLIT) return -1;
     m->splits++;
     return advance(m, 0.5 * h, depth + 1) || advance(m, 0.5 * h, depth + 1);
@@ -357,7 +258,6 @@ static int model_initialize(HamrInstance *inst) {
     ImplicitModel *m = (ImplicitModel *)calloc(1, sizeof(ImplicitModel));
     if (!m) return -1;
     inst->user = m;
-    m->stale = 1; /* no Jacobian yet */
     if (inst->i[VR_SUBSTEPS] < 1) {
         hamr_log_error(inst, "substeps must be >= 1, got %d", inst->i[VR_SUBSTEPS]);
         return -1;
