@@ -74,3 +74,14 @@ def test_the_optimised_10hz_gait_outwalks_its_heuristic(built_fmus, tmp_path):
           f"{heuristic.metrics['mean_velocity_mm_per_cycle']:.2f} mm/cycle: ratio {ratio:.3f}")
     assert ratio >= 1.05
     assert abs(gait.metrics["yaw_drift_deg"]) <= 10.0
+
+
+@pytest.mark.parametrize("name", ["gait-30hz-sandpaper", "heuristic-30hz-cardstock"])
+def test_the_hardest_30hz_trials_keep_the_mechanics_step_converging(built_fmus, tmp_path, name):
+    """The first 6 cycles (0.2 s) of the two trials whose contact steps are hardest to solve: a
+    Newton iteration that keeps its Jacobian across steps (25 % faster on the trot) failed both
+    within 0.15 s ("did not converge, even split 8 times"); the shipped step solves every one."""
+    result = run_scenario(_shortened(tmp_path, name, 6), tmp_path / name)
+    assert result.status == "ok", result.failure
+    assert result.sim_time == pytest.approx(0.2, abs=1e-9)
+
