@@ -27,7 +27,11 @@ def _model(model):
     return model
 
 
-def setup_for(model, scenario: PlanScenario):
+def setup_for(model, scenario: PlanScenario, warm_plan: Plan | None = None):
+    """The NLP's setup of a scenario; warm_plan: a plan of the same layout (a neighbour's, [plan]
+    warm_start) to start from instead of the heuristic.  The cost stays the scenario's own: its
+    goal state x_p is the heuristic's either way, so the problem solved is the same, only the
+    start differs."""
     spec, w = scenario.plan, scenario.plan.weights
     ipopt = {"max_iter": spec.solver.max_iter, "tol": spec.solver.tol}
     if spec.behaviour == "gait":
@@ -43,14 +47,43 @@ def setup_for(model, scenario: PlanScenario):
                            ipopt=ipopt)
     setup.clearance_mm, setup.clearance_load_mN = spec.swing_clearance_mm, spec.clearance_load_mN
     setup.friction_margin, setup.slide_weight, setup.lift_mm = spec.friction_margin, w.slide, spec.mean_lift_mm
+    if warm_plan is not None:
+        setup.guess = warm_guess(setup, warm_plan)
     return setup
 
 
-def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan:
-    """Solve the NLP for a scenario and package the result with its checks and metrics."""
+def warm_guess(setup, plan: Plan):
+    """The plan as the setup's initial guess, after checking that it has the setup's layout (the
+    loader checks a scenario's neighbour; this catches a programmatic PlanScenario or a stale
+    cache).  A gait keeps its own time step (fixed by frequency and knots, equal here)."""
+    from hamr_cosim.planner.guess import plan_guess
+
+    N = setup.n_intervals
+    n_q = len(setup.guess.q)
+    problems = []
+    if plan.periodic != setup.periodic:
+        problems.append(f"it is {'periodic' if plan.periodic else 'aperiodic'}, this problem is not")
+    if len(plan.u) != N or len(plan.q) != n_q:
+        problems.append(f"{len(plan.u)} intervals and {len(plan.q)} configurations, this problem {N} and {n_q}")
+    if setup.periodic and abs(plan.h_ms - setup.h) > 1e-9 * setup.h:
+        problems.append(f"time step {plan.h_ms:g} ms, this problem's {setup.h:g} ms")
+    if problems:
+        raise PlannerError(f"plan '{plan.name}' cannot start this problem: {'; '.join(problems)}")
+    return plan_guess(plan, h=setup.h if setup.periodic else None)
+
+
+def make_plan(scenario: PlanScenario, model=None, verbose: bool = False, cache_dir: Path | None = None) -> Plan:
+    """Solve the NLP for a scenario and package the result with its checks and metrics (a warm
+    start's neighbour plan is looked up, or made, in `cache_dir`, the plan cache by default)."""
     model = _model(model)
+    warm_plan = None
+    if scenario.warm_start is not None:  # the neighbour's plan: committed, cached, or made now (and cached)
+        warm_plan, _ = plan_scenario(scenario.warm_start, model, cache_dir=cache_dir, verbose=verbose)
+        if not warm_plan.solver.get("success"):
+            raise PlannerError(f"the warm start's plan '{warm_plan.name}' did not converge "
+                               f"({warm_plan.solver.get('status')}): plan it alone first, or remove [plan] warm_start")
     t0 = time.perf_counter()
-    setup = setup_for(model, scenario)
+    setup = setup_for(model, scenario, warm_plan)
     setup_time = time.perf_counter() - t0
     sol = build_and_solve(model, setup, verbose=verbose)
     res = checks.residuals(model, sol)
@@ -90,7 +123,10 @@ def make_plan(scenario: PlanScenario, model=None, verbose: bool = False) -> Plan
         solver={"name": "ipopt", "linear_solver": "mumps", "status": sol.status, "success": sol.success,
                 "objective": sol.objective, "iterations": sol.iterations, "solve_time_s": sol.solve_time_s,
                 "build_time_s": sol.build_time_s, "setup_time_s": setup_time, "n_variables": sol.n_variables,
-                "n_constraints": sol.n_constraints, "stages": sol.stages, "symmetry": setup.symmetry},
+                "n_constraints": sol.n_constraints, "stages": sol.stages, "symmetry": setup.symmetry,
+                "initial_guess": ("heuristic" if warm_plan is None
+                                  else {"plan": warm_plan.name, "cache_key": warm_plan.metadata.get("cache_key"),
+                                        "objective": warm_plan.solver.get("objective")})},
         metadata={"model_hash": model_hash(model), "code_hash": code_hash(), "cache_key": plan_key(model, scenario),
                   "casadi": ca.__version__, "created_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
                   "scenario": scenario_dump, "units": {"q": "mm, rad", "u": "V", "forces": "N", "h_ms": "ms",
@@ -156,7 +192,7 @@ def plan_scenario(scenario: PlanScenario, model=None, out: Path | str | None = N
             if use_cache and cached.is_file():  # made by another process while this one waited
                 plan = Plan.read(cached)
             else:
-                plan = make_plan(scenario, model, verbose=verbose)
+                plan = make_plan(scenario, model, verbose=verbose, cache_dir=cache_dir)
                 if not plan.solver["success"]:
                     # keep failed plans out of the cache, but still return them (callers decide)
                     plan.write(cached.with_name(cached.name.replace(".plan.json", ".failed.plan.json")))

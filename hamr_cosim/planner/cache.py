@@ -57,6 +57,9 @@ def plan_key(model, scenario) -> str:
         "plan": scenario.plan.model_dump(mode="json"),
         "casadi": ca.__version__,
     }
+    if getattr(scenario, "warm_start", None) is not None:
+        # a warm-started plan is the optimum its start leads to: it depends on the neighbour's plan
+        payload["warm_start"] = plan_key(model, scenario.warm_start)
     return hashlib.sha256(json.dumps(payload, sort_keys=True).encode()).hexdigest()[:20]
 
 

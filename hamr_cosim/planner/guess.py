@@ -58,3 +58,18 @@ def knot_guess(model, q_all: np.ndarray, u_all: np.ndarray, knots: list[int], u_
         products = np.concatenate([gamma[j] * 1e3 * heights, pj * g2 * 1e3, bj * 1e3 * ej])
         s.append(max(float(products.max()), 0.0) + 1e-3)
     return np.asarray(lam), gamma, np.asarray(beta), np.asarray(psi), np.asarray(eta), np.asarray(s)
+
+
+def plan_guess(plan, h: float | None = None):
+    """A made plan (`Plan`) as the initial trajectory of another problem with the same layout
+    (knots, frequency, symmetry): a plan for a neighbouring surface or cost is feasible or nearly
+    so there, so IPOPT starts near an optimum instead of from the heuristic.  The plan's arrays
+    are the whole cycle (periodic: q_0 … q_N+1) in model units, which is what a `Guess` holds; the
+    trot layout takes its first half.  h: the time step to start from (a gait's is fixed by its
+    frequency and knots), else the plan's."""
+    from hamr_cosim.planner.nlp import Guess
+
+    dx = float(plan.metrics.get("advance_mm_per_cycle", 0.0)) if plan.periodic else 0.0
+    return Guess(q=plan.array("q"), u=plan.array("u"), lam=plan.array("lam"), gamma=plan.array("gamma"),
+                 beta=plan.array("beta"), psi=plan.array("psi"), eta=plan.array("eta"), s=plan.array("s"),
+                 h=plan.h_ms if h is None else h, dx=dx)

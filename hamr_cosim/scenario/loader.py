@@ -342,7 +342,41 @@ def _planning(spec: Scenario, file: Path) -> PlanScenario:
     if spec.surface is None:
         raise ScenarioError(file, "surface.mu", "a plan to optimise needs the ground's friction.",
                             "add a [surface] table with `mu = ...` (card-stock 0.51).")
-    return PlanScenario(spec.name, spec.surface, problem)
+    warm = _warm_start(problem, PlanScenario(spec.name, spec.surface, problem), file)
+    return PlanScenario(spec.name, spec.surface, problem, warm)
+
+
+def _warm_start(problem, this: PlanScenario, file: Path) -> PlanScenario | None:
+    """The neighbour of [plan] warm_start: a planned scenario of the same layout (knots,
+    frequency, symmetry; a jump's horizon) whose plan starts this one's solve.  A name without a
+    suffix is NAME.toml.  The neighbour starts from the heuristic itself: a chain of warm starts
+    would make a plan depend on a history of plans."""
+    text = problem.warm_start
+    if text is None:
+        return None
+    key = "plan.warm_start"
+    name = text if Path(text).suffix.lower() in (".toml", SSP_SUFFIX) else f"{text}.toml"
+    path = _existing(name, file, key, "the warm-start scenario")
+    if path == _resolved(file):
+        raise ScenarioError(file, key, f"'{text}' is this scenario itself.",
+                            "name a neighbouring scenario (another surface at the same frequency and knots), or remove the key.")
+    neighbour = load_scenario(path)
+    if neighbour.planning is None:
+        raise ScenarioError(file, key, f"'{text}' ({path}) plays no planned plan (plan.source = "
+                                       f"'{neighbour.spec.plan.source}'), so it has no plan to start from.",
+                            'name a scenario with source = "planned" under [plan].')
+    if neighbour.planning.warm_start is not None:
+        raise ScenarioError(file, key, f"'{text}' ({path}) is warm-started itself (from '{neighbour.planning.plan.warm_start}').",
+                            f"name a scenario planned from the heuristic, e.g. '{neighbour.planning.plan.warm_start}'.")
+    mismatch = this.warm_start_mismatch(neighbour.planning)
+    if mismatch:
+        differences = ", ".join(f"{k.removeprefix('gait_')} {getattr(problem, k)!r} here, "
+                                f"{getattr(neighbour.planning.plan, k)!r} there" for k in mismatch)
+        raise ScenarioError(file, key, f"'{text}' ({path}) is another NLP layout ({differences}): its plan is no "
+                                       f"point of this problem.",
+                            "name a scenario with the same behaviour, knots, frequency and symmetry (a jump: the same "
+                            "duration_s), e.g. the same gait on another surface, or remove the key.")
+    return neighbour.planning
 
 
 def _max_start(step: float, duration: float) -> float:

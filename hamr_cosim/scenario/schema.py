@@ -163,6 +163,11 @@ class _PlannerKeys(_Strict):
         None, ge=0.0, le=5.0, description="each foot's height averaged over the cycle at least this (gait default 0.2; 0: off)")
     weights: Weights = Field(default_factory=Weights)
     solver: SolverSpec = Field(default_factory=SolverSpec)
+    warm_start: str | None = Field(
+        None, min_length=1, description="A neighbouring scenario file (another surface or cost; the same behaviour, "
+                                        "knots, frequency, symmetry and jump horizon) whose plan, committed, cached or "
+                                        "made first, is the initial guess instead of the heuristic (opt-in: the optimum "
+                                        "reached may be another local one)")
 
 
 # the keys that describe a plan to optimise (frequency_hz is every gait's: the heuristic's too)
@@ -248,13 +253,29 @@ class PlanSettings(_PlannerKeys):
         return PlanSpec(**{k: getattr(self, k) for k in _PlannerKeys.model_fields})
 
 
+# the [plan] keys a warm start's neighbour must share: they fix the NLP's layout (variables, knots,
+# the time step of a gait, the jump's bounds on h), so the neighbour's plan is a point of this NLP
+WARM_START_SHARED = ("behaviour", "knots", "frequency_hz", "gait_symmetry", "duration_s")
+
+
 @dataclass(frozen=True)
 class PlanScenario:
-    """What the planner plans: the scenario's name (the plan's), its surface and its [plan]."""
+    """What the planner plans: the scenario's name (the plan's), its surface and its [plan];
+    warm_start: the neighbour whose plan is the initial guess ([plan] warm_start, checked by the
+    loader to share `WARM_START_SHARED`)."""
 
     name: str
     surface: Surface
     plan: PlanSpec
+    warm_start: "PlanScenario | None" = None
+
+    def warm_start_mismatch(self, neighbour: "PlanScenario") -> list[str]:
+        """The layout keys in which a neighbour differs from this problem (`WARM_START_SHARED`;
+        the jump's horizon only for jumps, a gait's frequency only for gaits)."""
+        keys = [k for k in WARM_START_SHARED if getattr(self.plan, k) != getattr(neighbour.plan, k)]
+        if self.plan.behaviour == "gait":
+            keys = [k for k in keys if k != "duration_s"]  # the heuristic jump's horizon: not a gait's
+        return keys
 
 
 class Gains(_Strict):
