@@ -92,3 +92,35 @@ def test_resimulated_inputs_reproduce_the_planned_chassis(coarse, model):
     print(f"re-simulation error over one cycle: {result['max_position_error_mm']:.2e} mm, "
           f"{result['max_orientation_error_rad']:.2e} rad")
     assert result["max_position_error_mm"] < 0.05 * plan.metrics["advance_mm_per_cycle"]
+
+
+def test_a_warm_started_plan_satisfies_the_dynamics(coarse, model):
+    """Teflon started from the card-stock plan (the [plan] warm_start of a scenario): the same
+    residual checks as any plan, the start recorded in the plan, and on this coarse gait the same
+    optimum as from the heuristic (measured: 2.0491365 either way)."""
+    scenario, card, _, folder = coarse
+    cold_spec = PlanScenario("coarse-10hz-teflon", Surface(mu=0.29), COARSE.plan)
+    warm_spec = PlanScenario(cold_spec.name, cold_spec.surface, COARSE.plan.model_copy(update={"warm_start": COARSE.name}),
+                             warm_start=scenario)
+    cold, _ = plan_scenario(cold_spec, model=model, cache_dir=folder / "cache")
+    warm, path = plan_scenario(warm_spec, model=model, cache_dir=folder / "cache")
+    assert warm.solver["success"], warm.solver["status"]
+    res = residuals(model, warm.solution_view())
+    assert res["del_residual"] < 1e-6 and res["loop_constraint_mm"] < 1e-8
+    assert res["complementarity_scaled"] < 1e-4 and res["bound_violation"] <= 0.0
+    check_playback_rows(warm, read_plan_csv(path.with_name(path.name.replace(".plan.json", ".plan.csv"))))
+    assert cold.solver["initial_guess"] == "heuristic"
+    assert warm.solver["initial_guess"] == {"plan": COARSE.name, "cache_key": card.metadata["cache_key"],
+                                            "objective": card.solver["objective"]}
+    assert warm.metadata["cache_key"] != cold.metadata["cache_key"]
+    assert warm.solver["objective"] == pytest.approx(cold.solver["objective"], rel=1e-6)
+
+
+def test_a_plan_of_another_layout_cannot_start_a_problem(coarse, model):
+    from hamr_cosim.planner.api import setup_for
+    from hamr_cosim.planner.nlp import PlannerError
+
+    _, card, _, _ = coarse
+    other = PlanScenario("coarse-10hz-8", Surface(mu=0.51), PlanSpec(behaviour="gait", frequency_hz=10, knots=8))
+    with pytest.raises(PlannerError, match="cannot start this problem: 6 intervals and 8 configurations, this problem 8 and 10"):
+        setup_for(model, other, warm_plan=card)

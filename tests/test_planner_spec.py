@@ -200,3 +200,73 @@ def test_plan_accepts_what_validate_accepts(tmp_path):
     plan = _cli("plan", str(GAIT), "--out", str(out))
     assert plan.returncode == 0, plan.stderr
     assert out.is_file() and out.with_name("g.plan.csv").is_file()
+
+
+# ----- [plan] warm_start: a neighbouring scenario's plan as the initial guess -----
+TEFLON = SCENARIO_DIR / "gait-10hz-teflon.toml"  # the same gait layout as GAIT (10 Hz, 40 knots, trot), mu 0.29
+
+
+def _teflon(**plan) -> dict:
+    doc = copy.deepcopy(read_scenario_document(TEFLON))
+    doc["plan"].update(plan)
+    return doc
+
+
+@pytest.mark.parametrize("name", ["gait-10hz-cardstock", "gait-10hz-cardstock.toml", str(GAIT)])
+def test_a_warm_start_names_a_neighbour_by_name_or_file(name):
+    problem = load_scenario_data(_teflon(warm_start=name), TEFLON).planning_problem()
+    assert problem.warm_start.name == "gait-10hz-cardstock" and problem.warm_start.surface.mu == 0.51
+    assert problem.warm_start.warm_start is None and problem.surface.mu == 0.29  # the cost and surface stay this one's
+
+
+def _refused_warm_start(name, **plan) -> ScenarioError:
+    with pytest.raises(ScenarioError) as info:
+        load_scenario_data(_teflon(warm_start=name, **plan), TEFLON)
+    err = info.value
+    assert err.key == "plan.warm_start" and err.file == str(TEFLON) and " Fix: " in str(err) and "\n" not in str(err)
+    return err
+
+
+@pytest.mark.parametrize("name, words", [
+    ("gait-2hz-cardstock", "frequency_hz 10.0 here, 2.0 there"),  # another frequency
+    ("gait-30hz-cardstock", "knots 40 here, 30 there"),  # and other knots
+    ("jump-cardstock", "behaviour 'gait' here, 'jump' there"),
+    ("heuristic-10hz-cardstock", "plays no planned plan"),
+    ("gait-10hz-teflon", "this scenario itself"),
+    ("no-such-gait", "does not exist"),
+])
+def test_a_warm_start_that_is_no_neighbour_is_refused(name, words):
+    assert words in str(_refused_warm_start(name))
+
+
+def test_a_warm_start_of_another_symmetry_is_refused():
+    err = _refused_warm_start("gait-10hz-cardstock", symmetry="none")
+    assert "symmetry 'none' here, 'trot' there" in err.problem
+
+
+def test_a_warm_start_from_a_warm_started_scenario_is_refused(tmp_path):
+    """One neighbour, planned from the heuristic: a chain would make a plan depend on a history."""
+    middle = _gait(warm_start=str(TEFLON))
+    (tmp_path / "middle.toml").write_text(tomli_w.dumps(middle))
+    doc = _teflon(warm_start=str(tmp_path / "middle.toml"))
+    with pytest.raises(ScenarioError, match=r"\[plan.warm_start\] .* is warm-started itself"):
+        load_scenario_data(doc, tmp_path / "top.toml")
+
+
+def test_a_warm_start_needs_source_planned():
+    doc = copy.deepcopy(read_scenario_document(SCENARIO_DIR / "heuristic-10hz-teflon.toml"))
+    doc["plan"]["warm_start"] = "gait-10hz-cardstock"
+    err = _refused(doc)
+    assert err.key == "plan.warm_start" and 'source = "planned"' in err.fix
+
+
+def test_a_warm_started_scenario_does_not_reuse_the_cold_committed_plan(model):
+    """The committed plan was made from the heuristic: a warm start may end elsewhere, so it is
+    another plan (and another cache entry, which depends on the neighbour's plan too)."""
+    from hamr_cosim.planner.api import committed_plan
+    from hamr_cosim.planner.cache import plan_key
+
+    cold = load_scenario(TEFLON).planning_problem()
+    warm = load_scenario_data(_teflon(warm_start="gait-10hz-cardstock"), TEFLON).planning_problem()
+    assert committed_plan(cold, model) is not None and committed_plan(warm, model) is None
+    assert plan_key(model, warm) != plan_key(model, cold)
