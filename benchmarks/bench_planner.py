@@ -5,6 +5,8 @@ problem size (variables, constraints) for each gait and the jump.
     .venv/bin/python benchmarks/bench_planner.py --table    # the committed plans' figures, no solving
     .venv/bin/python benchmarks/bench_planner.py --variant planner: --variant metis:mumps_pivot_order=5
                                       # IPOPT option sets side by side, their repeats interleaved
+    .venv/bin/python benchmarks/bench_planner.py --scenarios gait-10hz-teflon --warm-from gait-10hz-cardstock
+                                      # cold beside warm: started from a neighbour's plan ([plan] warm_start)
 
 The element derivatives are compiled once per robot and model source (cached in build/planner/; a
 first run reports it in the build column, the compiler's own CPU time is not in the CPU column);
@@ -17,6 +19,7 @@ several minutes per plan.)
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import statistics
 import time
 
@@ -35,26 +38,40 @@ def main() -> None:
     parser.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                         help="IPOPT options over the planner's own (NAME: alone is the planner's); the variants' "
                              "repeats are interleaved, so a shared machine's load falls on all alike")
+    parser.add_argument("--warm-from", action="append", default=[], metavar="SCENARIO",
+                        help="also solve each scenario from this neighbour's plan (committed or cached, as [plan] "
+                             "warm_start uses it), with each variant's options, beside the cold start")
+    parser.add_argument("--mu", type=float, default=None,
+                        help="plan the scenarios on this friction instead of their own (a neighbour with no scenario "
+                             "file, e.g. the jump on Teflon: --scenarios jump-cardstock --mu 0.29)")
     args = parser.parse_args()
     if args.table:
         table(args.scenarios, args.cycles)
         return
 
     from hamr_cosim.model import load_model
-    from hamr_cosim.planner.api import setup_for
+    from hamr_cosim.planner.api import plan_scenario, setup_for
     from hamr_cosim.planner.nlp import build_and_solve
     from hamr_cosim.scenario import load_scenario
 
-    variants = dict(_variant(text) for text in args.variant) or {"": {}}
+    options_of = dict(_variant(text) for text in args.variant) or {"": {}}
     model = load_model()
+    starts = {"": None}  # label -> the neighbour's plan (None: the heuristic)
+    for neighbour in args.warm_from:
+        starts[f"from {neighbour}"] = plan_scenario(load_scenario(SCENARIO_DIR / f"{neighbour}.toml").planning_problem(),
+                                                    model)[0]
+    variants = {f"{start} {label}".strip(): (options, start) for start in starts for label, options in options_of.items()}
     print(f"{'scenario':32s} {'median s':>9s} {'min s':>7s} {'CPU s':>6s} {'build s':>8s} {'iter':>5s} {'vars':>6s} {'cons':>6s}  status")
     for name in args.scenarios:
         scenario = load_scenario(SCENARIO_DIR / f"{name}.toml").planning_problem()
+        if args.mu is not None:
+            scenario = dataclasses.replace(scenario, name=f"{name}@mu{args.mu:g}",
+                                           surface=scenario.surface.model_copy(update={"mu": args.mu}))
         runs = {variant: ([], [], [], None) for variant in variants}
         for _ in range(args.repeats):
-            for variant, options in variants.items():
+            for variant, (options, start) in variants.items():
                 times, cpu_times, builds, _ = runs[variant]
-                setup = setup_for(model, scenario)
+                setup = setup_for(model, scenario, warm_plan=starts[start] if start else None)
                 setup.ipopt.update(options)
                 t0, cpu0 = time.perf_counter(), time.process_time()
                 sol = build_and_solve(model, setup)
@@ -68,7 +85,7 @@ def main() -> None:
             label = f"{name} {variant}".strip()
             print(f"{label:32s} {statistics.median(times):9.1f} {min(times):7.1f} {statistics.median(cpu_times):6.1f} "
                   f"{max(builds):8.1f} {sol.iterations:5d} {sol.n_variables:6d} {sol.n_constraints:6d}  {sol.status} "
-                  f"(objective {sol.objective:.9g})", flush=True)
+                  f"(objective {sol.objective:.9g}{f', advance {sol.dx:.3f} mm/cycle' if sol.dx else ''})", flush=True)
 
 
 def _variant(text: str) -> tuple[str, dict]:

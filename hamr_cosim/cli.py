@@ -374,6 +374,9 @@ def plan_command(
     s = plan.solver
     typer.echo(f"{plan.name}: {s['status']} after {s['iterations']} iterations, {s['solve_time_s']:.1f} s "
                f"({s['n_variables']} variables, {s['n_constraints']} constraints)")
+    if isinstance(s.get("initial_guess"), dict):  # [plan] warm_start
+        typer.echo(f"  started from plan {s['initial_guess']['plan']} (objective {s['initial_guess']['objective']:.9g}); "
+                   f"objective {s['objective']:.9g}")
     for key, value in {**plan.metrics, **plan.residuals}.items():
         if isinstance(value, float):
             typer.echo(f"  {key:28s} {value:.4g}")
