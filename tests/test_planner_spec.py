@@ -270,3 +270,18 @@ def test_a_warm_started_scenario_does_not_reuse_the_cold_committed_plan(model):
     warm = load_scenario_data(_teflon(warm_start="gait-10hz-cardstock"), TEFLON).planning_problem()
     assert committed_plan(cold, model) is not None and committed_plan(warm, model) is None
     assert plan_key(model, warm) != plan_key(model, cold)
+
+
+def test_opt_in_ipopt_choices_reach_the_solver_and_bad_ones_are_refused(model):
+    from hamr_cosim.planner.api import committed_plan, setup_for
+
+    doc = _gait()
+    doc["plan"]["solver"] = {"linear_system_scaling": "slack-based", "mu_strategy": "monotone"}
+    problem = load_scenario_data(doc, GAIT).planning_problem()
+    ipopt = setup_for(model, problem).ipopt
+    assert ipopt["linear_system_scaling"] == "slack-based" and ipopt["mu_strategy"] == "monotone"
+    assert committed_plan(problem, model) is None  # another path: not the committed plan
+    default = load_scenario(GAIT).planning_problem()
+    assert "linear_system_scaling" not in setup_for(model, default).ipopt and committed_plan(default, model) is not None
+    doc["plan"]["solver"] = {"linear_system_scaling": "mc19"}
+    assert _refused(doc).key == "plan.solver.linear_system_scaling"

@@ -33,7 +33,7 @@ def setup_for(model, scenario: PlanScenario, warm_plan: Plan | None = None):
     goal state x_p is the heuristic's either way, so the problem solved is the same, only the
     start differs."""
     spec, w = scenario.plan, scenario.plan.weights
-    ipopt = {"max_iter": spec.solver.max_iter, "tol": spec.solver.tol}
+    ipopt = {"max_iter": spec.solver.max_iter, "tol": spec.solver.tol, **spec.solver.ipopt_options}
     if spec.behaviour == "gait":
         from hamr_cosim.planner.periodic import gait_setup
 

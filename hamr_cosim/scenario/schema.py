@@ -139,6 +139,19 @@ class Weights(_Strict):
 class SolverSpec(_Strict):
     max_iter: int = Field(1500, ge=1, le=100000)
     tol: float = Field(1e-8, gt=0.0, lt=1e-2)
+    # opt-in IPOPT choices (unset: the planner's, nlp.py): each changes IPOPT's path on this
+    # non-convex problem and so may end in another local optimum (README, planner speed)
+    linear_system_scaling: Literal["none", "slack-based"] | None = Field(
+        None, description="IPOPT's scaling of the KKT system (the jump: 225 instead of 691 iterations, another jump "
+                          "of the same cost; unset: none)")
+    mu_strategy: Literal["adaptive", "monotone"] | None = Field(
+        None, description="IPOPT's barrier update (10 Hz card-stock: 138 instead of 300 iterations, another gait; "
+                          "unset: adaptive)")
+
+    @property
+    def ipopt_options(self) -> dict:
+        """The opt-in options that are set."""
+        return {k: getattr(self, k) for k in ("linear_system_scaling", "mu_strategy") if getattr(self, k) is not None}
 
 
 class _PlannerKeys(_Strict):
