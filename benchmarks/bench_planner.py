@@ -82,7 +82,7 @@ def main() -> None:
                 builds.append(sol.build_time_s)
                 runs[variant] = (times, cpu_times, builds, sol)
         for variant, (times, cpu_times, builds, sol) in runs.items():
-            label = f"{name} {variant}".strip()
+            label = f"{scenario.name} {variant}".strip()  # with --mu: NAME@muX
             print(f"{label:32s} {statistics.median(times):9.1f} {min(times):7.1f} {statistics.median(cpu_times):6.1f} "
                   f"{max(builds):8.1f} {sol.iterations:5d} {sol.n_variables:6d} {sol.n_constraints:6d}  {sol.status} "
                   f"(objective {sol.objective:.9g}{f', advance {sol.dx:.3f} mm/cycle' if sol.dx else ''})", flush=True)
