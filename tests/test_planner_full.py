@@ -59,3 +59,25 @@ def test_committed_plan_resimulates(name, tolerance_mm, model):
     print(f"{name}: re-simulation error {error:.4f} mm")
     assert result["failed_steps"] == 0
     assert error < tolerance_mm
+
+
+@pytest.mark.slow
+def test_a_warm_started_gait_satisfies_the_same_checks(model, tmp_path):
+    """10 Hz sandpaper started from the committed card-stock plan ([plan] warm_start): a plan like
+    any other (residuals, the goal advance, both pairs lifting, the polish close), another local
+    optimum than the cold start's (measured: 5.8137 against 4.7201, 163 iterations)."""
+    import copy
+
+    from hamr_cosim.scenario import load_scenario_data
+    from hamr_cosim.scenario.loader import read_scenario_document
+
+    path = SCENARIO_DIR / "gait-10hz-sandpaper.toml"
+    doc = copy.deepcopy(read_scenario_document(path))
+    doc["plan"]["warm_start"] = "gait-10hz-cardstock"
+    problem = load_scenario_data(doc, path).planning_problem()
+    plan, _ = plan_scenario(problem, model=model, cache_dir=tmp_path)
+    _check(model, plan)
+    assert plan.solver["initial_guess"]["plan"] == "gait-10hz-cardstock"
+    assert plan.metrics["mean_velocity_mm_per_cycle"] == pytest.approx(12.0, rel=0.02)
+    assert plan.metrics["min_swing_height_mm"] >= 0.5 - 1e-6
+    assert plan.solver["stages"]["polish"]["max_configuration_change"] < 1e-3
