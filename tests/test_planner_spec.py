@@ -107,6 +107,8 @@ BAD_PLAN = [
     ("solver", {"max_iter": 100001}, "plan.solver.max_iter", ["less than or equal to 100000"]),
     ("solver", {"tol": 0}, "plan.solver.tol", ["greater than 0"]),
     ("solver", {"tol": 0.01}, "plan.solver.tol", ["less than 0.01"]),
+    ("solver", {"mu_strategy": "probing"}, "plan.solver.mu_strategy", ["'adaptive' or 'monotone'"]),
+    ("warm_start", "", "plan.warm_start", ["at least 1 character"]),
 ]
 
 
