@@ -139,6 +139,19 @@ class Weights(_Strict):
 class SolverSpec(_Strict):
     max_iter: int = Field(1500, ge=1, le=100000)
     tol: float = Field(1e-8, gt=0.0, lt=1e-2)
+    # opt-in IPOPT choices (unset: the planner's, nlp.py): each changes IPOPT's path on this
+    # non-convex problem and so may end in another local optimum (README, planner speed)
+    linear_system_scaling: Literal["none", "slack-based"] | None = Field(
+        None, description="IPOPT's scaling of the KKT system (the jump: 225 instead of 691 iterations, another jump "
+                          "of the same cost; unset: none)")
+    mu_strategy: Literal["adaptive", "monotone"] | None = Field(
+        None, description="IPOPT's barrier update (10 Hz card-stock: 138 instead of 300 iterations, another gait; "
+                          "unset: adaptive)")
+
+    @property
+    def ipopt_options(self) -> dict:
+        """The opt-in options that are set."""
+        return {k: getattr(self, k) for k in ("linear_system_scaling", "mu_strategy") if getattr(self, k) is not None}
 
 
 class _PlannerKeys(_Strict):
@@ -163,6 +176,11 @@ class _PlannerKeys(_Strict):
         None, ge=0.0, le=5.0, description="each foot's height averaged over the cycle at least this (gait default 0.2; 0: off)")
     weights: Weights = Field(default_factory=Weights)
     solver: SolverSpec = Field(default_factory=SolverSpec)
+    warm_start: str | None = Field(
+        None, min_length=1, description="A neighbouring scenario file (another surface or cost; the same behaviour, "
+                                        "knots, frequency, symmetry and jump horizon) whose plan, committed, cached or "
+                                        "made first, is the initial guess instead of the heuristic (opt-in: the optimum "
+                                        "reached may be another local one)")
 
 
 # the keys that describe a plan to optimise (frequency_hz is every gait's: the heuristic's too)
@@ -248,13 +266,29 @@ class PlanSettings(_PlannerKeys):
         return PlanSpec(**{k: getattr(self, k) for k in _PlannerKeys.model_fields})
 
 
+# the [plan] keys a warm start's neighbour must share: they fix the NLP's layout (variables, knots,
+# the time step of a gait, the jump's bounds on h), so the neighbour's plan is a point of this NLP
+WARM_START_SHARED = ("behaviour", "knots", "frequency_hz", "gait_symmetry", "duration_s")
+
+
 @dataclass(frozen=True)
 class PlanScenario:
-    """What the planner plans: the scenario's name (the plan's), its surface and its [plan]."""
+    """What the planner plans: the scenario's name (the plan's), its surface and its [plan];
+    warm_start: the neighbour whose plan is the initial guess ([plan] warm_start, checked by the
+    loader to share `WARM_START_SHARED`)."""
 
     name: str
     surface: Surface
     plan: PlanSpec
+    warm_start: "PlanScenario | None" = None
+
+    def warm_start_mismatch(self, neighbour: "PlanScenario") -> list[str]:
+        """The layout keys in which a neighbour differs from this problem (`WARM_START_SHARED`;
+        the jump's horizon only for jumps, a gait's frequency only for gaits)."""
+        keys = [k for k in WARM_START_SHARED if getattr(self.plan, k) != getattr(neighbour.plan, k)]
+        if self.plan.behaviour == "gait":
+            keys = [k for k in keys if k != "duration_s"]  # the heuristic jump's horizon: not a gait's
+        return keys
 
 
 class Gains(_Strict):
