@@ -223,57 +223,24 @@ fmi3Status fmi3SetFloat64(fmi3Instance instance, const fmi3ValueReference vr[], 
     return status;
 }
 
-fmi3Status fmi3GetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3Int32 values[], size_t nValues) {
-    HamrInstance *inst = INST;
-    if (!inst || !hamr_begin(inst, __func__, HAMR_STATES_GET)) return fmi3Error;
-    Refs r;
-    unsigned int *core = refs(&r, nValues);
-    if (!core) return STATUS(hamr_fail(inst, "%s: out of memory", __func__));
-    fmi3Status status = fmi3Error;
-    if (expand(inst, __func__, vr, nvr, nValues, core, "Int32", FIRST_INTEGER, inst->info->n_integer, 0) == 0)
-        status = STATUS(hamr_get_integer(inst, __func__, core, nValues, values));
-    refs_free(&r);
-    return status;
-}
-
-fmi3Status fmi3SetInt32(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const fmi3Int32 values[], size_t nValues) {
-    HamrInstance *inst = INST;
-    if (!inst || !hamr_begin(inst, __func__, HAMR_STATES_SET)) return fmi3Error;
-    Refs r;
-    unsigned int *core = refs(&r, nValues);
-    if (!core) return STATUS(hamr_fail(inst, "%s: out of memory", __func__));
-    fmi3Status status = fmi3Error;
-    if (expand(inst, __func__, vr, nvr, nValues, core, "Int32", FIRST_INTEGER, inst->info->n_integer, 0) == 0)
-        status = STATUS(hamr_set_integer(inst, __func__, core, nValues, values));
-    refs_free(&r);
-    return status;
-}
-
-fmi3Status fmi3GetString(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, fmi3String values[], size_t nValues) {
-    HamrInstance *inst = INST;
-    if (!inst || !hamr_begin(inst, __func__, HAMR_STATES_GET)) return fmi3Error;
-    Refs r;
-    unsigned int *core = refs(&r, nValues);
-    if (!core) return STATUS(hamr_fail(inst, "%s: out of memory", __func__));
-    fmi3Status status = fmi3Error;
-    if (expand(inst, __func__, vr, nvr, nValues, core, "String", FIRST_STRING, inst->info->n_string, 0) == 0)
-        status = STATUS(hamr_get_string(inst, __func__, core, nValues, values));
-    refs_free(&r);
-    return status;
-}
-
-fmi3Status fmi3SetString(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, const fmi3String values[], size_t nValues) {
-    HamrInstance *inst = INST;
-    if (!inst || !hamr_begin(inst, __func__, HAMR_STATES_SET)) return fmi3Error;
-    Refs r;
-    unsigned int *core = refs(&r, nValues);
-    if (!core) return STATUS(hamr_fail(inst, "%s: out of memory", __func__));
-    fmi3Status status = fmi3Error;
-    if (expand(inst, __func__, vr, nvr, nValues, core, "String", FIRST_STRING, inst->info->n_string, 0) == 0)
-        status = STATUS(hamr_set_string(inst, __func__, core, nValues, values));
-    refs_free(&r);
-    return status;
-}
+/* Int32 and String: the state check, the FMI 3 references mapped onto the core's, the core's call */
+#define CORE_ACCESS(FUNC, CT, LABEL, FIRST, COUNT, STATES, CORE_FN)                                                  \
+    fmi3Status FUNC(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr, CT values[], size_t nValues) { \
+        HamrInstance *inst = INST;                                                                                   \
+        if (!inst || !hamr_begin(inst, __func__, STATES)) return fmi3Error;                                          \
+        Refs r;                                                                                                      \
+        unsigned int *core = refs(&r, nValues);                                                                      \
+        if (!core) return STATUS(hamr_fail(inst, "%s: out of memory", __func__));                                    \
+        fmi3Status status = fmi3Error;                                                                               \
+        if (expand(inst, __func__, vr, nvr, nValues, core, LABEL, FIRST, inst->info->COUNT, 0) == 0)                  \
+            status = STATUS(CORE_FN(inst, __func__, core, nValues, values));                                         \
+        refs_free(&r);                                                                                               \
+        return status;                                                                                               \
+    }
+CORE_ACCESS(fmi3GetInt32, fmi3Int32, "Int32", FIRST_INTEGER, n_integer, HAMR_STATES_GET, hamr_get_integer)
+CORE_ACCESS(fmi3SetInt32, const fmi3Int32, "Int32", FIRST_INTEGER, n_integer, HAMR_STATES_SET, hamr_set_integer)
+CORE_ACCESS(fmi3GetString, fmi3String, "String", FIRST_STRING, n_string, HAMR_STATES_GET, hamr_get_string)
+CORE_ACCESS(fmi3SetString, const fmi3String, "String", FIRST_STRING, n_string, HAMR_STATES_SET, hamr_set_string)
 
 /* the types this FMU has no variables of */
 #define NONE_GET(NAME, CT)                                                                                          \
