@@ -136,13 +136,59 @@ static void lu_solve_block(const double *a, int off, int n, const int *piv, doub
     }
 }
 
+/* The triangular solves below are short (blocks of 14) and each is one chain of dependent
+ * operations (a division, then the updates that use its result, then the next division), so they
+ * are run in lockstep over independent right-hand sides: the border's columns in lu_factor, the
+ * legs' blocks in lu_solve.  Every element sees the same operations in the same order as one
+ * solve at a time, so the result is the same to the bit; the processor overlaps the chains. */
+
+/* X_b = D_b^-1 C_b in place of the border columns' rows of block b (its pivots already applied). */
+static void solve_border_columns(double *a, int off) {
+    const int end = off + HAMR_ARROW_BLOCK;
+    for (int k = off; k < end; ++k)
+        for (int j = BORDER0; j < N_; ++j) {
+            double *x = a + j * N_;
+            const double xk = x[k];
+            for (int i = k + 1; i < end; ++i) x[i] -= a[i + k * N_] * xk;
+        }
+    for (int k = end - 1; k >= off; --k)
+        for (int j = BORDER0; j < N_; ++j) {
+            double *x = a + j * N_;
+            x[k] /= a[k + k * N_];
+            const double xk = x[k];
+            for (int i = off; i < k; ++i) x[i] -= a[i + k * N_] * xk;
+        }
+}
+
+/* y_b = D_b^-1 b_b for every leg's block at once (the row swaps first, in the order they were made). */
+static void solve_blocks(const double *a, const int *piv, double *b) {
+    for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_)
+        for (int k = b_ * HAMR_ARROW_BLOCK; k < (b_ + 1) * HAMR_ARROW_BLOCK; ++k) {
+            double t = b[k];
+            b[k] = b[piv[k]];
+            b[piv[k]] = t;
+        }
+    for (int kk = 0; kk < HAMR_ARROW_BLOCK; ++kk)
+        for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_) {
+            const int off = b_ * HAMR_ARROW_BLOCK, k = off + kk;
+            const double bk = b[k];
+            for (int i = k + 1; i < off + HAMR_ARROW_BLOCK; ++i) b[i] -= a[i + k * N_] * bk;
+        }
+    for (int kk = HAMR_ARROW_BLOCK - 1; kk >= 0; --kk)
+        for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_) {
+            const int off = b_ * HAMR_ARROW_BLOCK, k = off + kk;
+            b[k] /= a[k + k * N_];
+            const double bk = b[k];
+            for (int i = off; i < k; ++i) b[i] -= a[i + k * N_] * bk;
+        }
+}
+
 /* Factor the bordered block-diagonal matrix a in place (see above). */
 static int lu_factor(double *a, int *piv) {
     for (int b = 0; b < HAMR_ARROW_BLOCKS; ++b) {
         const int off = b * HAMR_ARROW_BLOCK;
         if (lu_factor_block(a, off, HAMR_ARROW_BLOCK, piv)) return -1;
-        for (int j = BORDER0; j < N_; ++j) /* X_b = D_b^-1 C_b, in place of C_b */
-            lu_solve_block(a, off, HAMR_ARROW_BLOCK, piv, a + j * N_, 0);
+        solve_border_columns(a, off); /* X_b = D_b^-1 C_b, in place of C_b */
         for (int j = BORDER0; j < N_; ++j) /* S -= R_b X_b */
             for (int k = off; k < off + HAMR_ARROW_BLOCK; ++k) {
                 const double x = a[k + j * N_];
@@ -155,12 +201,9 @@ static int lu_factor(double *a, int *piv) {
 
 /* Solve a x = b with the factors of lu_factor; b is overwritten by x. */
 static void lu_solve(const double *a, const int *piv, double *b) {
-    for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_) {
-        const int off = b_ * HAMR_ARROW_BLOCK;
-        lu_solve_block(a, off, HAMR_ARROW_BLOCK, piv, b, 1); /* y_b = D_b^-1 b_b */
-        for (int k = off; k < off + HAMR_ARROW_BLOCK; ++k) /* b_border -= R_b y_b */
-            for (int i = BORDER0; i < N_; ++i) b[i] -= a[i + k * N_] * b[k];
-    }
+    solve_blocks(a, piv, b);
+    for (int k = 0; k < BORDER0; ++k) /* b_border -= R_b y_b, block after block */
+        for (int i = BORDER0; i < N_; ++i) b[i] -= a[i + k * N_] * b[k];
     lu_solve_block(a, BORDER0, HAMR_ARROW_BORDER, piv, b, 1); /* the border's unknowns */
     for (int j = BORDER0; j < N_; ++j) /* x_b = y_b - X_b x_border */
         for (int k = 0; k < BORDER0; ++k) b[k] -= a[k + j * N_] * b[j];
