@@ -34,6 +34,7 @@ import errno
 import shutil
 import signal
 import tempfile
+import threading
 import time as wallclock
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -196,7 +197,11 @@ class _TrialSink:
     that), the observers (the same rows, in blocks of at least `flush_rows`: the flushes a slow
     trial makes by the wall clock would otherwise each be a Rerun chunk per entity) and the trial's
     metrics (the rows that reached the file, at full precision: nothing is read back).  A write that fails (a full disk) is kept as
-    `error` and stops the trial; nothing after it is written."""
+    `error` and stops the trial; nothing after it is written.
+
+    Once the worker has ended (`hold`), the rows that follow go to the file at once and to the
+    observers and the metrics only when `show` is called: the master shows them while the results
+    file is being completed (Arrow encodes it without Python's lock), not after."""
 
     FLUSH_WALL_S = 0.5
     METRICS_ROWS = 4096  # the metrics take the blocks this many rows at a time: their cost is per call
@@ -211,6 +216,12 @@ class _TrialSink:
         self._n = 0
         self._last = wallclock.monotonic()
         self.error: OSError | None = None
+        self._unshown: list[np.ndarray] = []  # written, not yet given to the observers and the metrics
+        self._holding = False
+
+    def hold(self) -> None:
+        """The worker has ended: from now on the rows are shown only by `show`."""
+        self._holding = True
 
     def append(self, t: float, row: np.ndarray) -> None:
         """One row (the loop in this process)."""
@@ -251,13 +262,20 @@ class _TrialSink:
         except OSError as err:
             self.error = err
             return
-        for rows in self._for_recording.add(block):
-            self._record(rows)
-        for rows in self._for_metrics.add(block):
-            self._measure(rows)
+        self._unshown.append(block)
+        if not self._holding:
+            self.show()
         if self.on_flush is not None:
             self.on_flush(float(block[-1, 0]))
 
+    def show(self) -> None:
+        """The blocks written since the last call, to the observers and the metrics."""
+        blocks, self._unshown = self._unshown, []
+        for block in blocks:
+            for rows in self._for_recording.add(block):
+                self._record(rows)
+            for rows in self._for_metrics.add(block):
+                self._measure(rows)
 
     def _record(self, rows: np.ndarray) -> None:
         self.observers.rows(rows[:, 0], rows[:, 1:])
@@ -276,6 +294,28 @@ class _TrialSink:
             rows = take()
             if rows is not None:
                 consume(rows)
+
+
+def _close_showing(writer: ResultsWriter, sink: _TrialSink) -> OSError | None:
+    """Complete the results file (in a thread: Arrow's encoding) while the observers and the
+    metrics take the rows the sink holds (in this one); the OSError of the close, if any."""
+    raised: list[BaseException] = []
+
+    def close() -> None:
+        try:
+            writer.close()
+        except BaseException as err:  # noqa: BLE001 - handed to the caller's thread below
+            raised.append(err)
+
+    closing = threading.Thread(target=close, name="hamr-cosim-results-close")
+    closing.start()
+    try:
+        sink.show()
+    finally:
+        closing.join()
+    if raised and not isinstance(raised[0], OSError):
+        raise raised[0]
+    return raised[0] if raised else None
 
 
 class Master:
@@ -362,6 +402,7 @@ class Master:
             else:
                 watch = Watch(lambda: stop.requested() is not None or sink.error is not None)
                 outcome = step_loop(self.system, Layout.of(self.system), sink, watch, workdir)
+            sink.hold()
             sink.flush()
         finally:
             # the stop flag is still installed: a Ctrl-C now only sets it, the clean-up completes
@@ -385,12 +426,10 @@ class Master:
             failure = {"fmu": None, "time": writer.last_time, "signal": name,
                        "message": f"stopped by {'the user (Ctrl-C)' if signum == signal.SIGINT else name}",
                        **({"worker": failure["message"]} if failure else {})}
-        try:
-            writer.close()
-        except OSError as err:
-            if status == "ok":
-                status, failure = "failed", {"fmu": None, "time": writer.last_time,
-                                             "message": f"could not write {results}: {err.strerror or err}"}
+        error = _close_showing(writer, sink)
+        if error is not None and status == "ok":
+            status, failure = "failed", {"fmu": None, "time": writer.last_time,
+                                         "message": f"could not write {results}: {error.strerror or error}"}
         return status, failure
 
     @staticmethod

@@ -121,8 +121,9 @@ def _worker(system: System, layout: Layout, shared: _Shared, conn, workdir: Path
 
 
 class Supervised:
-    """Run `step_loop` in a worker process; `sink.add_block(times, rows)` receives the rows and
-    `sink.tick()` is called at every poll."""
+    """Run `step_loop` in a worker process; `sink.add_block(times, rows)` receives the rows,
+    `sink.tick()` is called at every poll and `sink.hold()` once the worker has ended, before its
+    last rows."""
 
     def __init__(self, system: System, layout: Layout, sink, workdir: Path, step_timeout_s: float):
         self.system, self.layout, self.sink, self.workdir = system, layout, sink, workdir
@@ -169,6 +170,8 @@ class Supervised:
                 alive = worker.is_alive()  # seen before the last look at the pipe: no outcome lost in between
                 if not ready and not alive:
                     ready = receive.poll(0)
+                if ready or not alive:  # the worker has ended (its outcome or its death): its last rows follow
+                    self.sink.hold()
                 self._drain(shared)
                 self.sink.tick()
                 now = wallclock.monotonic()
@@ -210,6 +213,7 @@ class Supervised:
             if worker.is_alive():
                 worker.kill()
                 worker.join()
+            self.sink.hold()
             self._drain(shared)
             receive.close()
             shared.close()
