@@ -6,6 +6,8 @@ from __future__ import annotations
 import multiprocessing
 import shutil
 
+import pytest
+
 from cosim_testfmus import test_fmus  # noqa: F401 - fixture
 from fmpy import read_model_description
 
@@ -82,3 +84,38 @@ def test_the_cache_keeps_the_recently_used_entries_only(test_fmus, tmp_path, mon
     # kept: the new one and the one used half an hour ago (within the hour, whatever the count);
     # gone: beyond the 2 most recent and unused for over an hour, and the one unused for 8 days
     assert sorted(p.name for p in cache.iterdir()) == sorted([fresh.name, "old0"])
+
+
+def _fmpy_functions(fmpy_object) -> dict:
+    """Each loaded fmi* function: its address in the object's library and its prototype."""
+    import ctypes
+
+    return {name: (ctypes.cast(f, ctypes.c_void_p).value, f.argnames, list(f.argtypes or []), f.restype)
+            for name, f in fmpy_object._functions.items()}
+
+
+@pytest.mark.parametrize("fmi, interface, classname", [(2, "cs", "FMU2Slave"), (3, "cs", "FMU3Slave"),
+                                                       (2, "me", "FMU2Model"), (3, "me", "FMU3Model")])
+def test_cached_prototypes_load_what_fmpy_loads_from_each_fmus_own_library(built_fmus, built_fmus3, built_me, fmi,
+                                                                          interface, classname, monkeypatch):
+    """The prototype table is made once per class (from the first FMU) and serves the next FMU with
+    that FMU's own functions: the same names, addresses and types as fmpy's own loading gives."""
+    import fmpy.fmi2
+    import fmpy.fmi3
+
+    paths = (built_me[fmi] if interface == "me" else built_fmus if fmi == 2 else built_fmus3)
+    first, second = (paths[n] for n in (("piezo_lumped", "piezo_nonlinear") if interface == "me" else ("mocap", "encoder")))
+    monkeypatch.setattr(running_fmu, "_PROTOTYPES", {})
+    fmpy_base = getattr(fmpy.fmi2 if fmi == 2 else fmpy.fmi3, classname)
+    objects = []
+    for path in (first, second, second):
+        md = read_model_description(str(path))
+        token = md.guid if fmi == 2 else md.instantiationToken
+        identifier = (md.modelExchange if interface == "me" else md.coSimulation).modelIdentifier
+        unzipdir = str(unpacked(path))
+        cls = fmpy_base if len(objects) == 2 else running_fmu.fmpy_class(classname)
+        objects.append(cls(guid=token, unzipDirectory=unzipdir, modelIdentifier=identifier, instanceName="x"))
+    cached_first, cached_second, own = (_fmpy_functions(o) for o in objects)
+    assert list(running_fmu._PROTOTYPES) == [running_fmu.fmpy_class(classname)]  # made once, by the first
+    assert cached_second == own and len(own) > 30
+    assert any(v[0] != cached_first[k][0] for k, v in cached_second.items())  # the second FMU's own library

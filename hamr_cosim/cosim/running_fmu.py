@@ -123,6 +123,44 @@ def unpacked(path: Path) -> Path | None:
     return entry
 
 
+# fmpy builds each FMU object's table of C prototypes (argument and result types of every fmi*
+# function) from the Python signatures, with `inspect`, for every instance: ~1.5 ms per FMU, a
+# third of opening a trial's FMUs.  The table depends on the class only, so it is made once per
+# class by fmpy's own code and reused: every later instance only looks its functions up.
+_PROTOTYPES: dict[type, list[tuple]] = {}
+
+
+def _with_cached_prototypes(fmpy_class: type) -> type:
+    """`fmpy_class` with its prototype table made once per class."""
+
+    def _loadFunctions(self) -> None:
+        table = _PROTOTYPES.get(type(self))
+        if table is None:
+            fmpy_class._loadFunctions(self)
+            _PROTOTYPES[type(self)] = [(name, f.argnames, f.argtypes, f.restype) for name, f in self._functions.items()]
+            return
+        for name, argnames, argtypes, restype in table:
+            function = getattr(self.dll, name)
+            function.argnames, function.argtypes, function.restype = argnames, argtypes, restype
+            self._functions[name] = function
+
+    return type(fmpy_class.__name__, (fmpy_class,), {"_loadFunctions": _loadFunctions, "__module__": __name__})
+
+
+_FMPY_CLASSES: dict[str, type] = {}
+
+
+def fmpy_class(name: str) -> type:
+    """fmpy's FMU2Slave, FMU2Model, FMU3Slave or FMU3Model, with cached prototypes."""
+    if name not in _FMPY_CLASSES:
+        import fmpy.fmi2
+        import fmpy.fmi3
+
+        base = getattr(fmpy.fmi2 if name.startswith("FMU2") else fmpy.fmi3, name)
+        _FMPY_CLASSES[name] = _with_cached_prototypes(base)
+    return _FMPY_CLASSES[name]
+
+
 class RunningFMU:
     """Base: extraction and the common calls. Subclasses fill the FMI-version specifics."""
 
@@ -284,9 +322,7 @@ class CoSim2(RunningFMU):
         return cb
 
     def _new_fmu(self):
-        from fmpy.fmi2 import FMU2Slave
-
-        return FMU2Slave(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+        return fmpy_class("FMU2Slave")(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
                          modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
 
     def instantiate(self, start_time: float, parameters, inputs) -> None:
@@ -325,9 +361,7 @@ class CoSim2(RunningFMU):
 
 class CoSim3(RunningFMU):
     def _new_fmu(self):
-        from fmpy.fmi3 import FMU3Slave
-
-        return FMU3Slave(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+        return fmpy_class("FMU3Slave")(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
                          modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
 
     def instantiate(self, start_time: float, parameters, inputs) -> None:
@@ -478,9 +512,7 @@ class _ModelExchange:
 
 class ModelExchange2(_ModelExchange, CoSim2):
     def _new_fmu(self):
-        from fmpy.fmi2 import FMU2Model
-
-        return FMU2Model(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
+        return fmpy_class("FMU2Model")(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
                          modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
 
     def _discrete_update(self):
@@ -492,9 +524,7 @@ class ModelExchange2(_ModelExchange, CoSim2):
 
 class ModelExchange3(_ModelExchange, CoSim3):
     def _new_fmu(self):
-        from fmpy.fmi3 import FMU3Model
-
-        return FMU3Model(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
+        return fmpy_class("FMU3Model")(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
                          modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
 
     def _discrete_update(self):
