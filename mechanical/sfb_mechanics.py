@@ -299,7 +299,7 @@ def fmu_spec() -> FmuSpec:
         casadi_functions=functions,
         discrete_states=2 * 38 + 1,
         discrete=True,
-        opt_level="-O1",  # -O2 compiles for 2 min instead of 20 s and runs the step functions only 5 % faster
+        opt_level="-O2",  # 25 s of gcc against 10 s at -O1, for 7 % less CPU per step (the same bits)
         defines={"HAMR_N_UNKNOWNS": 38 + 24, "HAMR_N_PARAMETERS_IMPLICIT": functions[2].size1_in(1),
                  "HAMR_NEWTON_TOL": NEWTON_TOLERANCE, **order.defines()},
     )
