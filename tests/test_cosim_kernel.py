@@ -60,9 +60,26 @@ def test_our_fmus_with_a_slow_extrapolated_input_compiled_equal_python(built_fmu
     _assert_identical(_both(tmp_path, text, "trot"))
 
 
-def test_an_fmi3_fmu_in_the_system_runs_the_python_loop(test_fmus, tmp_path):
-    sc = write(tmp_path / "c3.toml", chain_toml(test_fmus, second="gain3", duration=0.01))
-    r = run_scenario(sc, tmp_path / "c3")
+def test_an_fmi3_fmu_beside_fmi2_ones_compiled_equals_python(test_fmus, tmp_path):
+    _assert_identical(_both(tmp_path, chain_toml(test_fmus, second="gain3", duration=0.01), "c3"))
+
+
+def test_our_fmi3_fmus_compiled_equal_python(built_fmus3, tmp_path):
+    """The heuristic trot for 0.1 s on the FMI 3.0 builds: vector ports are Float64 arrays, moved
+    whole (a value reference with several values) by both loops."""
+    text = (SCENARIO_DIR / "trot_10hz_cardstock_heuristic.toml").read_text()
+    text = text.replace("duration_cycles = 15", "duration_s = 0.1").replace("ramp_time = 0.2 ", "ramp_time = 0.05")
+    text = text.replace('fmu = "fmus/build/', f'fmu = "{SCENARIO_DIR.parent}/fmus/build/fmi3/')
+    runs = _both(tmp_path, text, "trot3")
+    _assert_identical(runs)
+    compiled = runs["compiled"][0]
+    assert compiled["mechanics.chassis_x"][-1] != compiled["mechanics.chassis_x"][0]  # it moved
+
+
+def test_model_exchange_runs_the_python_loop(test_fmus, tmp_path):
+    text = toy_loop_toml(test_fmus, cycles=1, circuit_lines='interface = "me"')
+    sc = write(tmp_path / "me.toml", text)
+    r = run_scenario(sc, tmp_path / "me")
     assert r.status == "ok", r.failure
     assert json.loads(r.files["metrics"].read_text())["loop"] == "python"
 
@@ -75,3 +92,14 @@ def test_a_failing_fmu_is_reported_alike_by_both_loops(test_fmus, tmp_path, loop
     assert r.status == "failed" and r.failure["fmu"] == "piezo_drive"
     assert r.failure["time"] == pytest.approx(0.5)
     assert "fmi2DoStep" in r.failure["message"] and "failing as asked" in r.failure["message"]
+
+
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+def test_a_failing_fmi3_fmu_is_reported_alike_by_both_loops(test_fmus, tmp_path, loop):
+    text = chain_toml(test_fmus, second="gain3", duration=0.01, extra="[fmus.g2.parameters]\nfail_at = 0.005\n")
+    sc = write(tmp_path / "f3.toml", text.replace("[master]\n", f'[master]\nloop = "{loop}"\n', 1))
+    r = run_scenario(sc, tmp_path / "f3")
+    assert r.status == "failed" and r.failure["fmu"] == "g2"
+    assert r.failure["time"] == pytest.approx(0.005)
+    assert "fmi3DoStep failed with status 3 (error)" in r.failure["message"]
+    assert json.loads(r.files["metrics"].read_text())["loop"] == loop

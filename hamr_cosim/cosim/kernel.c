@@ -3,11 +3,13 @@
  * The Python loop costs ~15 us per FMU per step in calls and numpy operations on a few values, as
  * much as the FMUs themselves once they are fast.  This file does exactly what the Python loop
  * does (stepping.step_loop: the same order of calls, the same arithmetic, so the same results to
- * the bit), for FMI 2.0 Co-Simulation FMUs whose connected and recorded ports are all Real; the
- * Python loop keeps everything else (other FMI versions and types, Model Exchange) and the
- * decisions around the step (stop requests, the rows' destination, failures' messages).
+ * the bit), for FMI 2.0 and 3.0 Co-Simulation FMUs whose connected and recorded ports are all
+ * Real / Float64 (FMI 3 arrays moved whole); the Python loop keeps everything else (other types,
+ * Model Exchange) and the decisions around the step (stop requests, the rows' destination,
+ * failures' messages).
  * Compiled at first use (hamr_cosim.cosim.kernel); without a C compiler the Python loop runs. */
 #include <math.h>
+#include <stdbool.h>
 #include <stddef.h>
 #include <string.h>
 #include <time.h>
@@ -17,12 +19,17 @@ typedef int (*get_real_fn)(void *, const unsigned int *, size_t, double *);
 typedef int (*set_real_fn)(void *, const unsigned int *, size_t, const double *);
 typedef int (*set_der_fn)(void *, const unsigned int *, size_t, const int *, const double *);
 typedef int (*do_step_fn)(void *, double, double, int);
+/* FMI 3.0: the number of values beside the number of value references (arrays), and doStep's flags */
+typedef int (*get_float64_fn)(void *, const unsigned int *, size_t, double *, size_t);
+typedef int (*set_float64_fn)(void *, const unsigned int *, size_t, const double *, size_t);
+typedef int (*do_step3_fn)(void *, double, double, bool, bool *, bool *, bool *, double *);
 
 /* the watch's operation codes (stepping.OUTPUTS ...) and word positions (supervisor.SLOT ...) */
 enum { OUTPUTS = 2, INPUTS = 3, STEP = 4 };
 enum { W_COMMITTED = 0, W_CONSUMED = 1, W_STOP = 2, W_SLOT = 3, W_OPERATION = 4, W_CALLS = 5 };
 /* which call failed (KernelResult.call) */
-enum { CALL_GET = 1, CALL_SET = 2, CALL_SET_DERIVATIVES = 3, CALL_DO_STEP = 4, NOT_FINITE = 5 };
+enum { CALL_GET = 1, CALL_SET = 2, CALL_SET_DERIVATIVES = 3, CALL_DO_STEP = 4, NOT_FINITE = 5,
+       CALL_TERMINATE = 6, CALL_EARLY_RETURN = 7 /* FMI 3 doStep's flags */ };
 
 typedef struct {
     void *component;
@@ -51,6 +58,11 @@ typedef struct {
     const int *ext_order;
     double *ext_value, *ext_time, *ext_slope;
     double step_wall; /* s inside doStep */
+    /* FMI 3.0 (fmi = 3): its calls, and the value references the values belong to */
+    long fmi, n_in_vr, n_out_vr;
+    get_float64_fn get_float64;
+    set_float64_fn set_float64;
+    do_step3_fn do_step3;
 } KSlot;
 
 typedef struct {
@@ -69,6 +81,7 @@ typedef struct {
 
 typedef struct {
     long slot, call, status;
+    double time; /* FMI 3 doStep's lastSuccessfulTime (CALL_TERMINATE, CALL_EARLY_RETURN) */
 } KernelResult;
 
 static void watch(Kernel *K, long slot, long operation) {
@@ -81,6 +94,16 @@ static void watch(Kernel *K, long slot, long operation) {
 static int fail(KernelResult *res, long slot, long call, long status) {
     res->slot = slot, res->call = call, res->status = status;
     return 1;
+}
+
+static int get_outputs(KSlot *s, double *y) {
+    if (s->fmi == 3) return s->get_float64(s->component, s->out_vr, (size_t)s->n_out_vr, y, (size_t)s->n_out);
+    return s->get_real(s->component, s->out_vr, (size_t)s->n_out, y);
+}
+
+static int set_inputs(KSlot *s) {
+    if (s->fmi == 3) return s->set_float64(s->component, s->in_vr, (size_t)s->n_in_vr, s->in_buf, (size_t)s->n_in);
+    return s->set_real(s->component, s->in_vr, (size_t)s->n_in, s->in_buf);
 }
 
 static double now_s(void) {
@@ -126,7 +149,7 @@ int kernel_exchange(Kernel *K, long k, double t, KernelResult *res) {
         KSlot *s = &K->slots[j];
         if (k % s->ratio || !s->n_out) continue;
         watch(K, s->number, OUTPUTS);
-        int st = s->get_real(s->component, s->out_vr, (size_t)s->n_out, y + s->out_offset);
+        int st = get_outputs(s, y + s->out_offset);
         if (st > 1) return fail(res, j, CALL_GET, st);
     }
     if (k == 0) memcpy(K->y_prev, y, sizeof(double) * (size_t)K->n_y);
@@ -140,14 +163,14 @@ int kernel_exchange(Kernel *K, long k, double t, KernelResult *res) {
             s->in_buf[i] = s->unit_factor && !s->any_delayed ? v : v * s->factor[i];
         }
         if (s->n_ext) extrapolate(s, k, t);
-        int st = s->set_real(s->component, s->in_vr, (size_t)s->n_in, s->in_buf);
+        int st = set_inputs(s);
         if (st > 1) return fail(res, j, CALL_SET, st);
         if (s->n_ext) {
             st = s->set_derivatives(s->component, s->ext_vr, (size_t)s->n_ext, s->ext_order, s->ext_slope);
             if (st > 1) return fail(res, j, CALL_SET_DERIVATIVES, st);
         }
         if (s->feedthrough && s->n_out) {
-            st = s->get_real(s->component, s->out_vr, (size_t)s->n_out, y + s->out_offset);
+            st = get_outputs(s, y + s->out_offset);
             if (st > 1) return fail(res, j, CALL_GET, st);
         }
     }
@@ -172,6 +195,18 @@ int kernel_step(Kernel *K, long k, double t, KernelResult *res) {
         if (k % s->ratio) continue;
         watch(K, s->number, STEP);
         double c0 = now_s();
+        if (s->fmi == 3) { /* CoSim3.step: a request to terminate or an early return fails the trial */
+            bool event = false, terminate = false, early = false;
+            double last = t;
+            int st = s->do_step3(s->component, t, s->step, true, &event, &terminate, &early, &last);
+            s->step_wall += now_s() - c0;
+            if (st > 1) return fail(res, j, CALL_DO_STEP, st);
+            if (terminate || early) {
+                res->time = last;
+                return fail(res, j, terminate ? CALL_TERMINATE : CALL_EARLY_RETURN, st);
+            }
+            continue;
+        }
         int st = s->do_step(s->component, t, s->step, 1);
         s->step_wall += now_s() - c0;
         if (st > 1) return fail(res, j, CALL_DO_STEP, st);

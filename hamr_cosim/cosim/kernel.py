@@ -1,9 +1,10 @@
 """The loop's step in C (kernel.c): exchange, finiteness check, the recorded row and the doSteps
-of one master step, for a system of FMI 2.0 Co-Simulation FMUs with Real ports only.
+of one master step, for a system of FMI 2.0 and 3.0 Co-Simulation FMUs with Real / Float64 ports
+only (an FMI 3 array moved whole).
 
 `Kernel.for_slots` binds the loop's slots (their FMUs' functions, value references, buffers and
 index arrays) once; it returns None where the kernel does not apply (another FMI version or
-interface, a non-Real port, no C compiler), and the Python loop runs the step instead, the same
+interface, a non-Real port, an FMI 3 array not moved whole, no C compiler), and the Python loop runs the step instead, the same
 algorithm.  The library is compiled at first use into build/kernel/ (gcc -O2, a second), named by
 the hash of its source, so a changed kernel.c is rebuilt and two processes never share a
 half-written file.
@@ -26,8 +27,10 @@ from hamr_cosim.paths import BUILD_DIR
 
 SOURCE = Path(__file__).with_name("kernel.c")
 CACHE = BUILD_DIR / "kernel"
-CALLS = {1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2SetRealInputDerivatives", 4: "fmi2DoStep"}
+CALLS = {2: {1: "fmi2GetReal", 2: "fmi2SetReal", 3: "fmi2SetRealInputDerivatives", 4: "fmi2DoStep"},
+         3: {1: "fmi3GetFloat64", 2: "fmi3SetFloat64", 4: "fmi3DoStep"}}
 NOT_FINITE = 5
+TERMINATE, EARLY_RETURN = 6, 7  # FMI 3 doStep's terminateSimulation, earlyReturn
 STATUS = {2: "discard", 3: "error", 4: "fatal", 5: "pending"}
 
 
@@ -41,6 +44,8 @@ class KSlot(Structure):
         ("n_ext", c_long), ("ext_every_step", c_long), ("ext_pos", POINTER(c_long)), ("ext_ratio", POINTER(c_long)),
         ("ext_vr", POINTER(c_uint)), ("ext_order", POINTER(c_int)), ("ext_value", POINTER(c_double)),
         ("ext_time", POINTER(c_double)), ("ext_slope", POINTER(c_double)), ("step_wall", c_double),
+        ("fmi", c_long), ("n_in_vr", c_long), ("n_out_vr", c_long), ("get_float64", c_void_p),
+        ("set_float64", c_void_p), ("do_step3", c_void_p),
     ]
 
 
@@ -54,7 +59,7 @@ class KernelStruct(Structure):
 
 
 class KernelResult(Structure):
-    _fields_ = [("slot", c_long), ("call", c_long), ("status", c_long)]
+    _fields_ = [("slot", c_long), ("call", c_long), ("status", c_long), ("time", c_double)]
 
 
 _LIBRARY: list = []
@@ -141,14 +146,18 @@ class Kernel:
         fmu = s.fmu
         dll, raw = fmu.fmu.dll, fmu.fmu
         ks.component = raw.component
-        for field, name in (("get_real", "fmi2GetReal"), ("set_real", "fmi2SetReal"),
-                            ("set_derivatives", "fmi2SetRealInputDerivatives"), ("do_step", "fmi2DoStep")):
+        ks.fmi = fmu.major
+        functions = ((("get_real", "fmi2GetReal"), ("set_real", "fmi2SetReal"),
+                      ("set_derivatives", "fmi2SetRealInputDerivatives"), ("do_step", "fmi2DoStep")) if fmu.major == 2
+                     else (("get_float64", "fmi3GetFloat64"), ("set_float64", "fmi3SetFloat64"), ("do_step3", "fmi3DoStep")))
+        for field, name in functions:
             setattr(ks, field, ctypes.cast(getattr(dll, name), c_void_p).value)
         ks.ratio, ks.number, ks.step = s.role.ratio, s.number, s.role.step
         ks.n_in = len(s.in_vrs)
         if ks.n_in:
             group = fmu._in_groups[0]
             ks.in_vr, ks.in_buf = ctypes.cast(group.vr, POINTER(c_uint)), ctypes.cast(group.buf, POINTER(c_double))
+            ks.n_in_vr = group.n_vr
             src = np.ascontiguousarray(s.src_idx, dtype=np.int64)
             delayed = np.ascontiguousarray(s.delayed, dtype=np.uint8)
             factor = np.ascontiguousarray(s.factor, dtype=np.float64)
@@ -159,6 +168,7 @@ class Kernel:
         if ks.n_out:
             ks.out_offset = s.out_slice.start
             ks.out_vr = ctypes.cast(fmu._out_groups[0].vr, POINTER(c_uint))
+            ks.n_out_vr = fmu._out_groups[0].n_vr
         ks.n_ext, ks.ext_every_step = len(s.ext_pos), int(s.ext_every_step)
         if ks.n_ext:
             pos = np.ascontiguousarray(s.ext_pos, dtype=np.int64)
@@ -174,11 +184,13 @@ class Kernel:
     @classmethod
     def for_slots(cls, slots, step_order, y, y_prev, rec_idx, words=None, ring=None) -> "Kernel | None":
         """The kernel for these slots, or None where it does not apply."""
-        from hamr_cosim.cosim.running_fmu import CoSim2
+        from hamr_cosim.cosim.running_fmu import CoSim2, CoSim3
 
         for s in slots:
             fmu = s.fmu
-            if type(fmu) is not CoSim2:  # FMI 3, Model Exchange: the Python loop
+            if type(fmu) not in (CoSim2, CoSim3):  # Model Exchange: the Python loop
+                return None
+            if type(fmu) is CoSim3 and len(s.ext_pos):  # FMI 3 has no input derivatives (the system holds such inputs)
                 return None
             for groups, n in ((fmu._in_groups, len(s.in_vrs)), (fmu._out_groups, len(s.out_vrs))):
                 if n and not (len(groups) == 1 and groups[0].direct and groups[0].type.ctype is c_double):
@@ -196,29 +208,31 @@ class Kernel:
             ring = None
         return cls(lib, slots, step_order, y, y_prev, rec_idx, words, ring)
 
+    def _failed(self) -> tuple:
+        r = self._result
+        return r.slot, r.call, r.status, r.time
+
     def exchange(self, k: int, t: float):
-        if self._lib.kernel_exchange(self._ref, k, t, self._result_ref):
-            r = self._result
-            return r.slot, r.call, r.status
-        return None
+        return self._failed() if self._lib.kernel_exchange(self._ref, k, t, self._result_ref) else None
 
     def step(self, k: int, t: float):
-        if self._lib.kernel_step(self._ref, k, t, self._result_ref):
-            r = self._result
-            return r.slot, r.call, r.status
-        return None
+        return self._failed() if self._lib.kernel_step(self._ref, k, t, self._result_ref) else None
 
     def run(self, t0: float, h: float, n_steps: int):
         """Every step, rows into the ring, in one call: ("done" | "failed" | "stopped", the step
         reached, what failed or None)."""
         k = c_long(0)
         code = self._lib.kernel_run(self._ref, t0, h, n_steps, ctypes.byref(k), self._result_ref)
-        r = self._result
-        return ("done", "failed", "stopped")[code], k.value, ((r.slot, r.call, r.status) if code == 1 else None)
+        return ("done", "failed", "stopped")[code], k.value, (self._failed() if code == 1 else None)
 
     def step_walls(self) -> list[float]:
         return [self._slots_c[j].step_wall for j in range(len(self.slots))]
 
     @staticmethod
-    def message(call: int, status: int) -> str:
-        return f"{CALLS.get(call, 'an FMI call')} failed with status {status} ({STATUS.get(status, 'error')})"
+    def message(call: int, status: int, fmi: int = 2, time: float = 0.0) -> str:
+        """The failure's words, as the Python loop's calls (fmpy, `CoSim3.step`) give them."""
+        if call == TERMINATE:
+            return f"the FMU asked to terminate the simulation at t = {time:g} s"
+        if call == EARLY_RETURN:
+            return f"the FMU returned early from doStep at t = {time:g} s"
+        return f"{CALLS[fmi].get(call, 'an FMI call')} failed with status {status} ({STATUS.get(status, 'error')})"

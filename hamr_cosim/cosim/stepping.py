@@ -156,11 +156,11 @@ def _not_finite(slot: _Slot, index: int, t: float, y: np.ndarray, slices) -> Run
 
 
 def _kernel_failure(kernel: Kernel, failed: tuple, t: float, y: np.ndarray, slices) -> RunFailure:
-    index, call, status = failed
+    index, call, status, time = failed
     slot = kernel.slots[index]
     if call == NOT_FINITE:
         return _not_finite(slot, status, t, y, slices)
-    return _failure(slot, t, RuntimeError(Kernel.message(call, status)))
+    return _failure(slot, t, RuntimeError(Kernel.message(call, status, slot.fmu.major, time)))
 
 
 def step_loop(system: System, layout: Layout, rows, watch: Watch, workdir: Path) -> LoopOutcome:
