@@ -13,7 +13,6 @@
 #include <stddef.h>
 #include <string.h>
 #include <time.h>
-#include <unistd.h>
 
 typedef int (*get_real_fn)(void *, const unsigned int *, size_t, double *);
 typedef int (*set_real_fn)(void *, const unsigned int *, size_t, const double *);
@@ -219,7 +218,8 @@ int kernel_step(Kernel *K, long k, double t, KernelResult *res) {
  * behind), then the commit counter, released after the row's stores. */
 static void ring_append(Kernel *K, double t) {
     long long n = __atomic_load_n(&K->words[W_COMMITTED], __ATOMIC_RELAXED);
-    while (n - __atomic_load_n(&K->words[W_CONSUMED], __ATOMIC_ACQUIRE) >= K->ring_rows) usleep(500);
+    const struct timespec wait = {0, 500000}; /* 0.5 ms */
+    while (n - __atomic_load_n(&K->words[W_CONSUMED], __ATOMIC_ACQUIRE) >= K->ring_rows) nanosleep(&wait, NULL);
     double *slot = K->ring + (size_t)(n % K->ring_rows) * (size_t)(1 + K->n_rec);
     slot[0] = t;
     memcpy(slot + 1, K->row, sizeof(double) * (size_t)K->n_rec);
