@@ -103,3 +103,14 @@ def test_a_failing_fmi3_fmu_is_reported_alike_by_both_loops(test_fmus, tmp_path,
     assert r.failure["time"] == pytest.approx(0.005)
     assert "fmi3DoStep failed with status 3 (error)" in r.failure["message"]
     assert json.loads(r.files["metrics"].read_text())["loop"] == loop
+
+
+def test_the_compiled_loop_waits_for_a_full_ring(test_fmus, tmp_path, monkeypatch):
+    """With a ring of 4 rows the worker catches up with the supervisor every few steps: it waits
+    (and loses no row) until the supervisor has drained the ring."""
+    import hamr_cosim.cosim.supervisor as supervisor
+
+    monkeypatch.setattr(supervisor._Shared.__init__, "__defaults__", (4,))
+    runs = _both(tmp_path, chain_toml(test_fmus, duration=0.05), "ring")
+    _assert_identical(runs)
+    assert len(runs["compiled"][0].time) == 51
