@@ -285,6 +285,9 @@ def variables() -> list[Variable]:
     out.append(Variable("newton_iterations", "local", "1", description="Newton iterations so far"))
     out.append(Variable("step_splits", "local", "1", description="steps split because Newton did not converge"))
     out.append(Variable("jacobian_evaluations", "local", "1", description="Jacobians evaluated and factored so far"))
+    out.append(Variable("floor_steps", "local", "1",
+                        description="steps converged at the rounding floor of the unknowns, not the tolerance (far "
+                                    "from the world's origin)"))
     return out
 
 

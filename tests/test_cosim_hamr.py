@@ -125,3 +125,34 @@ def test_third_party_si_circuit_in_place_of_piezo_lumped_agrees(tmp_path):
     assert theirs.metrics["mean_velocity_mm_per_cycle"] == pytest.approx(ours.metrics["mean_velocity_mm_per_cycle"], rel=0.05)
     assert theirs.metrics["drive_energy_J"] == pytest.approx(ours.metrics["drive_energy_J"], rel=0.02)
     assert json.loads((tmp_path / "theirs" / "metrics.json").read_text())["status"] == "ok"
+
+
+def test_the_trot_walks_alike_ten_metres_from_the_worlds_origin(tmp_path):
+    """The mechanics is translation invariant; its numerics were not: started 10 m away the trot
+    failed at t = 0.18 s (Newton could not reach its tolerance, whose last bits there come from
+    the world positions: a foot's velocity is the difference of two positions ~10 000 mm).  It now
+    converges at the rounding floor of the unknowns where it must (floor_steps > 0) and walks as at
+    the origin, within what rounding changes in a compliant contact trial; at the origin no step
+    needs the floor, so the results there are the same bits as before."""
+    need("piezo_lumped")
+    text = variant(tmp_path, "origin", cycles=SHORT).read_text()
+    text = text.replace('record = ["', 'record = ["mechanics.floor_steps", "', 1)
+    origin = write(tmp_path / "origin.toml", text)
+    far = write(tmp_path / "far.toml", text.replace(
+        'fmu = "fmus/build/sfb_mechanics.fmu"\n',
+        'fmu = "fmus/build/sfb_mechanics.fmu"\nparameters = { "start_q[1]" = 10000.0, "start_q[2]" = -10000.0 }\n', 1))
+    runs = {}
+    for name, sc in (("origin", origin), ("far", far)):
+        r = run_scenario(sc, tmp_path / name)
+        assert r.status == "ok", r.failure
+        runs[name] = (r.metrics, read_results(tmp_path / name / "results.parquet"))
+    (m0, r0), (m1, r1) = runs["origin"], runs["far"]
+    assert r0["mechanics.floor_steps"][-1] == 0 and r1["mechanics.floor_steps"][-1] > 0
+    assert r1["mechanics.chassis_x"][0] == pytest.approx(10000.0, abs=1.0)
+    dx = (r1["mechanics.chassis_x"] - r1["mechanics.chassis_x"][0]) - (r0["mechanics.chassis_x"] - r0["mechanics.chassis_x"][0])
+    dy = (r1["mechanics.chassis_y"] - r1["mechanics.chassis_y"][0]) - (r0["mechanics.chassis_y"] - r0["mechanics.chassis_y"][0])
+    v0, v1 = m0["mean_velocity_mm_per_cycle"], m1["mean_velocity_mm_per_cycle"]
+    print(f"origin {v0:.6f}, 10 m away {v1:.6f} mm/cycle; path difference max {np.abs(dx).max():.2e} mm in x, "
+          f"{np.abs(dy).max():.2e} mm in y; {r1['mechanics.floor_steps'][-1]:.0f} steps at the floor")
+    assert v1 == pytest.approx(v0, rel=1e-4)  # measured: equal to 4 digits over the 6 cycles
+    assert np.abs(dx).max() < 5e-4 and np.abs(dy).max() < 5e-4  # measured ~1e-4 mm

@@ -20,6 +20,7 @@
 #if defined(__GNUC__) && !defined(__clang__)
 #pragma GCC optimize("O3")
 #endif
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -35,6 +36,17 @@
 #define HAMR_SLOW_NEWTON 0.25 /* a residual falling slower than this asks for a fresh Jacobian */
 #endif
 #define MAX_SPLIT 8
+/* Far from the world's origin (a long walk: metres) the residual cannot reach HAMR_NEWTON_TOL: its
+ * last bits come from the world positions' (a foot's velocity is the difference of two positions
+ * ~1000 mm), and Newton then wanders at that floor until the step fails.  A residual below
+ * HAMR_NEWTON_FLOOR per metre of the largest unknown (mm: the floor grows with the positions' last
+ * bits; never below HAMR_NEWTON_FLOOR) whose Newton step (fresh Jacobian) is within rounding of the
+ * unknowns is converged too: no iteration could improve it.  Near the origin Newton gets below the
+ * tolerance first, so the results there are unchanged to the bit. */
+#ifndef HAMR_NEWTON_FLOOR
+#define HAMR_NEWTON_FLOOR (100 * HAMR_NEWTON_TOL)
+#endif
+#define ROUNDING_STEP (16 * DBL_EPSILON) /* a Newton step this small relative to max |z| changes nothing */
 
 typedef struct {
     double u[HAMR_N_INPUTS + 1], p[HAMR_N_PARAMS + 1], y[HAMR_N_OUTPUTS + 1];
@@ -45,7 +57,7 @@ typedef struct {
     double par[HAMR_N_PARAMETERS_IMPLICIT];
     int pivot[HAMR_N_UNKNOWNS];
     HamrCasadiCall x0_call, setup_call, res_call, jac_call, finish_call, out_call;
-    long long newton_iterations, jacobians, steps, splits;
+    long long newton_iterations, jacobians, steps, splits, floor_steps;
     int stale; /* the factored Jacobian should be refreshed */
 } ImplicitModel;
 
@@ -233,7 +245,7 @@ static int solve_step(ImplicitModel *m, double h) {
     /* Newton with a Jacobian kept while it works (the step's Jacobian changes little between
        iterations: one evaluation and factorisation usually serves the whole step), refreshed
        when the residual stops falling fast, and a backtracking line search on |r|_inf. */
-    int fresh = 0;
+    int fresh = 0, at_floor = 0;
     for (int it = 0; it < MAX_ITER && !(norm < HAMR_NEWTON_TOL); ++it) {
         m->newton_iterations++;
         if (!fresh_enough(m)) {
@@ -246,6 +258,11 @@ static int solve_step(ImplicitModel *m, double h) {
         }
         for (int k = 0; k < n; ++k) m->dz[k] = -m->r[k];
         lu_solve(m->jac, m->pivot, m->dz);
+        const double size = norm_inf(m->z, n);
+        if (fresh && norm < HAMR_NEWTON_FLOOR * fmax(1.0, 1e-3 * size) && norm_inf(m->dz, n) <= ROUNDING_STEP * size) {
+            at_floor = 1; /* converged to the rounding of the unknowns (see HAMR_NEWTON_FLOOR) */
+            break;
+        }
         double alpha = 1.0, trial = INFINITY;
         for (int ls = 0; ls < 12; ++ls, alpha *= 0.5) {
             for (int k = 0; k < n; ++k) m->z_try[k] = m->z[k] + alpha * m->dz[k];
@@ -268,7 +285,8 @@ static int solve_step(ImplicitModel *m, double h) {
         memcpy(m->r, m->r_try, sizeof m->r);
         norm = trial;
     }
-    if (!(norm < HAMR_NEWTON_TOL)) return -1;
+    if (!(norm < HAMR_NEWTON_TOL) && !at_floor) return -1;
+    if (at_floor) m->floor_steps++;
     const double *arg[] = {m->x, m->z, m->par};
     double *res[] = {m->x_next};
     if (hamr_casadi_eval(&m->finish_call, arg, res)) return -1;
@@ -347,6 +365,9 @@ static int model_outputs(HamrInstance *inst, double t, const double *x_unused) {
     inst->r[VR_NEWTON_ITERATIONS] = (double)m->newton_iterations;
     inst->r[VR_STEP_SPLITS] = (double)m->splits;
     inst->r[VR_JACOBIAN_EVALUATIONS] = (double)m->jacobians;
+#endif
+#ifdef VR_FLOOR_STEPS
+    inst->r[VR_FLOOR_STEPS] = (double)m->floor_steps;
 #endif
     return 0;
 }
