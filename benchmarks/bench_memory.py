@@ -8,8 +8,8 @@ the master or its FMU worker), the sizes those of the run folder's results file 
     .venv/bin/python benchmarks/bench_memory.py --seconds 1.5 15 --baseline /work/main   # also another checkout
     .venv/bin/python benchmarks/bench_memory.py --toy --seconds 1.5 15 60 600             # the cheap toy loop
 
-A trial that fails (the heuristic trot's mechanics stops converging after ~40 s, having turned
-~560 degrees) is listed with the time it reached.  `--set KEY=VALUE` applies to every run (e.g.
+A trial that fails is listed with the time it reached (the heuristic trot runs the 600 s since its
+mechanics converges far from the world's origin too).  `--set KEY=VALUE` applies to every run (e.g.
 `--set fmus.mechanics.parameters.hold_chassis=1`: the robot on its test mount, every signal and
 the 3-D scene as in walking, for as long as asked).  `--baseline DIR` runs the same lengths with the `hamr-cosim` of another checkout (its .venv and its
 scenarios/), e.g. the commit before a change, side by side in one run.
