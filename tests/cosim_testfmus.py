@@ -10,8 +10,9 @@ discrete input outside event mode, as a real FMU does.
 
 Every test FMU has extra parameters used by the failure tests: `fail_at` (s; doStep returns
 fmi2Error from that communication point on; < 0: never), `nan_at` (s; the first output becomes
-NaN from that time on; < 0: never) and, in the FMI 2.0 runtime, `crash_at` (s; < 0: never) with
-`crash_mode` (what its doStep then does: 1 segfault, 2 abort(), 3 exit(3), 4 hang forever).
+NaN from that time on; < 0: never) and `crash_at` (s; < 0: never) with `crash_mode` (what its
+doStep then does; FMI 2.0: 1 segfault, 2 abort(), 3 exit(3), 4 hang forever; FMI 3.0: 5 asks to
+terminate the simulation, 6 returns early, both with fmi3OK and lastSuccessfulTime = t).
 
 C access to variables: scalar `k` is `V(k)`; vector element `u_sig[3]` (FMI 2 scalars, or an FMI 3
 array `Var(dims=...)`) is `VEC(u_sig, 3)`; a String is `S(k)`; states are `X[i]`, derivatives
@@ -272,6 +273,8 @@ int fmi3Terminate(void* c) { return 0; }
 int fmi3DoStep(void* c, double t, double h, bool noSet, bool* ev, bool* term, bool* early, double* last) {
   Inst* m = c; *ev = false; *term = false; *early = false;
   if (V(fail_at) >= 0 && t >= V(fail_at) - 1e-12) { *last = t; return 3; }
+  if (V(crash_at) >= 0 && t >= V(crash_at) - 1e-12 && (V(crash_mode) == 5 || V(crash_mode) == 6)) {
+    *last = t; if (V(crash_mode) == 5) *term = true; else *early = true; return 0; }
   int ns = SUBSTEPS; double dt = h / ns;
   for (int s = 0; s < ns && NX > 0; s++) {
     m->time = t + s * dt; model_derivatives(m);

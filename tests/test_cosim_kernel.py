@@ -114,3 +114,17 @@ def test_the_compiled_loop_waits_for_a_full_ring(test_fmus, tmp_path, monkeypatc
     runs = _both(tmp_path, chain_toml(test_fmus, duration=0.05), "ring")
     _assert_identical(runs)
     assert len(runs["compiled"][0].time) == 51
+
+
+@pytest.mark.parametrize("loop", ["compiled", "python"])
+@pytest.mark.parametrize("mode, words", [(5, "the FMU asked to terminate the simulation at t = 0.005 s"),
+                                         (6, "the FMU returned early from doStep at t = 0.005 s")])
+def test_an_fmi3_fmu_that_stops_in_dostep_fails_the_trial_alike_in_both_loops(test_fmus, tmp_path, loop, mode, words):
+    text = chain_toml(test_fmus, second="gain3", duration=0.01,
+                      extra=f"[fmus.g2.parameters]\ncrash_at = 0.005\ncrash_mode = {mode}\n")
+    sc = write(tmp_path / "s3.toml", text.replace("[master]\n", f'[master]\nloop = "{loop}"\n', 1))
+    r = run_scenario(sc, tmp_path / "s3")
+    assert r.status == "failed" and r.failure["fmu"] == "g2"
+    assert r.failure["time"] == pytest.approx(0.005)
+    assert words in r.failure["message"]
+    assert json.loads(r.files["metrics"].read_text())["loop"] == loop
