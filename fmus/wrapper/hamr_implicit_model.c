@@ -130,16 +130,20 @@ static int lu_factor_block(double *a, int off, int n, int *piv) {
     return 0;
 }
 
+/* The row swaps of rows off .. end-1, in the order they were made, applied to b. */
+static void swap_rows(const int *piv, int off, int end, double *b) {
+    for (int k = off; k < end; ++k) {
+        double t = b[k];
+        b[k] = b[piv[k]];
+        b[piv[k]] = t;
+    }
+}
+
 /* Solve with the factors of the block at (off, off): b[off .. off+n) is overwritten by the
- * solution (b indexed like the matrix's rows); pivots applied unless they already were. */
-static void lu_solve_block(const double *a, int off, int n, const int *piv, double *b, int apply_pivots) {
+ * solution (b indexed like the matrix's rows). */
+static void lu_solve_block(const double *a, int off, int n, const int *piv, double *b) {
     const int end = off + n;
-    if (apply_pivots)
-        for (int k = off; k < end; ++k) { /* the row swaps in the order they were made */
-            double t = b[k];
-            b[k] = b[piv[k]];
-            b[piv[k]] = t;
-        }
+    swap_rows(piv, off, end, b);
     for (int k = off; k < end; ++k)
         for (int i = k + 1; i < end; ++i) b[i] -= a[i + k * N_] * b[k];
     for (int k = end - 1; k >= off; --k) {
@@ -174,12 +178,7 @@ static void solve_border_columns(double *a, int off) {
 
 /* y_b = D_b^-1 b_b for every leg's block at once (the row swaps first, in the order they were made). */
 static void solve_blocks(const double *a, const int *piv, double *b) {
-    for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_)
-        for (int k = b_ * HAMR_ARROW_BLOCK; k < (b_ + 1) * HAMR_ARROW_BLOCK; ++k) {
-            double t = b[k];
-            b[k] = b[piv[k]];
-            b[piv[k]] = t;
-        }
+    swap_rows(piv, 0, BORDER0, b); /* each block's swaps stay within the block */
     for (int kk = 0; kk < HAMR_ARROW_BLOCK; ++kk)
         for (int b_ = 0; b_ < HAMR_ARROW_BLOCKS; ++b_) {
             const int off = b_ * HAMR_ARROW_BLOCK, k = off + kk;
@@ -216,7 +215,7 @@ static void lu_solve(const double *a, const int *piv, double *b) {
     solve_blocks(a, piv, b);
     for (int k = 0; k < BORDER0; ++k) /* b_border -= R_b y_b, block after block */
         for (int i = BORDER0; i < N_; ++i) b[i] -= a[i + k * N_] * b[k];
-    lu_solve_block(a, BORDER0, HAMR_ARROW_BORDER, piv, b, 1); /* the border's unknowns */
+    lu_solve_block(a, BORDER0, HAMR_ARROW_BORDER, piv, b); /* the border's unknowns */
     for (int j = BORDER0; j < N_; ++j) /* x_b = y_b - X_b x_border */
         for (int k = 0; k < BORDER0; ++k) b[k] -= a[k + j * N_] * b[j];
 }
@@ -258,10 +257,12 @@ static int solve_step(ImplicitModel *m, double h) {
         }
         for (int k = 0; k < n; ++k) m->dz[k] = -m->r[k];
         lu_solve(m->jac, m->pivot, m->dz);
-        const double size = norm_inf(m->z, n);
-        if (fresh && norm < HAMR_NEWTON_FLOOR * fmax(1.0, 1e-3 * size) && norm_inf(m->dz, n) <= ROUNDING_STEP * size) {
-            at_floor = 1; /* converged to the rounding of the unknowns (see HAMR_NEWTON_FLOOR) */
-            break;
+        if (fresh) { /* converged to the rounding of the unknowns? (see HAMR_NEWTON_FLOOR) */
+            const double size = norm_inf(m->z, n);
+            if (norm < HAMR_NEWTON_FLOOR * fmax(1.0, 1e-3 * size) && norm_inf(m->dz, n) <= ROUNDING_STEP * size) {
+                at_floor = 1;
+                break;
+            }
         }
         double alpha = 1.0, trial = INFINITY;
         for (int ls = 0; ls < 12; ++ls, alpha *= 0.5) {
