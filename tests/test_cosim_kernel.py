@@ -14,12 +14,17 @@ from hamr_cosim.trial import run_scenario
 from hamr_cosim.paths import SCENARIO_DIR
 
 
+def _with_loop(text: str, loop: str) -> str:
+    """The scenario text with `[master] loop` set."""
+    return (text.replace("[master]", f"[master]\nloop = \"{loop}\"", 1) if "[master]" in text
+            else text + f"\n[master]\nloop = \"{loop}\"\n")
+
+
 def _both(tmp_path, text: str, name: str):
     """Run the scenario with each loop; their results tables and metrics.json documents."""
     out = {}
     for loop in ("compiled", "python"):
-        sc = write(tmp_path / f"{name}_{loop}.toml", text.replace("[master]", f"[master]\nloop = \"{loop}\"", 1)
-                   if "[master]" in text else text + f"\n[master]\nloop = \"{loop}\"\n")
+        sc = write(tmp_path / f"{name}_{loop}.toml", _with_loop(text, loop))
         r = run_scenario(sc, tmp_path / f"{name}_{loop}")
         assert r.status == "ok", r.failure
         doc = json.loads(r.files["metrics"].read_text())
@@ -87,7 +92,7 @@ def test_model_exchange_runs_the_python_loop(test_fmus, tmp_path):
 @pytest.mark.parametrize("loop", ["compiled", "python"])
 def test_a_failing_fmu_is_reported_alike_by_both_loops(test_fmus, tmp_path, loop):
     text = toy_loop_toml(test_fmus, cycles=10, circuit_lines="parameters = { fail_at = 0.5 }")
-    sc = write(tmp_path / "f.toml", text + f'\n[master]\nloop = "{loop}"\n')
+    sc = write(tmp_path / "f.toml", _with_loop(text, loop))
     r = run_scenario(sc, tmp_path / "f")
     assert r.status == "failed" and r.failure["fmu"] == "piezo_drive"
     assert r.failure["time"] == pytest.approx(0.5)
@@ -97,7 +102,7 @@ def test_a_failing_fmu_is_reported_alike_by_both_loops(test_fmus, tmp_path, loop
 @pytest.mark.parametrize("loop", ["compiled", "python"])
 def test_a_failing_fmi3_fmu_is_reported_alike_by_both_loops(test_fmus, tmp_path, loop):
     text = chain_toml(test_fmus, second="gain3", duration=0.01, extra="[fmus.g2.parameters]\nfail_at = 0.005\n")
-    sc = write(tmp_path / "f3.toml", text.replace("[master]\n", f'[master]\nloop = "{loop}"\n', 1))
+    sc = write(tmp_path / "f3.toml", _with_loop(text, loop))
     r = run_scenario(sc, tmp_path / "f3")
     assert r.status == "failed" and r.failure["fmu"] == "g2"
     assert r.failure["time"] == pytest.approx(0.005)
@@ -122,7 +127,7 @@ def test_the_compiled_loop_waits_for_a_full_ring(test_fmus, tmp_path, monkeypatc
 def test_an_fmi3_fmu_that_stops_in_dostep_fails_the_trial_alike_in_both_loops(test_fmus, tmp_path, loop, mode, words):
     text = chain_toml(test_fmus, second="gain3", duration=0.01,
                       extra=f"[fmus.g2.parameters]\ncrash_at = 0.005\ncrash_mode = {mode}\n")
-    sc = write(tmp_path / "s3.toml", text.replace("[master]\n", f'[master]\nloop = "{loop}"\n', 1))
+    sc = write(tmp_path / "s3.toml", _with_loop(text, loop))
     r = run_scenario(sc, tmp_path / "s3")
     assert r.status == "failed" and r.failure["fmu"] == "g2"
     assert r.failure["time"] == pytest.approx(0.005)
