@@ -108,3 +108,98 @@ def test_estimator_removes_the_mocap_latency(model, built_fmus):
     # the window reaches back to the frame's time stamp (11.2 ms here, the mocap stepped at 0.4 ms):
     # what is left is the trapezoid rule's and H's interpolation error
     assert estimate_error < 0.005 * delayed_error, (estimate_error, delayed_error)  # measured 0.0015
+
+
+def _encoder_with_table(built_fmus, tmp_path, edit):
+    """A copy of the encoder FMU whose resources/legtable.csv is `edit(lines)`."""
+    import zipfile
+
+    out = tmp_path / "encoder_edited.fmu"
+    with zipfile.ZipFile(built_fmus["encoder"]) as src, zipfile.ZipFile(out, "w") as dst:
+        for item in src.infolist():
+            data = src.read(item)
+            if item.filename.endswith("resources/legtable.csv"):
+                data = "".join(edit(data.decode().splitlines(keepends=True))).encode()
+            dst.writestr(item, data)
+    return out
+
+
+def _initialise(path, tmp_path):
+    """exitInitializationMode of the FMU at `path`: None, or the FMU's logged error."""
+    from fmpy import read_model_description
+
+    from hamr_cosim.cosim.running_fmu import CoSim2
+
+    fmu = CoSim2(path, read_model_description(str(path)), "encoder", tmp_path / "work")
+    try:
+        fmu.instantiate(0.0, [], [])
+    except Exception:  # noqa: BLE001 - fmpy's status error; the FMU said why in its log
+        return " ".join(fmu.log.messages)
+    finally:
+        fmu.close()
+    return None
+
+
+def _first_data_row(lines):
+    return next(i for i, line in enumerate(lines) if line[0] not in "#l\n")
+
+
+@pytest.mark.parametrize("broken, row", [(lambda r: r.replace(",", ";", 1), 1),  # a wrong separator
+                                          (lambda r: r.rsplit(",", 1)[0] + "\n", 1),  # six numbers
+                                          (lambda r: r.replace(",", ",x", 3), 1)])  # a word for a number
+def test_the_encoder_refuses_a_malformed_leg_table_row_and_names_it(built_fmus, tmp_path, broken, row):
+    def edit(lines):
+        i = _first_data_row(lines) + row - 1
+        lines[i] = broken(lines[i])
+        return lines
+
+    message = _initialise(_encoder_with_table(built_fmus, tmp_path, edit), tmp_path)
+    assert message is not None and f"malformed row {row}" in message, message
+
+
+def test_the_encoder_reads_its_leg_table_with_windows_line_ends_and_spaces(built_fmus, tmp_path):
+    """What sscanf's %lf accepted, the parser does: blanks before a number, CR LF line ends."""
+    edited = _encoder_with_table(built_fmus, tmp_path, lambda lines: [
+        line if line[0] in "#l" else line.replace(",", ", ").replace("\n", "\r\n") for line in lines])
+    assert _initialise(edited, tmp_path) is None
+    # and to the same numbers: the leg estimate, which interpolates the table, to the bit
+    legs = lambda t: (np.array([0.3, -0.2, 0.1, 0.4]) + t, np.array([-0.5, 0.2, 0.0, -0.1]))  # noqa: E731
+    own = _run(built_fmus, 10.0, cycles=0.2, legs_of=legs)
+    assert np.array_equal(_run({**built_fmus, "encoder": edited}, 10.0, cycles=0.2, legs_of=legs), own)
+    assert np.ptp(own[:, 21:25]) > 0.01  # the estimate moves: the table is in use
+
+
+def test_one_tick_of_eq_20_21_uses_the_leg_table_s_own_numbers(built_fmus):
+    """At a grid node of each leg's table, with a constant drive and the mocap frame one tick old,
+    the estimate moves by H v_tip Ts (eqs. 20-21, the trapezoid of two equal velocities), H read
+    from the FMU's legtable.csv by Python's own float parsing: the C parser's numbers, columns
+    and legs, to rounding."""
+    import io
+    import zipfile
+
+    with zipfile.ZipFile(built_fmus["encoder"]) as z:
+        name = next(n for n in z.namelist() if n.endswith("resources/legtable.csv"))
+        table = np.loadtxt(io.StringIO(z.read(name).decode()), delimiter=",", comments=("#", "leg"))
+    i_drive = np.array([0.2, -0.3, 0.25, 0.1, -0.15, 0.3, 0.05, -0.2]) * 1e-3  # A through each shunt
+    u_act = np.full(8, 100.0)
+    nodes, H = [], []
+    for leg, offset in enumerate((3, -40, 100, -7)):  # interior nodes, a different one per leg
+        rows = table[table[:, 0] == leg + 1]
+        row = rows[len(rows) // 2 + offset]
+        nodes.append(row[1:3])
+        H.append(row[3:7].reshape(2, 2))  # [[H_x_swing, H_x_lift], [H_z_swing, H_z_lift]]
+    nodes = np.array(nodes)
+    # the mocap frame from the start: the first sample's H is looked up at the initial estimate
+    frame = {**{f"leg_mocap_x[{i + 1}]": x for i, x in enumerate(nodes[:, 0])},
+             **{f"leg_mocap_z[{i + 1}]": z for i, z in enumerate(nodes[:, 1])}}
+    with FmuHarness(built_fmus["encoder"], parameters=frame) as enc:
+        Rs, R = enc.get("Rs"), enc.get("R") * 1e6
+        X = np.array([enc.get("X_swing"), enc.get("X_lift")] * 4)
+        enc.set_vector("u_sig", u_act + Rs * i_drive)
+        enc.set_vector("u_act", u_act)
+        enc.step(DT)  # commits the sample at 0; the frame (taken at 0) is one tick old at Ts
+        got = np.stack([enc.get_vector("leg_est_x", 4), enc.get_vector("leg_est_z", 4)], axis=1)
+    v_tip = X * (i_drive - u_act / R)  # eq. 18 with no charging (u_act constant): mm/ms
+    moved = np.array([H[leg] @ v_tip[2 * leg: 2 * leg + 2] for leg in range(4)]) * DT * 1e3  # mm
+    assert np.abs(moved).min() > 1e-3
+    assert np.allclose(got - nodes, moved, rtol=1e-9, atol=1e-12), (got - nodes, moved)
