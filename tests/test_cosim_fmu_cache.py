@@ -98,24 +98,53 @@ def _fmpy_functions(fmpy_object) -> dict:
                                                        (2, "me", "FMU2Model"), (3, "me", "FMU3Model")])
 def test_cached_prototypes_load_what_fmpy_loads_from_each_fmus_own_library(built_fmus, built_fmus3, built_me, fmi,
                                                                           interface, classname, monkeypatch):
-    """The prototype table is made once per class (from the first FMU) and serves the next FMU with
-    that FMU's own functions: the same names, addresses and types as fmpy's own loading gives."""
+    """The prototype table is made with the class, from no FMU, and serves every FMU with that
+    FMU's own functions: the same names, addresses and types as fmpy's own loading gives."""
     import fmpy.fmi2
     import fmpy.fmi3
 
     paths = (built_me[fmi] if interface == "me" else built_fmus if fmi == 2 else built_fmus3)
-    first, second = (paths[n] for n in (("piezo_lumped", "piezo_nonlinear") if interface == "me" else ("mocap", "encoder")))
-    monkeypatch.setattr(running_fmu, "_PROTOTYPES", {})
+    monkeypatch.setattr(running_fmu, "_FMPY_CLASSES", {})  # the class made afresh, before any FMU is loaded
+    cls = running_fmu.fmpy_class(classname)
+    assert len(cls.prototypes) > 30
     fmpy_base = getattr(fmpy.fmi2 if fmi == 2 else fmpy.fmi3, classname)
-    objects = []
-    for path in (first, second, second):
-        md = read_model_description(str(path))
+    loaded = {}
+    for name in (("piezo_lumped", "piezo_nonlinear") if interface == "me" else ("mocap", "encoder")):
+        md = read_model_description(str(paths[name]))
         token = md.guid if fmi == 2 else md.instantiationToken
         identifier = (md.modelExchange if interface == "me" else md.coSimulation).modelIdentifier
-        unzipdir = str(unpacked(path))
-        cls = fmpy_base if len(objects) == 2 else running_fmu.fmpy_class(classname)
-        objects.append(cls(guid=token, unzipDirectory=unzipdir, modelIdentifier=identifier, instanceName="x"))
-    cached_first, cached_second, own = (_fmpy_functions(o) for o in objects)
-    assert list(running_fmu._PROTOTYPES) == [running_fmu.fmpy_class(classname)]  # made once, by the first
-    assert cached_second == own and len(own) > 30
-    assert any(v[0] != cached_first[k][0] for k, v in cached_second.items())  # the second FMU's own library
+        unzipdir = str(unpacked(paths[name]))
+        cached, own = (_fmpy_functions(c(guid=token, unzipDirectory=unzipdir, modelIdentifier=identifier, instanceName="x"))
+                       for c in (cls, fmpy_base))
+        assert cached == own and len(own) > 30
+        loaded[name] = cached
+    first, second = loaded.values()
+    assert any(v[0] != first[k][0] for k, v in second.items())  # each FMU's own library
+
+
+def test_an_fmu_file_is_hashed_once_until_it_changes(test_fmus, tmp_path, monkeypatch):
+    """The unpacked folder is found by the file's digest, kept by the file's identity on disk: a
+    rewritten file (another modification time) is hashed again and finds its own entry."""
+    import os
+
+    _isolated(tmp_path, monkeypatch)
+    hashed = []
+    real = running_fmu.hashlib.sha256
+    monkeypatch.setattr(running_fmu.hashlib, "sha256", lambda data: hashed.append(len(data)) or real(data))
+    fmu = tmp_path / "x.fmu"
+    shutil.copy(test_fmus["circuit"], fmu)
+    first = unpacked(fmu)
+    assert unpacked(fmu) == first and len(hashed) == 1
+    shutil.copy(test_fmus["controller"], fmu)
+    st = os.stat(fmu)
+    os.utime(fmu, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000))  # a rewrite within the clock's tick, too
+    other = unpacked(fmu)
+    assert other != first and len(hashed) == 2
+    assert (other / "modelDescription.xml").read_bytes() == read_zip_member(test_fmus["controller"], "modelDescription.xml")
+
+
+def read_zip_member(path, name: str) -> bytes:
+    import zipfile
+
+    with zipfile.ZipFile(path) as z:
+        return z.read(name)

@@ -97,13 +97,29 @@ def _prune(root: Path, keep: Path) -> None:
             shutil.rmtree(entry, ignore_errors=True)
 
 
+# an FMU file's content digest by its identity on disk (path, size, modification time, inode): a
+# trial's worker, forked from the process that loaded the system, finds it there instead of
+# hashing the file again (1.5 ms for the mechanics FMU); a rewritten file has another identity
+_DIGESTS: dict[tuple, str] = {}
+
+
+def content_digest(path: Path) -> str:
+    """The first 32 hex digits of the SHA-256 of the file at `path`."""
+    st = os.stat(path)
+    key = (str(Path(path).resolve()), st.st_size, st.st_mtime_ns, st.st_ino, st.st_dev)
+    digest = _DIGESTS.get(key)
+    if digest is None:
+        digest = _DIGESTS[key] = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:32]
+    return digest
+
+
 def unpacked(path: Path) -> Path | None:
     """The cache's folder of the FMU at `path` (unpacked now if it is new), or None without a
     writable cache."""
     root = _cache_root()
     if root is None:
         return None
-    digest = hashlib.sha256(Path(path).read_bytes()).hexdigest()[:32]
+    digest = content_digest(path)
     entry = root / digest
     if not entry.is_dir():
         tmp = Path(tempfile.mkdtemp(prefix=f".{digest}-", dir=root))
@@ -126,28 +142,43 @@ def unpacked(path: Path) -> Path | None:
 # fmpy builds each FMU object's table of C prototypes (argument and result types of every fmi*
 # function) from the Python signatures, with `inspect`, for every instance: ~1.5 ms per FMU, a
 # third of opening a trial's FMUs.  The table depends on the class only, so it is made once per
-# class by fmpy's own code and reused: every later instance only looks its functions up.
-_PROTOTYPES: dict[type, list[tuple]] = {}
+# class, by fmpy's own code run on a stand-in library, when the class is first asked for (the
+# system asks when it reads its FMUs, so a trial's forked worker finds it made), and kept on the
+# class; every instance then only looks its functions up in its own library.
 
 
-def _with_cached_prototypes(fmpy_class: type) -> type:
-    """`fmpy_class` with its prototype table made once per class."""
+class _StandInLibrary:
+    """What fmpy's `_loadFunctions` needs of a library: an object per function to annotate."""
+
+    def __getattr__(self, name: str):
+        function = type("StandInFunction", (), {})()
+        self.__dict__[name] = function
+        return function
+
+
+def _prototype_table(fmpy_base: type) -> list[tuple]:
+    """(name, argnames, argtypes, restype) of every fmi* function of an fmpy FMU class."""
+    stand_in = object.__new__(fmpy_base)
+    stand_in.dll, stand_in._functions, stand_in.modelIdentifier = _StandInLibrary(), {}, ""
+    fmpy_base._loadFunctions(stand_in)
+    return [(name, f.argnames, f.argtypes, f.restype) for name, f in stand_in._functions.items()]
+
+
+def _with_cached_prototypes(fmpy_base: type) -> type:
+    """`fmpy_base` with its prototype table made once, now."""
 
     def _loadFunctions(self) -> None:
-        table = _PROTOTYPES.get(type(self))
-        if table is None:
-            fmpy_class._loadFunctions(self)
-            _PROTOTYPES[type(self)] = [(name, f.argnames, f.argtypes, f.restype) for name, f in self._functions.items()]
-            return
-        for name, argnames, argtypes, restype in table:
+        for name, argnames, argtypes, restype in self.prototypes:
             function = getattr(self.dll, name)
             function.argnames, function.argtypes, function.restype = argnames, argtypes, restype
             self._functions[name] = function
 
-    return type(fmpy_class.__name__, (fmpy_class,), {"_loadFunctions": _loadFunctions, "__module__": __name__})
+    return type(fmpy_base.__name__, (fmpy_base,), {"_loadFunctions": _loadFunctions, "__module__": __name__,
+                                                    "prototypes": _prototype_table(fmpy_base)})
 
 
 _FMPY_CLASSES: dict[str, type] = {}
+FMPY_CLASS_NAMES = {(2, "cs"): "FMU2Slave", (3, "cs"): "FMU3Slave", (2, "me"): "FMU2Model", (3, "me"): "FMU3Model"}
 
 
 def fmpy_class(name: str) -> type:
@@ -159,6 +190,14 @@ def fmpy_class(name: str) -> type:
         base = getattr(fmpy.fmi2 if name.startswith("FMU2") else fmpy.fmi3, name)
         _FMPY_CLASSES[name] = _with_cached_prototypes(base)
     return _FMPY_CLASSES[name]
+
+
+def prepare(path: Path, fmi_major: int, interface: str) -> None:
+    """What opening the FMU will need and is the same for every trial, made once in this process
+    (and so in every trial's worker forked from it): the file's digest and its unpacked folder
+    in the cache, and the fmpy class's prototype table."""
+    unpacked(path)
+    fmpy_class(FMPY_CLASS_NAMES[(fmi_major, interface)])
 
 
 class RunningFMU:

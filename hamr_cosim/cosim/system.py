@@ -29,6 +29,7 @@ from pathlib import Path
 import fmpy
 from fmpy.model_description import read_model_description
 
+from hamr_cosim.cosim import running_fmu
 from hamr_cosim.fmitypes import BOOLEAN, ENUMERATION, FLOAT, INTEGER, STRING, fmi_type, is_float
 from hamr_cosim.units import Unit, conversion, unit_table, variable_unit
 from hamr_cosim.scenario.errors import ScenarioError
@@ -232,6 +233,10 @@ def _read_role(sc: LoadedScenario, name: str) -> Role:
     if fmpy.platform not in platforms and fmpy.platform_tuple not in platforms:  # fmpy names either way
         raise ScenarioError(file, key, f"{path.name} has no binary for this platform ({wanted}; it has {platforms or 'none'}).",
                             f"rebuild the FMU for {wanted}.")
+    try:  # once here, not in every trial's worker; a failure is reported where the trial opens the FMU
+        running_fmu.prepare(path, major, interface)
+    except Exception:  # noqa: BLE001, S110 - best effort, see above
+        pass
 
     for v in md.modelVariables:
         if v.causality in ("input", "output") and (v.type == "Clock" or v.clocks):
