@@ -33,6 +33,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from hamr_cosim.paths import BUILD_DIR
+from hamr_cosim.planner import csplit
 
 DERIVATIVE_CACHE = BUILD_DIR / "planner"
 # -Og: the interval Hessian, which takes most of the build, compiles in 54 s of CPU against 73 s at
@@ -111,7 +112,8 @@ def library_tag(element: ca.Function) -> str:
     """Names a compiled element by what it is: the serialised symbolic function (robot numbers
     and equations alike), CasADi's version, the flags and the machine."""
     digest = hashlib.sha256(element.serialize().encode())
-    digest.update(f"|{ca.__version__}|{' '.join((*COMPILE_FLAGS, *LINK_FLAGS))}|{platform.machine()}".encode())
+    digest.update(f"|{ca.__version__}|{' '.join((*COMPILE_FLAGS, *LINK_FLAGS))}|{platform.machine()}"
+                  f"|parts of {csplit.PART_STATEMENTS}".encode())
     return digest.hexdigest()[:16]
 
 
@@ -123,13 +125,13 @@ def _load(name: str, library: Path) -> ElementFunctions:
 
 def _compile(jobs: dict[str, tuple[ca.Function, Path]], directory: Path, verbose: bool) -> None:
     """Generate and compile the given elements' derivatives.  Each derivative function is its own C
-    file: gcc's time grows faster than a function's length, and the files compile in parallel
-    (largest first, one per core), after which each element's objects are linked into its
-    library.  On failure every job is waited for and its files removed before the one error is
-    raised."""
+    file, and a long one is cut into parts (`csplit`): gcc's time grows faster than a function's
+    length, and the files compile in parallel (largest first, one per core), after which each
+    element's objects are linked into its library.  On failure every job is waited for and its
+    files removed before the one error is raised."""
     cc = _compiler()
     errors: list[str] = []
-    units = []  # (element name, source, object), one per derivative function
+    units = []  # (element name, source, object), one per derivative function or part of one
     for name, (element, library) in jobs.items():
         t0 = time.perf_counter()
         functions = element_functions(name, element)
@@ -140,6 +142,14 @@ def _compile(jobs: dict[str, tuple[ca.Function, Path]], directory: Path, verbose
             generator.add(f)
             generator.generate(str(directory) + os.sep)
             units.append((name, source, source.with_suffix(".o")))
+            split = csplit.split_generated(source.read_text(), f.name(), csplit.PART_STATEMENTS)
+            if split is not None:  # a long function: its statements in parts, compiled in parallel
+                main, parts = split
+                source.write_text(main)
+                for k, text in enumerate(parts):
+                    part = source.with_name(f"{source.stem}_part{k}.c")
+                    part.write_text(text)
+                    units.append((name, part, part.with_suffix(".o")))
         if verbose:
             print(f"planner: compiling {name} derivatives ({time.perf_counter() - t0:.1f} s to generate)", flush=True)
     failed = set()
