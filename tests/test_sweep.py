@@ -278,3 +278,35 @@ def test_atomic_writes_leave_the_old_file_or_the_new_one(tmp_path):
     assert target.read_text() == "old" and os.listdir(tmp_path) == ["a.json"]
     write_atomic(target, "new")
     assert target.read_text() == "new" and os.listdir(tmp_path) == ["a.json"]
+
+
+@pytest.mark.parametrize("key, path", [
+    ('fmus.mechanics.parameters."start_q[1]"', ("fmus", "mechanics", "parameters", "start_q[1]")),
+    ("fmus.mechanics.parameters.'start_q[1]'", ("fmus", "mechanics", "parameters", "start_q[1]")),
+    ("fmus.mechanics.parameters.start_q[1]", ("fmus", "mechanics", "parameters", "start_q[1]")),
+    ('"gains".Kp_swing', ("gains", "Kp_swing")),
+    ('fmus."piezo_drive".parameters.body.mass', ("fmus", "piezo_drive", "parameters", "body.mass")),
+    ('connections[2]."delay"', ("connections", 2, "delay")),
+])
+def test_a_key_segment_may_be_quoted_as_in_toml(key, path):
+    from hamr_cosim.sweep.keys import parse_assignment, parse_key
+
+    assert parse_key(key) == path
+    assert parse_assignment(f"{key}=1,2") == (key, [1, 2])
+
+
+@pytest.mark.parametrize("key, words", [('fmus.mechanics.parameters."start_q[1]', "unclosed quote"),
+                                         ('"gains"x.Kp_swing', "not a quoted key"), ("gains..Kp_swing", "not a key")])
+def test_a_malformed_quoted_key_is_refused_naming_it(key, words):
+    from hamr_cosim.sweep.keys import parse_key
+
+    with pytest.raises(ScenarioError, match=words):
+        parse_key(key)
+
+
+def test_run_set_with_a_quoted_variable_key_writes_what_the_unquoted_one_writes(built_fmus, tmp_path):
+    base = Path(__file__).resolve().parents[1] / "scenarios" / "trot_10hz_cardstock_heuristic.toml"
+    quoted = write_scenario_with(base, ['fmus.mechanics.parameters."start_q[1]"=0.5'], tmp_path / "q").read_text()
+    bare = write_scenario_with(base, ["fmus.mechanics.parameters.start_q[1]=0.5"], tmp_path / "b").read_text()
+    settings = lambda text: [ln for ln in text.splitlines() if not ln.startswith("#")]  # noqa: E731 - not the header
+    assert settings(quoted) == settings(bare) and '"start_q[1]" = 0.5' in quoted

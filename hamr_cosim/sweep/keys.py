@@ -21,25 +21,66 @@ _SEGMENT = re.compile(r"^([A-Za-z0-9_-]+)((?:\[\d+\])*)$")
 _INDEX = re.compile(r"\[(\d+)\]")
 VARIABLE_TABLES = ("parameters", "inputs")  # under fmus.<role>: the rest of the path is one variable name
 
+def _dotted(text: str, where) -> list[str]:
+    """The path's segments: split at the dots outside TOML quotes ("..." with its escapes, '...')."""
+    parts, quote, start, i = [], None, 0, 0
+    while i < len(text):
+        c = text[i]
+        if quote:
+            if c == "\\" and quote == '"':
+                i += 1  # an escaped character, a quote included
+            elif c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c == ".":
+            parts.append(text[start:i])
+            start = i + 1
+        i += 1
+    if quote:
+        raise ScenarioError(where, text, "an unclosed quote in the key.", "close the quote: parameters.\"start_q[1]\".")
+    parts.append(text[start:])
+    return parts
+
+
+def _segment(part: str, text: str, where) -> tuple[str, str]:
+    """(the key, its index suffix `[i][j]`) of one segment: a bare key, or a TOML quoted key (the
+    dotted keys' own quoting: `fmus.mechanics.parameters."start_q[1]"`)."""
+    if part[:1] in ("\"", "'"):
+        end = part.rfind(part[0])
+        try:
+            key = tomllib.loads(f"k = {part[:end + 1]}")["k"] if end > 0 else None
+        except tomllib.TOMLDecodeError:
+            key = None
+        suffix = part[end + 1:] if end > 0 else part
+        if key is None or not key or re.fullmatch(r"(?:\[\d+\])*", suffix) is None:
+            raise ScenarioError(where, text, f"{part} is not a quoted key.",
+                                'quote a key as TOML does: "name" or \'name\', then [i] to index it.')
+        return key, suffix
+    m = _SEGMENT.match(part)
+    if not m:
+        raise ScenarioError(where, text, f"'{part}' is not a key of a scenario path.",
+                            "write the path of tables and keys with dots, e.g. fmus.mechanics.parameters.mu or "
+                            "connections[0].delay.")
+    return m.group(1), m.group(2)
+
+
 def parse_key(text: str, where: str = "--set") -> tuple:
-    """'gains.Kp_swing' -> ('gains', 'Kp_swing'); 'connections[1].delay' -> ('connections', 1, 'delay')."""
+    """'gains.Kp_swing' -> ('gains', 'Kp_swing'); 'connections[1].delay' -> ('connections', 1, 'delay');
+    a segment may be quoted as in TOML: 'fmus.m.parameters."start_q[1]"' -> (..., 'start_q[1]')."""
     if not isinstance(text, str) or not text.strip():
         raise ScenarioError(where, "(key)", "an empty key.", "name a scenario key by its dotted path, e.g. gains.Kp_swing.")
     text = text.strip()
-    parts = text.split(".")
+    parts = _dotted(text, where)
     out: list = []
     for i, part in enumerate(parts):
         if len(out) == 3 and out[0] == "fmus" and out[2] in VARIABLE_TABLES:
-            name = ".".join(parts[i:])
-            out.append(name)
+            # one FMU variable: a structured name's dots are its own, a quoted part is unquoted
+            out.append(".".join(_segment(p, text, where)[0] if p[:1] in ("\"", "'") else p for p in parts[i:]))
             break
-        m = _SEGMENT.match(part)
-        if not m:
-            raise ScenarioError(where, text, f"'{part}' is not a key of a scenario path.",
-                                "write the path of tables and keys with dots, e.g. fmus.mechanics.parameters.mu or "
-                                "connections[0].delay.")
-        out.append(m.group(1))
-        out.extend(int(k) for k in _INDEX.findall(m.group(2)))
+        key, suffix = _segment(part, text, where)
+        out.append(key)
+        out.extend(int(k) for k in _INDEX.findall(suffix))
     if len(out) == 3 and out[0] == "fmus" and out[2] in VARIABLE_TABLES:
         raise ScenarioError(where, text, "the path names the whole table, not one variable.",
                             f"name the variable: {text}.NAME.")
@@ -174,12 +215,27 @@ def _split(text: str, key: str, where) -> list[str]:
     return items
 
 
+def _split_assignment(text: str) -> tuple[str, str]:
+    """KEY and VALUES of KEY=VALUES, split at the first '=' outside the key's quotes."""
+    quote = None
+    for i, c in enumerate(text):
+        if quote:
+            if c == quote:
+                quote = None
+        elif c in "\"'":
+            quote = c
+        elif c == "=":
+            return text[:i], text[i + 1:]
+    key, _, values = text.partition("=")  # an unclosed quote: parse_key names it
+    return key, values
+
+
 def parse_assignment(text: str, where="--set") -> tuple[str, list]:
     """'KEY=V1,V2' -> ('KEY', [V1, V2]) (the key checked as a path)."""
     if "=" not in text:
         raise ScenarioError(where, text.strip() or "(key)", f"'{text}' is not KEY=VALUES.",
                             "write e.g. --set gains.Kp_swing=0,2.5,5.")
-    key, values = text.split("=", 1)
+    key, values = _split_assignment(text)
     key = key.strip()
     parse_key(key, where)
     return key, parse_values(values, key, where)
