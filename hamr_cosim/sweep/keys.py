@@ -21,9 +21,10 @@ _SEGMENT = re.compile(r"^([A-Za-z0-9_-]+)((?:\[\d+\])*)$")
 _INDEX = re.compile(r"\[(\d+)\]")
 VARIABLE_TABLES = ("parameters", "inputs")  # under fmus.<role>: the rest of the path is one variable name
 
-def _dotted(text: str, where) -> list[str]:
-    """The path's segments: split at the dots outside TOML quotes ("..." with its escapes, '...')."""
-    parts, quote, start, i = [], None, 0, 0
+def _outside_quotes(text: str) -> tuple[list[int], bool]:
+    """The indices of the characters outside TOML quotes ("..." with its backslash escapes, '...'),
+    and whether every quote is closed."""
+    outside, quote, i = [], None, 0
     while i < len(text):
         c = text[i]
         if quote:
@@ -33,14 +34,19 @@ def _dotted(text: str, where) -> list[str]:
                 quote = None
         elif c in "\"'":
             quote = c
-        elif c == ".":
-            parts.append(text[start:i])
-            start = i + 1
+        else:
+            outside.append(i)
         i += 1
-    if quote:
+    return outside, quote is None
+
+
+def _dotted(text: str, where) -> list[str]:
+    """The path's segments: split at the dots outside quotes."""
+    outside, closed = _outside_quotes(text)
+    if not closed:
         raise ScenarioError(where, text, "an unclosed quote in the key.", "close the quote: parameters.\"start_q[1]\".")
-    parts.append(text[start:])
-    return parts
+    cuts = [i for i in outside if text[i] == "."]
+    return [text[a + 1:b] for a, b in zip([-1, *cuts], [*cuts, len(text)])]
 
 
 def _segment(part: str, text: str, where) -> tuple[str, str]:
@@ -195,39 +201,26 @@ def _literal(item: str, key: str, where) -> Any:
 
 def _split(text: str, key: str, where) -> list[str]:
     """Split at the commas outside quotes and brackets."""
-    items, depth, quote, start = [], 0, None, 0
-    for i, c in enumerate(text):
-        if quote:
-            if c == quote:
-                quote = None
-        elif c in "\"'":
-            quote = c
-        elif c in "[{":
+    outside, closed = _outside_quotes(text)
+    cuts, depth = [], 0
+    for i in outside:
+        c = text[i]
+        if c in "[{":
             depth += 1
         elif c in "]}":
             depth -= 1
         elif c == "," and depth == 0:
-            items.append(text[start:i])
-            start = i + 1
-    if quote or depth:
+            cuts.append(i)
+    if not closed or depth:
         raise ScenarioError(where, key, f"unbalanced quotes or brackets in {text!r}.", "close every quote and bracket.")
-    items.append(text[start:])
-    return items
+    return [text[a + 1:b] for a, b in zip([-1, *cuts], [*cuts, len(text)])]
 
 
 def _split_assignment(text: str) -> tuple[str, str]:
-    """KEY and VALUES of KEY=VALUES, split at the first '=' outside the key's quotes."""
-    quote = None
-    for i, c in enumerate(text):
-        if quote:
-            if c == quote:
-                quote = None
-        elif c in "\"'":
-            quote = c
-        elif c == "=":
-            return text[:i], text[i + 1:]
-    key, _, values = text.partition("=")  # an unclosed quote: parse_key names it
-    return key, values
+    """KEY and VALUES of KEY=VALUES, split at the first '=' outside the key's quotes (an unclosed
+    quote: at the first '=', and parse_key names the quote)."""
+    cut = next((i for i in _outside_quotes(text)[0] if text[i] == "="), text.find("="))
+    return text[:cut], text[cut + 1:]
 
 
 def parse_assignment(text: str, where="--set") -> tuple[str, list]:
