@@ -203,6 +203,8 @@ def prepare(path: Path, fmi_major: int, interface: str) -> None:
 class RunningFMU:
     """Base: extraction and the common calls. Subclasses fill the FMI-version specifics."""
 
+    INTERFACE = "cs"  # "me": the Model Exchange classes
+
     def __init__(self, path: Path, md, instance_name: str, workdir: Path):
         self.path, self.md, self.name = path, md, instance_name
         self.log = _LogSink()
@@ -215,6 +217,14 @@ class RunningFMU:
         else:
             self.unzipdir = Path(extract(str(path), unzipdir=str(workdir / instance_name)))
         self.fmu = None
+
+    def _new_fmu(self):
+        """fmpy's object of this FMU's version and interface (its library loaded)."""
+        md = self.md
+        interface = md.coSimulation if self.INTERFACE == "cs" else md.modelExchange
+        return fmpy_class(FMPY_CLASS_NAMES[(self.major, self.INTERFACE)])(
+            guid=md.guid if self.major == 2 else md.instantiationToken, unzipDirectory=str(self.unzipdir),
+            modelIdentifier=interface.modelIdentifier, instanceName=self.name)
 
     # parameters: list of (valueReference, type, value) in the FMU's own units; an FMI 3 array's
     # value is the list of its elements (row-major)
@@ -360,10 +370,6 @@ class CoSim2(RunningFMU):
         self._callbacks = cb
         return cb
 
-    def _new_fmu(self):
-        return fmpy_class("FMU2Slave")(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                         modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
-
     def instantiate(self, start_time: float, parameters, inputs) -> None:
         self.fmu = self._new_fmu()
         self.fmu.instantiate(callbacks=self._callbacks_into_log())  # its log into the failure message, not stdout
@@ -399,10 +405,6 @@ class CoSim2(RunningFMU):
 
 
 class CoSim3(RunningFMU):
-    def _new_fmu(self):
-        return fmpy_class("FMU3Slave")(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
-                         modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
-
     def instantiate(self, start_time: float, parameters, inputs) -> None:
         self.fmu = self._new_fmu()
         self.fmu.instantiate(logMessage=lambda env, status, cat, msg: self.log.add(status, msg))
@@ -449,6 +451,8 @@ class _ModelExchange:
 
     The FMI versions differ only in the calls below `_discrete_update`; `ModelExchange2` and
     `ModelExchange3` fill them."""
+
+    INTERFACE = "me"
 
     def __init__(self, path, md, instance_name, workdir, tolerance: float = 1e-6):
         super().__init__(path, md, instance_name, workdir)
@@ -550,10 +554,6 @@ class _ModelExchange:
 
 
 class ModelExchange2(_ModelExchange, CoSim2):
-    def _new_fmu(self):
-        return fmpy_class("FMU2Model")(guid=self.md.guid, unzipDirectory=str(self.unzipdir),
-                         modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-
     def _discrete_update(self):
         return self.fmu.newDiscreteStates()
 
@@ -562,10 +562,6 @@ class ModelExchange2(_ModelExchange, CoSim2):
 
 
 class ModelExchange3(_ModelExchange, CoSim3):
-    def _new_fmu(self):
-        return fmpy_class("FMU3Model")(guid=self.md.instantiationToken, unzipDirectory=str(self.unzipdir),
-                         modelIdentifier=self.md.modelExchange.modelIdentifier, instanceName=self.name)
-
     def _discrete_update(self):
         return self.fmu.updateDiscreteStates()
 
