@@ -40,13 +40,18 @@ def _outside_quotes(text: str) -> tuple[list[int], bool]:
     return outside, quote is None
 
 
+def _cut(text: str, cuts: list[int]) -> list[str]:
+    """The pieces of text between the characters at `cuts`."""
+    return [text[a + 1:b] for a, b in zip([-1, *cuts], [*cuts, len(text)])]
+
+
 def _dotted(text: str, where) -> list[str]:
     """The path's segments: split at the dots outside quotes."""
     outside, closed = _outside_quotes(text)
     if not closed:
         raise ScenarioError(where, text, "an unclosed quote in the key.", "close the quote: parameters.\"start_q[1]\".")
     cuts = [i for i in outside if text[i] == "."]
-    return [text[a + 1:b] for a, b in zip([-1, *cuts], [*cuts, len(text)])]
+    return _cut(text, cuts)
 
 
 def _segment(part: str, text: str, where) -> tuple[str, str]:
@@ -213,7 +218,7 @@ def _split(text: str, key: str, where) -> list[str]:
             cuts.append(i)
     if not closed or depth:
         raise ScenarioError(where, key, f"unbalanced quotes or brackets in {text!r}.", "close every quote and bracket.")
-    return [text[a + 1:b] for a, b in zip([-1, *cuts], [*cuts, len(text)])]
+    return _cut(text, cuts)
 
 
 def _split_assignment(text: str) -> tuple[str, str]:
